@@ -1,0 +1,228 @@
+//! Rigid transforms. A [`Pose`] named `a_from_b` maps coordinates in frame
+//! `b` to frame `a`: `p_a = a_from_b * p_b = R · p_b + t` (lengths in mm).
+//! It is also the pose of frame `b` expressed in frame `a`.
+//!
+//! T_bb1 of SPEC (3.2) is `base_from_current`: `p_b = P_bb1 + R_bb1 · p_b1`.
+
+use std::ops::Mul;
+
+use nalgebra::{Matrix3, Matrix4, Vector3};
+
+use super::error::{ensure_finite, Result};
+use super::rotation;
+
+/// A rigid transform: rotation `R` (orthonormal, det +1) and translation `t`
+/// in mm.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Pose {
+    /// Rotation block `R`.
+    pub rotation: Matrix3<f64>,
+    /// Translation `t` in mm.
+    pub translation: Vector3<f64>,
+}
+
+impl Default for Pose {
+    fn default() -> Self {
+        Self::identity()
+    }
+}
+
+impl Pose {
+    /// The identity transform.
+    pub fn identity() -> Self {
+        Self {
+            rotation: Matrix3::identity(),
+            translation: Vector3::zeros(),
+        }
+    }
+
+    /// From a rotation matrix (assumed orthonormal) and a translation in mm.
+    pub fn new(rotation: Matrix3<f64>, translation: Vector3<f64>) -> Self {
+        Self {
+            rotation,
+            translation,
+        }
+    }
+
+    /// Pure translation.
+    pub fn from_translation(t: Vector3<f64>) -> Self {
+        Self::new(Matrix3::identity(), t)
+    }
+
+    /// From a translation and a quaternion `[w, x, y, z]` (normalised here;
+    /// zero norm is an error).
+    pub fn from_quaternion(t: [f64; 3], q: [f64; 4]) -> Result<Self> {
+        ensure_finite("position", &t)?;
+        Ok(Self::new(
+            rotation::matrix_from_quaternion(q)?,
+            Vector3::from(t),
+        ))
+    }
+
+    /// From a translation and ZYZ Euler angles `[φ, ϑ, ψ]`.
+    pub fn from_euler_zyz(t: [f64; 3], e: [f64; 3]) -> Result<Self> {
+        ensure_finite("position", &t)?;
+        ensure_finite("euler_zyz", &e)?;
+        Ok(Self::new(
+            rotation::matrix_from_euler_zyz(e),
+            Vector3::from(t),
+        ))
+    }
+
+    /// From a homogeneous 4x4 matrix; the rotation block must be orthonormal
+    /// to `tol` (it is then re-orthonormalised) and the last row `[0 0 0 1]`.
+    pub fn from_matrix4(m: &Matrix4<f64>, tol: f64) -> Result<Self> {
+        ensure_finite("matrix", m.as_slice())?;
+        let last = [m[(3, 0)], m[(3, 1)], m[(3, 2)], m[(3, 3)] - 1.0];
+        if last.iter().any(|v| v.abs() > tol) {
+            return Err(super::Error::invalid(
+                "matrix",
+                "last row must be [0, 0, 0, 1]",
+            ));
+        }
+        let r: Matrix3<f64> = m.fixed_view::<3, 3>(0, 0).into_owned();
+        let r = rotation::rotation_from_near_orthonormal("matrix", &r, tol)?;
+        Ok(Self::new(r, m.fixed_view::<3, 1>(0, 3).into_owned()))
+    }
+
+    /// Homogeneous 4x4 matrix.
+    pub fn to_matrix4(&self) -> Matrix4<f64> {
+        let mut m = Matrix4::identity();
+        m.fixed_view_mut::<3, 3>(0, 0).copy_from(&self.rotation);
+        m.fixed_view_mut::<3, 1>(0, 3).copy_from(&self.translation);
+        m
+    }
+
+    /// Rows of the homogeneous matrix.
+    pub fn matrix_rows(&self) -> [[f64; 4]; 4] {
+        let m = self.to_matrix4();
+        let mut out = [[0.0; 4]; 4];
+        for (i, row) in out.iter_mut().enumerate() {
+            for (j, v) in row.iter_mut().enumerate() {
+                *v = m[(i, j)];
+            }
+        }
+        out
+    }
+
+    /// Unit quaternion `[w, x, y, z]`, `w >= 0`.
+    pub fn quaternion(&self) -> [f64; 4] {
+        rotation::quaternion_from_matrix(&self.rotation)
+    }
+
+    /// ZYZ Euler angles `[φ, ϑ, ψ]` (rad).
+    pub fn euler_zyz(&self) -> [f64; 3] {
+        rotation::euler_zyz_from_matrix(&self.rotation)
+    }
+
+    /// Translation as an array (mm).
+    pub fn position(&self) -> [f64; 3] {
+        [self.translation.x, self.translation.y, self.translation.z]
+    }
+
+    /// The inverse transform: `b_from_a` from `a_from_b`.
+    #[inline]
+    pub fn inverse(&self) -> Self {
+        let rt = self.rotation.transpose();
+        Self::new(rt, -(rt * self.translation))
+    }
+
+    /// Maps a point: `R p + t`.
+    #[inline]
+    pub fn transform_point(&self, p: &Vector3<f64>) -> Vector3<f64> {
+        self.rotation * p + self.translation
+    }
+
+    /// Maps a direction: `R v`.
+    #[inline]
+    pub fn transform_vector(&self, v: &Vector3<f64>) -> Vector3<f64> {
+        self.rotation * v
+    }
+
+    /// Composition `self * other` (`a_from_b * b_from_c = a_from_c`).
+    #[inline]
+    pub fn compose(&self, other: &Pose) -> Pose {
+        Pose::new(
+            self.rotation * other.rotation,
+            self.rotation * other.translation + self.translation,
+        )
+    }
+
+    /// Position distance (mm) and rotation angle (rad) between two poses.
+    pub fn distance(&self, other: &Pose) -> (f64, f64) {
+        (
+            (self.translation - other.translation).norm(),
+            rotation::angle_between(&self.rotation, &other.rotation),
+        )
+    }
+
+    /// Pose error `[e_p; e_o]` from `self` (actual) to `target`, both in the
+    /// same frame: position difference (mm) and the rotation vector of
+    /// `R_target R_selfᵀ` (rad, in that frame).
+    pub fn error_to(&self, target: &Pose) -> nalgebra::Vector6<f64> {
+        let ep = target.translation - self.translation;
+        let eo = rotation::log_so3(&(target.rotation * self.rotation.transpose()));
+        nalgebra::Vector6::new(ep.x, ep.y, ep.z, eo.x, eo.y, eo.z)
+    }
+}
+
+impl Mul for Pose {
+    type Output = Pose;
+    #[inline]
+    fn mul(self, rhs: Pose) -> Pose {
+        self.compose(&rhs)
+    }
+}
+
+impl Mul<&Pose> for &Pose {
+    type Output = Pose;
+    #[inline]
+    fn mul(self, rhs: &Pose) -> Pose {
+        self.compose(rhs)
+    }
+}
+
+impl Mul<Vector3<f64>> for &Pose {
+    type Output = Vector3<f64>;
+    #[inline]
+    fn mul(self, rhs: Vector3<f64>) -> Vector3<f64> {
+        self.transform_point(&rhs)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use approx::assert_relative_eq;
+
+    #[test]
+    fn thesis_worked_example() {
+        // SPEC §1: P_bλ = P_bb1 + R_bb1 P_b1λ with the thesis' T_bb1.
+        let base_from_current =
+            Pose::from_euler_zyz([50.0, 100.0, 150.0], [-0.7835, 0.1233, 0.7873]).unwrap();
+        let point_in_base = Vector3::new(228.6, 0.0, 379.4);
+        let point_in_current = base_from_current.inverse().transform_point(&point_in_base);
+        let expected = Vector3::new(157.251, -79.630, 251.900);
+        assert!((point_in_current - expected).amax() < 0.01);
+    }
+
+    #[test]
+    fn inverse_composes_to_identity() {
+        let p = Pose::from_euler_zyz([1.0, -2.0, 3.0], [0.4, 1.2, -2.9]).unwrap();
+        let i = p * p.inverse();
+        assert_relative_eq!(i.rotation, Matrix3::identity(), epsilon = 1e-15);
+        assert!(i.translation.norm() < 1e-14);
+        let m = Pose::from_matrix4(&p.to_matrix4(), 1e-9).unwrap();
+        assert_relative_eq!(m.rotation, p.rotation, epsilon = 1e-15);
+    }
+
+    #[test]
+    fn bad_matrices_are_rejected() {
+        let mut m = Matrix4::identity();
+        m[(0, 0)] = 2.0;
+        assert!(Pose::from_matrix4(&m, 1e-6).is_err());
+        let mut m = Matrix4::identity();
+        m[(3, 0)] = 1.0;
+        assert!(Pose::from_matrix4(&m, 1e-6).is_err());
+    }
+}
