@@ -23,9 +23,11 @@ pub enum Error {
     /// quaternion, wrong length, ...). `field` names the offending input.
     #[error("{field}: {reason}")]
     InvalidInput { field: String, reason: String },
-    /// A pose cannot be reached by the chain.
-    #[error("unreachable: position error {position_error:e} mm, orientation error {orientation_error:e} rad")]
+    /// A pose cannot be reached by the chain; `sample` names the trajectory
+    /// sample when the pose was one of a path.
+    #[error("unreachable{}: position error {position_error:e} mm, orientation error {orientation_error:e} rad", sample.map(|k| format!(" at sample {k}")).unwrap_or_default())]
     Unreachable {
+        sample: Option<usize>,
         position_error: f64,
         orientation_error: f64,
     },
