@@ -1,0 +1,856 @@
+//! Wire types of API.md with their OpenAPI schemas, and their translation
+//! into session and core types ("parse, don't validate": bad input becomes
+//! an [`ApiError`] naming the field here).
+//!
+//! Units: lengths in mm, angles in rad, time in s, image points in px.
+//! Quaternions are `[w, x, y, z]`.
+
+use nalgebra::{Matrix3, Matrix4, Vector3};
+use serde::{Deserialize, Deserializer, Serialize};
+use utoipa::ToSchema;
+
+use super::error::ApiError;
+use crate::core::chain::{Chain, Convention, Joint, JointKind};
+use crate::core::pose::Pose;
+use crate::core::rotation;
+
+/// Tolerance to which several orientations of one pose, or a matrix's
+/// orthonormality, must agree.
+pub const POSE_AGREEMENT_TOL: f64 = 1e-6;
+
+fn core_err(e: crate::core::Error, prefix: &str) -> ApiError {
+    ApiError::from(e).within(prefix)
+}
+
+// ---------------------------------------------------------------- poses
+
+/// A pose given by a client: `position` (mm) and one or more of
+/// `quaternion` `[w, x, y, z]`, `euler_zyz` `[φ, ϑ, ψ]` (rad,
+/// `R = Rz(φ) Ry(ϑ) Rz(ψ)`) or `matrix` (4x4 row-major homogeneous). Where
+/// several are given they must agree to 1e-6. Without any orientation the
+/// rotation is the identity; `position` may be left out when `matrix` is
+/// given.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, ToSchema)]
+#[schema(example = json!({"position": [50.0, 100.0, 150.0], "quaternion": [0.998098438999, 0.043565604086, 0.043565444061, 0.001896389316]}))]
+pub struct PoseIn {
+    /// Translation (mm).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub position: Option<[f64; 3]>,
+    /// Unit quaternion `[w, x, y, z]` (normalised on input; zero norm is an
+    /// error).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub quaternion: Option<[f64; 4]>,
+    /// ZYZ Euler angles `[φ, ϑ, ψ]` (rad).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub euler_zyz: Option<[f64; 3]>,
+    /// Homogeneous 4x4 matrix, row-major, translation in mm.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub matrix: Option<[[f64; 4]; 4]>,
+}
+
+impl PoseIn {
+    /// The pose, or an error naming `field` and the member at fault.
+    pub fn to_pose(&self, field: &str) -> Result<Pose, ApiError> {
+        let f = |m: &str| format!("{field}.{m}");
+        let mut rotations: Vec<(&str, Matrix3<f64>)> = Vec::new();
+        let mut position: Option<Vector3<f64>> = None;
+        if let Some(p) = self.position {
+            crate::core::error::ensure_finite(&f("position"), &p).map_err(|e| core_err(e, ""))?;
+            position = Some(Vector3::from(p));
+        }
+        if let Some(m) = self.matrix {
+            let m4 = Matrix4::from_fn(|i, j| m[i][j]);
+            let pose = Pose::from_matrix4(&m4, POSE_AGREEMENT_TOL).map_err(|e| match e {
+                crate::core::Error::InvalidInput { reason, .. } => ApiError::invalid(f("matrix"), reason),
+                other => core_err(other, ""),
+            })?;
+            if let Some(p) = position {
+                if (p - pose.translation).amax() > POSE_AGREEMENT_TOL {
+                    return Err(ApiError::invalid(
+                        f("matrix"),
+                        "its translation disagrees with `position` by more than 1e-6 mm",
+                    ));
+                }
+            }
+            position = Some(pose.translation);
+            rotations.push(("matrix", pose.rotation));
+        }
+        if let Some(q) = self.quaternion {
+            let r = rotation::matrix_from_quaternion(q).map_err(|e| match e {
+                crate::core::Error::InvalidInput { reason, .. } => ApiError::invalid(f("quaternion"), reason),
+                other => core_err(other, ""),
+            })?;
+            rotations.push(("quaternion", r));
+        }
+        if let Some(e) = self.euler_zyz {
+            crate::core::error::ensure_finite(&f("euler_zyz"), &e).map_err(|e| core_err(e, ""))?;
+            rotations.push(("euler_zyz", rotation::matrix_from_euler_zyz(e)));
+        }
+        let Some(position) = position else {
+            return Err(ApiError::invalid(
+                f("position"),
+                "is required (or give `matrix`)",
+            ));
+        };
+        let r = match rotations.first() {
+            None => Matrix3::identity(),
+            Some((_, r0)) => {
+                for (name, r) in &rotations[1..] {
+                    if (r - r0).amax() > POSE_AGREEMENT_TOL {
+                        return Err(ApiError::invalid(
+                            f(name),
+                            format!("disagrees with `{}` by more than 1e-6", rotations[0].0),
+                        ));
+                    }
+                }
+                *r0
+            }
+        };
+        Ok(Pose::new(r, position))
+    }
+}
+
+/// A pose in a response: position (mm), quaternion `[w, x, y, z]` with
+/// `w >= 0`, ZYZ Euler angles (rad) and the 4x4 row-major matrix.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct PoseOut {
+    /// Translation (mm).
+    pub position: [f64; 3],
+    /// Unit quaternion `[w, x, y, z]`, `w >= 0`.
+    pub quaternion: [f64; 4],
+    /// ZYZ Euler angles `[φ, ϑ, ψ]` (rad), ϑ ∈ [0, π]; at ϑ = 0 or π,
+    /// ψ = 0 and φ carries the turn about z.
+    pub euler_zyz: [f64; 3],
+    /// Homogeneous 4x4 matrix, row-major.
+    pub matrix: [[f64; 4]; 4],
+}
+
+impl From<&Pose> for PoseOut {
+    fn from(p: &Pose) -> Self {
+        PoseOut {
+            position: p.position(),
+            quaternion: p.quaternion(),
+            euler_zyz: p.euler_zyz(),
+            matrix: p.matrix_rows(),
+        }
+    }
+}
+
+impl PoseOut {
+    /// The same pose as a request value.
+    pub fn to_input(&self) -> PoseIn {
+        PoseIn {
+            position: Some(self.position),
+            quaternion: Some(self.quaternion),
+            euler_zyz: None,
+            matrix: None,
+        }
+    }
+}
+
+// ---------------------------------------------------------------- robots
+
+/// DH convention.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum ConventionDto {
+    /// `A_i = Rz(θ) Tz(d) Tx(a) Rx(α)` (Sciavicco–Siciliano, Corke).
+    Standard,
+    /// `A_i = Rx(α) Tx(a) Rz(θ) Tz(d)`, a and α of the link before (Craig).
+    Modified,
+}
+
+/// Joint type.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum JointTypeDto {
+    /// θ = q + offset, `d` fixed.
+    Revolute,
+    /// d = q + offset, `theta` fixed.
+    Prismatic,
+}
+
+/// One joint of a DH model.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+#[schema(example = json!({"type": "revolute", "a": 0.0, "alpha": 1.5707963267948966, "d": 0.0, "offset": 0.0, "limits": [-3.14, 3.14]}))]
+pub struct JointDto {
+    /// `revolute` or `prismatic`.
+    #[serde(rename = "type")]
+    pub kind: JointTypeDto,
+    /// Link length a (mm).
+    pub a: f64,
+    /// Link twist α (rad).
+    pub alpha: f64,
+    /// Link offset d (mm): fixed for revolute joints, ignored (replaced by
+    /// q + offset) for prismatic ones. Default 0.
+    #[serde(default)]
+    pub d: f64,
+    /// Joint angle θ (rad): fixed for prismatic joints, ignored for
+    /// revolute ones. Default 0.
+    #[serde(default)]
+    pub theta: f64,
+    /// Added to the joint reading q (rad or mm). Default 0.
+    #[serde(default)]
+    pub offset: f64,
+    /// `[lower, upper]` limits on q (rad or mm); none by default.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub limits: Option<[f64; 2]>,
+}
+
+/// A kinematic model (API.md § Robots).
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+#[schema(example = json!({"name": "zebra-zero", "convention": "standard", "joints": [
+    {"type": "revolute", "a": 0, "alpha": 1.5707963267948966, "d": 0},
+    {"type": "revolute", "a": 279.4, "alpha": 0, "d": 0},
+    {"type": "revolute", "a": 0, "alpha": -1.5707963267948966, "d": 0},
+    {"type": "revolute", "a": 0, "alpha": 1.5707963267948966, "d": 228.6},
+    {"type": "revolute", "a": 0, "alpha": -1.5707963267948966, "d": 0},
+    {"type": "revolute", "a": 0, "alpha": 0, "d": 0}]}))]
+pub struct RobotModel {
+    /// A name for people.
+    pub name: String,
+    /// `standard` or `modified` DH.
+    pub convention: ConventionDto,
+    /// Joints from the base outwards (1 to 32).
+    pub joints: Vec<JointDto>,
+    /// Pose of the chain's frame 0 in E_b; identity by default.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub base: Option<PoseIn>,
+    /// Tool pose on the last link; identity by default.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tool: Option<PoseIn>,
+}
+
+/// Longest robot name, session label.
+pub const MAX_NAME: usize = 200;
+
+impl RobotModel {
+    /// The chain, or an error naming the field (under `prefix`).
+    pub fn to_chain(&self, prefix: &str) -> Result<Chain, ApiError> {
+        let p = |m: &str| super::error::join_field(prefix, m);
+        if self.name.trim().is_empty() || self.name.chars().count() > MAX_NAME {
+            return Err(ApiError::invalid(p("name"), format!("must be 1 to {MAX_NAME} characters")));
+        }
+        let joints = self
+            .joints
+            .iter()
+            .map(|j| Joint {
+                kind: match j.kind {
+                    JointTypeDto::Revolute => JointKind::Revolute,
+                    JointTypeDto::Prismatic => JointKind::Prismatic,
+                },
+                a: j.a,
+                alpha: j.alpha,
+                d: j.d,
+                theta: j.theta,
+                offset: j.offset,
+                limits: j.limits,
+            })
+            .collect();
+        let base = match &self.base {
+            Some(b) => b.to_pose(&p("base"))?,
+            None => Pose::identity(),
+        };
+        let tool = match &self.tool {
+            Some(t) => t.to_pose(&p("tool"))?,
+            None => Pose::identity(),
+        };
+        let convention = match self.convention {
+            ConventionDto::Standard => Convention::Standard,
+            ConventionDto::Modified => Convention::Modified,
+        };
+        Chain::new(convention, joints, base, tool).map_err(|e| core_err(e, prefix))
+    }
+
+    /// The built-in Zebra Zero of the thesis (SPEC §2).
+    pub fn zebra_zero() -> Self {
+        let chain = crate::core::chain::zebra_zero();
+        RobotModel {
+            name: "zebra-zero".into(),
+            convention: ConventionDto::Standard,
+            joints: chain
+                .joints
+                .iter()
+                .map(|j| JointDto {
+                    kind: JointTypeDto::Revolute,
+                    a: j.a,
+                    alpha: j.alpha,
+                    d: j.d,
+                    theta: 0.0,
+                    offset: 0.0,
+                    limits: None,
+                })
+                .collect(),
+            base: None,
+            tool: None,
+        }
+    }
+}
+
+/// A stored robot: its id and model.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct RobotOut {
+    /// Id to refer to the robot by (`zebra-zero` for the built-in).
+    #[schema(example = "zebra-zero")]
+    pub id: String,
+    /// Whether this is a built-in model.
+    pub builtin: bool,
+    /// Number of joints.
+    pub dof: usize,
+    /// RFC 3339 creation time (absent for built-ins).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub created_at: Option<String>,
+    #[serde(flatten)]
+    pub model: RobotModel,
+}
+
+/// List of robots.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct RobotList {
+    pub robots: Vec<RobotOut>,
+}
+
+/// A robot by id (string) or an inline model (object).
+#[derive(Debug, Clone, Serialize, ToSchema)]
+#[serde(untagged)]
+pub enum RobotRef {
+    /// Id of a stored or built-in robot.
+    Id(String),
+    /// An inline model.
+    Model(RobotModel),
+}
+
+impl<'de> Deserialize<'de> for RobotRef {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        let v = serde_json::Value::deserialize(d)?;
+        match v {
+            serde_json::Value::String(s) => Ok(RobotRef::Id(s)),
+            serde_json::Value::Object(_) => {
+                serde_path_to_error::deserialize::<_, RobotModel>(v).map(RobotRef::Model).map_err(|e| {
+                    serde::de::Error::custom(format!("{}: {}", e.path(), e.inner()))
+                })
+            }
+            _ => Err(serde::de::Error::custom(
+                "expected a robot id (string) or a model (object)",
+            )),
+        }
+    }
+}
+
+// ---------------------------------------------------------------- kinematics
+
+/// `POST /v1/kinematics/forward`.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+#[schema(example = json!({"robot": "zebra-zero", "joints": [[0, 0, 0, 0, 0, 0], [0.1, 0.2, -0.3, 0.4, 0.5, 0.6]]}))]
+pub struct ForwardRequest {
+    pub robot: RobotRef,
+    /// Joint vectors (rad for revolute, mm for prismatic joints), one per
+    /// pose wanted.
+    pub joints: Vec<Vec<f64>>,
+}
+
+/// Tool poses and geometric Jacobians.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct ForwardResponse {
+    /// Tool pose in E_b for each joint vector.
+    pub poses: Vec<PoseOut>,
+    /// 6 x n Jacobian for each joint vector, rows vx vy vz (mm/rad or
+    /// mm/mm) wx wy wz (rad/rad or rad/mm) in E_b, for the tool origin.
+    pub jacobians: Vec<Vec<Vec<f64>>>,
+}
+
+// ---------------------------------------------------------------- sessions
+
+/// Session method.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum MethodDto {
+    /// Internal sensors (SPEC §4).
+    Internal,
+    /// A fixed camera (SPEC §5).
+    Camera,
+    /// Velocity space (SPEC §6).
+    Velocity,
+}
+
+impl From<MethodDto> for crate::session::Method {
+    fn from(m: MethodDto) -> Self {
+        match m {
+            MethodDto::Internal => crate::session::Method::Internal,
+            MethodDto::Camera => crate::session::Method::Camera,
+            MethodDto::Velocity => crate::session::Method::Velocity,
+        }
+    }
+}
+
+impl From<crate::session::Method> for MethodDto {
+    fn from(m: crate::session::Method) -> Self {
+        match m {
+            crate::session::Method::Internal => MethodDto::Internal,
+            crate::session::Method::Camera => MethodDto::Camera,
+            crate::session::Method::Velocity => MethodDto::Velocity,
+        }
+    }
+}
+
+/// A pinhole camera fixed in the workspace (SPEC §5).
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+#[schema(example = json!({"focal_length": 6.0, "scale": [100.0, 100.0], "principal_point": [0.0, 0.0],
+    "pose": {"position": [1200.0, 0.0, 280.0], "quaternion": [0.5, -0.5, -0.5, 0.5]}}))]
+pub struct CameraDto {
+    /// Focal length f (mm), > 0.
+    pub focal_length: f64,
+    /// Scale factors α1, α2 (px/mm), > 0.
+    pub scale: [f64; 2],
+    /// Principal point (px); `[0, 0]` by default.
+    #[serde(default)]
+    pub principal_point: [f64; 2],
+    /// The camera's pose in E_b (z along the optical axis, x and y along
+    /// the image axes).
+    pub pose: PoseIn,
+}
+
+/// `POST /v1/sessions`.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+#[schema(example = json!({"robot": "zebra-zero", "method": "internal", "label": "cell 7, Dec 2026",
+    "grid": [[228.6, 0, 379.4], [211.2352, 98.4808, 379.4], [193.8704, 196.9616, 379.4], [228.6, 0, 279.4]]}))]
+pub struct CreateSession {
+    pub robot: RobotRef,
+    pub method: MethodDto,
+    /// Free text for people (at most 200 characters).
+    #[serde(default)]
+    pub label: Option<String>,
+    /// Grid points in E_b (mm); point k stands as the original measurement
+    /// of label k.
+    #[serde(default)]
+    pub grid: Option<Vec<[f64; 3]>>,
+    /// Required for `camera` sessions.
+    #[serde(default)]
+    pub camera: Option<CameraDto>,
+}
+
+/// Measurement counts of a session.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct MeasurementCounts {
+    /// Batches stored.
+    pub batches: i64,
+    /// Samples stored in the original frame E_b.
+    pub original: i64,
+    /// Samples stored in the current frame E_b1.
+    pub current: i64,
+    /// Points usable by the method now (see `BatchResponse.pairs`).
+    pub pairs: usize,
+}
+
+/// Summary of a stored replan.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct ReplanSummary {
+    pub id: String,
+    pub estimate: String,
+    pub created_at: String,
+    /// Number of samples.
+    pub samples: usize,
+    pub dt: f64,
+    /// mm.
+    pub max_position_error: f64,
+    /// rad.
+    pub max_orientation_error: f64,
+}
+
+/// A calibration session.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct SessionOut {
+    pub id: String,
+    pub method: MethodDto,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub label: Option<String>,
+    /// Id of the robot when the session was created with one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub robot_id: Option<String>,
+    /// The robot model the session uses (a snapshot taken at creation).
+    pub robot: RobotModel,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub grid: Option<Vec<[f64; 3]>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub camera: Option<CameraDto>,
+    pub created_at: String,
+    pub measurements: MeasurementCounts,
+    /// The latest estimate, if any.
+    pub latest_estimate: Option<EstimateResponse>,
+    /// Stored replans, oldest first.
+    pub replans: Vec<ReplanSummary>,
+}
+
+/// Sessions, newest first.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct SessionList {
+    pub sessions: Vec<SessionListItem>,
+}
+
+/// A session in a list.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct SessionListItem {
+    pub id: String,
+    pub method: MethodDto,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub label: Option<String>,
+    pub robot: String,
+    pub created_at: String,
+}
+
+/// Frame of a measurement batch.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum FrameDto {
+    /// E_b, the base assumed when planning.
+    Original,
+    /// E_b1, the base as installed.
+    Current,
+}
+
+impl From<FrameDto> for crate::session::Frame {
+    fn from(f: FrameDto) -> Self {
+        match f {
+            FrameDto::Original => crate::session::Frame::Original,
+            FrameDto::Current => crate::session::Frame::Current,
+        }
+    }
+}
+
+/// One measurement.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+#[schema(example = json!({"point": 0, "joints": [-0.0, 0.570513015124, -0.541857507453, 0.0, 0.0, 0.0]}))]
+pub struct SampleDto {
+    /// Grid index or client label pairing an original sample with a
+    /// current one. A later sample of the same point and frame replaces an
+    /// earlier one.
+    pub point: i64,
+    /// Encoder readings (rad; mm for prismatic joints), one per joint.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub joints: Option<Vec<f64>>,
+    /// The point in this frame's robot coordinates (mm), instead of joints.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub position: Option<[f64; 3]>,
+    /// Image point `[u, v]` seen by the camera (px), camera sessions.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub image: Option<[f64; 2]>,
+    /// Depth z_c of the point along the optical axis (mm), for the thesis'
+    /// lifted camera variant.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub depth: Option<f64>,
+}
+
+/// `POST /v1/sessions/{id}/measurements`.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct MeasurementBatch {
+    /// The base the samples were taken in.
+    pub frame: FrameDto,
+    /// At least one sample; all are stored or none.
+    pub samples: Vec<SampleDto>,
+}
+
+/// Answer to a stored batch.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct BatchResponse {
+    /// Id of the stored batch.
+    pub batch: String,
+    /// Samples accepted (all of the batch).
+    pub accepted: usize,
+    /// Points usable by the session's method after this batch: points with
+    /// both an original (sample or grid point) and a current sample for
+    /// `internal` and `velocity`; current samples with an image for
+    /// `camera`.
+    pub pairs: usize,
+}
+
+/// Estimation solver.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "kebab-case")]
+pub enum SolverDto {
+    /// Gauss–Newton (3.12), step α or Armijo.
+    GaussNewton,
+    /// Levenberg–Marquardt (Appendix A).
+    LevenbergMarquardt,
+    /// Closed-form SVD optimum (method 1 only).
+    ClosedForm,
+}
+
+/// Rotation parameterisation of the iterative solvers.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "kebab-case")]
+pub enum ParameterizationDto {
+    /// ZYZ Euler angles (the thesis'; singular at ϑ = 0, π).
+    EulerZyz,
+    /// Unit quaternion with a rotation-vector update (singularity-free).
+    Quaternion,
+}
+
+/// Unweighted least squares or maximum likelihood.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "kebab-case")]
+pub enum EstimatorDto {
+    /// The thesis' unweighted least squares.
+    LeastSquares,
+    /// Maximum likelihood with the measurement covariances of `noise`;
+    /// its covariance is the Cramér–Rao bound.
+    Weighted,
+}
+
+/// A scalar or one value per joint.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+#[serde(untagged)]
+pub enum Sigmas {
+    /// The same for every joint.
+    All(f64),
+    /// One per joint.
+    PerJoint(Vec<f64>),
+}
+
+/// Measurement noise model (standard deviations).
+#[derive(Debug, Clone, Default, Serialize, Deserialize, ToSchema)]
+#[schema(example = json!({"joints_sigma": 0.003}))]
+pub struct NoiseDto {
+    /// Joint reading noise (rad; mm for prismatic joints): one value or one
+    /// per joint.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub joints_sigma: Option<Sigmas>,
+    /// Noise of each coordinate of `position` samples (mm).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub position_sigma: Option<f64>,
+    /// Noise of each image coordinate (px).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub image_sigma: Option<f64>,
+}
+
+/// `POST /v1/sessions/{id}/estimate`; every field is optional.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, ToSchema)]
+#[schema(example = json!({"solver": "levenberg-marquardt", "parameterization": "quaternion", "max_iterations": 100, "tolerance": 1e-12}))]
+pub struct EstimateRequest {
+    /// Default `levenberg-marquardt` (started from the closed form).
+    #[serde(default)]
+    pub solver: Option<SolverDto>,
+    /// Default `quaternion`.
+    #[serde(default)]
+    pub parameterization: Option<ParameterizationDto>,
+    /// Gauss–Newton step α ∈ (0, 1]; default 1.
+    #[serde(default)]
+    pub step: Option<f64>,
+    /// Choose the Gauss–Newton step by the Armijo rule; default false.
+    #[serde(default)]
+    pub armijo: Option<bool>,
+    /// Iteration cap, 1 to 10000; default 100.
+    #[serde(default)]
+    pub max_iterations: Option<u32>,
+    /// Relative tolerance on the step, > 0; default 1e-12.
+    #[serde(default)]
+    pub tolerance: Option<f64>,
+    /// Start of the iterative solvers (T_bb1); the closed form by default.
+    #[serde(default)]
+    pub initial: Option<PoseIn>,
+    /// Default `weighted` when `noise` is given, else `least-squares`.
+    #[serde(default)]
+    pub estimator: Option<EstimatorDto>,
+    /// Noise model for the weighted estimator.
+    #[serde(default)]
+    pub noise: Option<NoiseDto>,
+    /// Camera sessions: `reprojection` (PnP, default) or `depth` (the
+    /// thesis' variant: lift image points with their `depth`, then method 1).
+    #[serde(default)]
+    pub camera_estimator: Option<CameraEstimatorDto>,
+    /// Velocity sessions: parameters of the Newton iteration.
+    #[serde(default)]
+    pub velocity: Option<VelocityParamsDto>,
+}
+
+/// Camera estimator.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "kebab-case")]
+pub enum CameraEstimatorDto {
+    /// Minimise the reprojection error over T_bb1 (perspective-n-point).
+    Reprojection,
+    /// Lift image points with their known depth and run method 1 (SPEC §5,
+    /// 3.27–3.30).
+    Depth,
+}
+
+/// Parameters of the velocity-space Newton iteration (SPEC §6); each has a
+/// default.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, ToSchema)]
+pub struct VelocityParamsDto {
+    /// Horizon T (s), > 0; default 1.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub horizon: Option<f64>,
+    /// Number M of piecewise-constant steps, h = T/M; default 10.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub steps: Option<usize>,
+    /// Newton step α ∈ (0, 1] of (4.7); default 1 (the thesis used 0.75).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub alpha: Option<f64>,
+    /// Halve the step while it would increase ‖e‖; default true.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub backtracking: Option<bool>,
+    /// Stop when the Newton step moves no point by more than this (mm);
+    /// default 1e-9.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tolerance: Option<f64>,
+    /// Cap on the Newton updates; default 200.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_iterations: Option<usize>,
+}
+
+/// Position and rotation disagreement of two estimates.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct DisagreementDto {
+    /// `|P_a − P_b|` (mm).
+    pub position: f64,
+    /// Angle of `R_aᵀ R_b` (rad).
+    pub rotation: f64,
+}
+
+/// Method 1 run on the same camera session's pairs.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct InternalCheckDto {
+    /// T_bb1 from the joint readings (method 1).
+    pub transform: PoseOut,
+    pub points_used: usize,
+    /// mm.
+    pub residual_rms: f64,
+    /// How far the camera estimate is from it.
+    pub disagreement: DisagreementDto,
+}
+
+/// Another local minimum of the reprojection error.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct AlternativeDto {
+    pub transform: PoseOut,
+    /// px.
+    pub residual_rms: f64,
+}
+
+/// What a camera estimate adds.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct CameraReportDto {
+    /// `reprojection` or `depth`.
+    pub estimator: CameraEstimatorDto,
+    /// The points lie nearly in a plane (legal; see `ambiguous`).
+    pub coplanar: bool,
+    /// A second local minimum nearly as good exists: the image alone hardly
+    /// tells the two poses apart.
+    pub ambiguous: bool,
+    /// The best other local minimum found, if any.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub alternative: Option<AlternativeDto>,
+    /// Method 1 on the same session's joint readings, when both frames
+    /// give at least 3 non-collinear pairs: a consistency check.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub internal: Option<InternalCheckDto>,
+}
+
+/// The velocity profile of a velocity-session estimate: integrating
+/// ṗ = v, Ṙ = [ω]× R from (0, I) with these piecewise-constant values gives
+/// `transform`.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct VelocityDto {
+    /// Step h (s).
+    pub dt: f64,
+    /// v per step (mm/s), in E_b.
+    pub linear: Vec<[f64; 3]>,
+    /// ω per step (rad/s), in E_b.
+    pub angular: Vec<[f64; 3]>,
+    /// Horizon T = M h (s).
+    pub horizon: f64,
+    /// M.
+    pub steps: usize,
+    /// Newton step α used.
+    pub alpha: f64,
+    /// Whether backtracking was on.
+    pub backtracking: bool,
+    /// Tolerance used (mm).
+    pub tolerance: f64,
+    /// Iteration cap used.
+    pub max_iterations: usize,
+    /// Final ‖e‖ (mm).
+    pub final_error: f64,
+    /// The points do not determine the pose (fewer than 3 non-collinear):
+    /// the velocities are the minimum-norm ones.
+    pub underdetermined: bool,
+}
+
+/// Per-axis standard deviations.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct StdDto {
+    /// Of the position (mm).
+    pub position: [f64; 3],
+    /// Of the rotation vector (rad).
+    pub rotation: [f64; 3],
+}
+
+/// An estimate of T_bb1.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct EstimateResponse {
+    /// Id of the stored estimate.
+    pub id: String,
+    pub created_at: String,
+    pub method: MethodDto,
+    /// Solver used.
+    pub solver: String,
+    /// Rotation parameterisation used.
+    pub parameterization: String,
+    /// `least-squares` or `weighted`.
+    pub estimator: String,
+    /// T_bb1, the pose of E_b1 in E_b: `p_b = position + R p_b1`.
+    pub transform: PoseOut,
+    /// Labels of the points used, in the order of `residuals`.
+    pub points: Vec<i64>,
+    pub points_used: usize,
+    pub iterations: usize,
+    pub converged: bool,
+    /// RMS of the per-point residuals (mm; px for camera sessions).
+    pub residual_rms: Option<f64>,
+    /// Per-point residual norms (mm; px for camera sessions).
+    pub residuals: Vec<f64>,
+    /// 6x6 covariance over [position (mm); rotation vector (rad)] in E_b
+    /// (left perturbation). From the residual variance and JᵀJ, or the
+    /// Cramér–Rao bound for the weighted estimator. Null when the data
+    /// leave the problem underdetermined or give no redundancy.
+    pub covariance: Option<Vec<Vec<f64>>>,
+    /// Square roots of the covariance diagonal.
+    pub std: Option<StdDto>,
+    /// Condition number of the Jacobian with rotation columns scaled by
+    /// the points' RMS radius (dimensionless).
+    pub condition_number: Option<f64>,
+    /// Camera sessions: flags and the method-1 cross-check.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub camera: Option<CameraReportDto>,
+    /// Velocity sessions: the velocity profile.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub velocity: Option<VelocityDto>,
+}
+
+// ---------------------------------------------------------------- helpers
+
+/// 6x6 matrix as rows, `None` if any entry is not finite.
+pub fn matrix6_rows(m: &nalgebra::Matrix6<f64>) -> Option<Vec<Vec<f64>>> {
+    if m.iter().all(|v| v.is_finite()) {
+        Some((0..6).map(|i| (0..6).map(|j| m[(i, j)]).collect()).collect())
+    } else {
+        None
+    }
+}
+
+/// `Some(v)` if finite.
+pub fn finite(v: f64) -> Option<f64> {
+    v.is_finite().then_some(v)
+}
+
+/// Checks and converts grid points.
+pub fn grid_points(field: &str, grid: &[[f64; 3]]) -> Result<Vec<Vector3<f64>>, ApiError> {
+    grid.iter()
+        .enumerate()
+        .map(|(i, p)| {
+            crate::core::error::ensure_finite(&format!("{field}[{i}]"), p)
+                .map_err(|e| core_err(e, ""))?;
+            Ok(Vector3::from(*p))
+        })
+        .collect()
+}

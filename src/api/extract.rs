@@ -1,0 +1,217 @@
+//! Request extractors whose rejections are problem+json: the JSON body
+//! (content type, size limit, syntax, and data errors naming the field by
+//! its JSON path) and the `Idempotency-Key` header.
+
+use axum::body::Bytes;
+use axum::extract::{FromRequest, FromRequestParts, Request};
+use axum::http::{header, request::Parts};
+use serde::de::DeserializeOwned;
+
+use super::error::ApiError;
+use super::AppState;
+
+/// A JSON body parsed into `T`; every failure is an [`ApiError`].
+pub struct ApiJson<T>(pub T);
+
+/// Like [`ApiJson`], but an empty body (with or without a content type)
+/// stands for `T::default()`.
+pub struct ApiJsonOrEmpty<T>(pub T);
+
+fn is_json(parts_ct: Option<&header::HeaderValue>) -> bool {
+    let Some(ct) = parts_ct.and_then(|v| v.to_str().ok()) else {
+        return false;
+    };
+    let mime = ct.split(';').next().unwrap_or("").trim().to_ascii_lowercase();
+    mime == "application/json" || (mime.starts_with("application/") && mime.ends_with("+json"))
+}
+
+async fn body_bytes(req: Request, state: &AppState) -> Result<Bytes, ApiError> {
+    Bytes::from_request(req, state).await.map_err(|e| {
+        if e.status() == axum::http::StatusCode::PAYLOAD_TOO_LARGE {
+            ApiError::PayloadTooLarge {
+                limit: state.config.max_body_bytes,
+            }
+        } else {
+            ApiError::MalformedJson(format!("the body could not be read: {e}"))
+        }
+    })
+}
+
+/// Parses JSON, naming the path of the offending field on data errors.
+pub fn parse_json<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, ApiError> {
+    let mut de = serde_json::Deserializer::from_slice(bytes);
+    let value: Result<T, _> = serde_path_to_error::deserialize(&mut de);
+    match value {
+        Ok(v) => {
+            de.end().map_err(|e| ApiError::MalformedJson(format!("invalid JSON: {e}")))?;
+            Ok(v)
+        }
+        Err(err) => {
+            let path = err.path().to_string();
+            let inner = err.into_inner();
+            use serde_json::error::Category;
+            match inner.classify() {
+                Category::Syntax | Category::Eof | Category::Io => {
+                    Err(ApiError::MalformedJson(format!("invalid JSON: {inner}")))
+                }
+                Category::Data => {
+                    let field = if path == "." { String::new() } else { path };
+                    // serde's message carries " at line L column C": keep it
+                    // short and name the field instead.
+                    let msg = inner.to_string();
+                    let msg = msg
+                        .rsplit_once(" at line ")
+                        .map(|(m, _)| m.to_string())
+                        .unwrap_or(msg);
+                    Err(ApiError::invalid(
+                        if field.is_empty() { "body".to_string() } else { field },
+                        msg,
+                    ))
+                }
+            }
+        }
+    }
+}
+
+impl<T: DeserializeOwned> FromRequest<AppState> for ApiJson<T> {
+    type Rejection = ApiError;
+
+    async fn from_request(req: Request, state: &AppState) -> Result<Self, Self::Rejection> {
+        if !is_json(req.headers().get(header::CONTENT_TYPE)) {
+            return Err(ApiError::UnsupportedMediaType);
+        }
+        let bytes = body_bytes(req, state).await?;
+        parse_json(&bytes).map(ApiJson)
+    }
+}
+
+impl<T: DeserializeOwned + Default> FromRequest<AppState> for ApiJsonOrEmpty<T> {
+    type Rejection = ApiError;
+
+    async fn from_request(req: Request, state: &AppState) -> Result<Self, Self::Rejection> {
+        let json = is_json(req.headers().get(header::CONTENT_TYPE));
+        let has_ct = req.headers().contains_key(header::CONTENT_TYPE);
+        let bytes = body_bytes(req, state).await?;
+        if bytes.iter().all(|b| b.is_ascii_whitespace()) {
+            return Ok(ApiJsonOrEmpty(T::default()));
+        }
+        if has_ct && !json {
+            return Err(ApiError::UnsupportedMediaType);
+        }
+        parse_json(&bytes).map(ApiJsonOrEmpty)
+    }
+}
+
+/// Longest accepted `Idempotency-Key`.
+pub const MAX_IDEMPOTENCY_KEY: usize = 255;
+
+/// The optional `Idempotency-Key` header: an RFC 8941 structured-field
+/// string (`"batch-0001"`, with `\"` and `\\` escapes) or a bare token,
+/// at most [`MAX_IDEMPOTENCY_KEY`] characters, printable ASCII.
+pub struct IdempotencyKey(pub Option<String>);
+
+/// Parses an `Idempotency-Key` value.
+pub fn parse_idempotency_key(raw: &str) -> Result<String, String> {
+    let raw = raw.trim_matches(' ');
+    let key = if let Some(rest) = raw.strip_prefix('"') {
+        let mut out = String::new();
+        let mut chars = rest.chars();
+        let mut closed = false;
+        while let Some(c) = chars.next() {
+            match c {
+                '\\' => match chars.next() {
+                    Some(e @ ('"' | '\\')) => out.push(e),
+                    _ => return Err("invalid escape in the quoted string".into()),
+                },
+                '"' => {
+                    closed = true;
+                    break;
+                }
+                c if (' '..='~').contains(&c) => out.push(c),
+                _ => return Err("only printable ASCII is allowed".into()),
+            }
+        }
+        if !closed {
+            return Err("the quoted string is not closed".into());
+        }
+        if chars.next().is_some() {
+            return Err("unexpected characters after the quoted string".into());
+        }
+        out
+    } else {
+        if raw.is_empty() {
+            return Err("is empty".into());
+        }
+        if !raw.chars().all(|c| c.is_ascii_graphic() && c != '"' && c != '\\') {
+            return Err("a bare key must be printable ASCII without spaces, quotes or backslashes (or quote it)".into());
+        }
+        raw.to_string()
+    };
+    if key.is_empty() {
+        return Err("is empty".into());
+    }
+    if key.chars().count() > MAX_IDEMPOTENCY_KEY {
+        return Err(format!("is longer than {MAX_IDEMPOTENCY_KEY} characters"));
+    }
+    Ok(key)
+}
+
+impl<S: Send + Sync> FromRequestParts<S> for IdempotencyKey {
+    type Rejection = ApiError;
+
+    async fn from_request_parts(parts: &mut Parts, _state: &S) -> Result<Self, Self::Rejection> {
+        let Some(v) = parts.headers.get("idempotency-key") else {
+            return Ok(IdempotencyKey(None));
+        };
+        let invalid = |reason: String| ApiError::InvalidHeader {
+            header: "Idempotency-Key".into(),
+            reason,
+        };
+        let s = v
+            .to_str()
+            .map_err(|_| invalid("only printable ASCII is allowed".into()))?;
+        parse_idempotency_key(s).map(|k| IdempotencyKey(Some(k))).map_err(invalid)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn idempotency_keys() {
+        assert_eq!(parse_idempotency_key("\"batch-0001\"").unwrap(), "batch-0001");
+        assert_eq!(parse_idempotency_key("batch-0001").unwrap(), "batch-0001");
+        assert_eq!(parse_idempotency_key("\"a \\\"b\\\"\"").unwrap(), "a \"b\"");
+        assert!(parse_idempotency_key("\"open").is_err());
+        assert!(parse_idempotency_key("\"\"").is_err());
+        assert!(parse_idempotency_key("").is_err());
+        assert!(parse_idempotency_key("has space").is_err());
+        assert!(parse_idempotency_key(&"k".repeat(256)).is_err());
+        assert!(parse_idempotency_key(&"k".repeat(255)).is_ok());
+    }
+
+    #[test]
+    fn json_errors_name_the_field() {
+        #[derive(serde::Deserialize, Debug)]
+        #[allow(dead_code)]
+        struct Inner {
+            joints: Vec<f64>,
+        }
+        #[derive(serde::Deserialize, Debug)]
+        #[allow(dead_code)]
+        struct Outer {
+            samples: Vec<Inner>,
+        }
+        let e = parse_json::<Outer>(br#"{"samples": [{"joints": [1]}, {"joints": ["x"]}]}"#)
+            .unwrap_err();
+        match e {
+            ApiError::Invalid { field, .. } => assert_eq!(field, "samples[1].joints[0]"),
+            other => panic!("{other:?}"),
+        }
+        assert!(matches!(
+            parse_json::<Outer>(b"{\"samples\": ["),
+            Err(ApiError::MalformedJson(_))
+        ));
+    }
+}

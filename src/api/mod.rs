@@ -1,0 +1,143 @@
+//! The HTTP/JSON service (API.md): routes, DTOs, the problem+json error
+//! type, the JSON extractor, the OpenAPI document and the bound on CPU work.
+//!
+//! Handlers translate DTO → session/core → db → DTO and nothing else; CPU
+//! work runs on the blocking pool behind a semaphore sized to the cores.
+
+use std::sync::Arc;
+use std::time::Duration;
+
+use axum::extract::{DefaultBodyLimit, State};
+use axum::http::{StatusCode, Uri};
+use axum::response::{IntoResponse, Response};
+use axum::routing::{get, post};
+use axum::{Json, Router};
+use tokio::sync::Semaphore;
+use tower_http::catch_panic::CatchPanicLayer;
+use tower_http::trace::TraceLayer;
+
+use crate::config::Config;
+use crate::db::Db;
+
+pub mod dto;
+pub mod error;
+pub mod extract;
+pub mod kinematics;
+pub mod openapi;
+pub mod robots;
+pub mod sessions;
+
+pub use error::{ApiError, Problem};
+
+/// Shared state of the handlers.
+#[derive(Clone)]
+pub struct AppState {
+    pub db: Db,
+    pub config: Arc<Config>,
+    /// Permits for CPU-bound work on the blocking pool.
+    pub cpu: Arc<Semaphore>,
+}
+
+impl AppState {
+    /// State over an open database.
+    pub fn new(db: Db, config: Config) -> Self {
+        let permits = config.cpu_workers.max(1);
+        AppState {
+            db,
+            config: Arc::new(config),
+            cpu: Arc::new(Semaphore::new(permits)),
+        }
+    }
+
+    /// Runs CPU-bound `f` on the blocking pool once a permit is free.
+    pub async fn compute<T, F>(&self, f: F) -> Result<T, ApiError>
+    where
+        F: FnOnce() -> Result<T, ApiError> + Send + 'static,
+        T: Send + 'static,
+    {
+        let _permit = self
+            .cpu
+            .clone()
+            .acquire_owned()
+            .await
+            .map_err(|_| ApiError::Internal("compute semaphore closed".into()))?;
+        tokio::task::spawn_blocking(f)
+            .await
+            .map_err(|e| ApiError::Internal(format!("compute task failed: {e}")))?
+    }
+}
+
+/// `GET /health`: 200 when the database answers.
+#[utoipa::path(get, path = "/health", tag = "operations",
+    responses((status = 200, description = "The service and its database answer", body = Health),
+              (status = 503, description = "The database does not answer", body = Problem, content_type = "application/problem+json")))]
+pub async fn health(State(state): State<AppState>) -> Result<Json<Health>, ApiError> {
+    match tokio::time::timeout(Duration::from_secs(5), state.db.ping()).await {
+        Ok(Ok(())) => Ok(Json(Health {
+            status: "ok".into(),
+            version: env!("CARGO_PKG_VERSION").into(),
+        })),
+        _ => Err(ApiError::Unavailable),
+    }
+}
+
+/// Health answer.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize, utoipa::ToSchema)]
+pub struct Health {
+    /// `ok`.
+    pub status: String,
+    /// Service version.
+    pub version: String,
+}
+
+async fn openapi_json() -> Response {
+    (
+        [(axum::http::header::CONTENT_TYPE, "application/json")],
+        openapi::document_json(),
+    )
+        .into_response()
+}
+
+async fn no_route(uri: Uri) -> ApiError {
+    ApiError::NoRoute(uri.path().to_string())
+}
+
+async fn method_not_allowed() -> ApiError {
+    ApiError::MethodNotAllowed
+}
+
+fn panic_response(_: Box<dyn std::any::Any + Send + 'static>) -> Response {
+    ApiError::Internal("a handler panicked".into()).into_response()
+}
+
+/// The application router.
+pub fn router(state: AppState) -> Router {
+    let limit = state.config.max_body_bytes;
+    Router::new()
+        .route("/health", get(health))
+        .route("/openapi.json", get(openapi_json))
+        .route("/v1/robots", get(robots::list).post(robots::create))
+        .route("/v1/robots/{id}", get(robots::get_one))
+        .route("/v1/kinematics/forward", post(kinematics::forward))
+        .route("/v1/sessions", get(sessions::list).post(sessions::create))
+        .route("/v1/sessions/{id}", get(sessions::get_one))
+        .route("/v1/sessions/{id}/measurements", post(sessions::measurements))
+        .route("/v1/sessions/{id}/estimate", post(sessions::estimate))
+        .fallback(no_route)
+        .method_not_allowed_fallback(method_not_allowed)
+        .layer(DefaultBodyLimit::max(limit))
+        .layer(CatchPanicLayer::custom(panic_response))
+        .layer(TraceLayer::new_for_http())
+        .with_state(state)
+}
+
+/// Status of a created resource with its JSON.
+pub fn created<T: serde::Serialize>(body: T) -> (StatusCode, Json<T>) {
+    (StatusCode::CREATED, Json(body))
+}
+
+/// RFC 3339 time (UTC, milliseconds) of a Unix-millisecond timestamp.
+pub fn rfc3339(ms: i64) -> String {
+    let t = std::time::UNIX_EPOCH + Duration::from_millis(ms.max(0) as u64);
+    humantime::format_rfc3339_millis(t).to_string()
+}

@@ -1,0 +1,49 @@
+//! The OpenAPI 3.1 document, assembled by utoipa from the handlers and DTOs.
+
+use std::sync::OnceLock;
+
+use utoipa::OpenApi;
+
+use super::dto::*;
+use super::{kinematics, robots, sessions, Health, Problem};
+
+/// The service's OpenAPI document.
+#[derive(OpenApi)]
+#[openapi(
+    info(
+        title = "recal",
+        description = "Remote calibration of robot cells: estimates T_bb1, the pose of the installed base E_b1 in the planned base E_b (p_b = position + R p_b1), from measurements of a calibration grid, and replans trajectories for it.\n\nUnits: lengths in mm, angles in rad, time in s, image points in px. Quaternions are [w, x, y, z]. Errors are RFC 9457 application/problem+json with a stable `code`."
+    ),
+    paths(
+        super::health,
+        robots::list, robots::create, robots::get_one,
+        kinematics::forward,
+        sessions::create, sessions::list, sessions::get_one, sessions::measurements, sessions::estimate,
+    ),
+    components(schemas(
+        Problem, Health, PoseIn, PoseOut, RobotModel, JointDto, ConventionDto, JointTypeDto, RobotOut, RobotList, RobotRef,
+        ForwardRequest, ForwardResponse,
+        CreateSession, CameraDto, MethodDto, SessionOut, SessionList, SessionListItem, MeasurementCounts, ReplanSummary,
+        MeasurementBatch, SampleDto, FrameDto, BatchResponse,
+        EstimateRequest, SolverDto, ParameterizationDto, EstimatorDto, NoiseDto, Sigmas, CameraEstimatorDto, VelocityParamsDto,
+        EstimateResponse, StdDto, CameraReportDto, InternalCheckDto, DisagreementDto, AlternativeDto, VelocityDto,
+    )),
+    tags(
+        (name = "robots", description = "Kinematic models"),
+        (name = "kinematics", description = "Forward kinematics"),
+        (name = "sessions", description = "Calibration sessions: measurements, estimates"),
+        (name = "operations", description = "Health"),
+    )
+)]
+pub struct ApiDoc;
+
+/// The document as pretty JSON (computed once).
+pub fn document_json() -> String {
+    static DOC: OnceLock<String> = OnceLock::new();
+    DOC.get_or_init(|| {
+        ApiDoc::openapi()
+            .to_pretty_json()
+            .unwrap_or_else(|e| format!("{{\"error\": \"{e}\"}}"))
+    })
+    .clone()
+}

@@ -1,0 +1,123 @@
+//! `/v1/robots`: kinematic models, the built-in `zebra-zero` among them.
+
+use axum::extract::{Path, State};
+use axum::http::StatusCode;
+use axum::Json;
+
+use super::dto::{RobotList, RobotModel, RobotOut, RobotRef};
+use super::extract::ApiJson;
+use super::{rfc3339, ApiError, AppState, Problem};
+use crate::core::chain::Chain;
+use crate::db::{self, RobotRecord};
+
+/// Id of the built-in thesis robot.
+pub const ZEBRA_ZERO: &str = "zebra-zero";
+
+fn builtin() -> RobotOut {
+    let model = RobotModel::zebra_zero();
+    RobotOut {
+        id: ZEBRA_ZERO.into(),
+        builtin: true,
+        dof: model.joints.len(),
+        created_at: None,
+        model,
+    }
+}
+
+fn from_record(r: &RobotRecord) -> Result<RobotOut, ApiError> {
+    let model: RobotModel = serde_json::from_str(&r.model)
+        .map_err(|e| ApiError::Internal(format!("stored robot {}: {e}", r.id)))?;
+    Ok(RobotOut {
+        id: r.id.clone(),
+        builtin: false,
+        dof: model.joints.len(),
+        created_at: Some(rfc3339(r.created_at)),
+        model,
+    })
+}
+
+/// A robot reference resolved: the id it had (if any), its model, its chain.
+pub struct Resolved {
+    pub id: Option<String>,
+    pub model: RobotModel,
+    pub chain: Chain,
+}
+
+/// Resolves a robot id or inline model; `field` names the request member.
+pub async fn resolve(state: &AppState, r: &RobotRef, field: &str) -> Result<Resolved, ApiError> {
+    match r {
+        RobotRef::Model(m) => Ok(Resolved {
+            id: None,
+            chain: m.to_chain(field)?,
+            model: m.clone(),
+        }),
+        RobotRef::Id(id) => {
+            let out = if id == ZEBRA_ZERO {
+                builtin()
+            } else {
+                match state.db.get_robot(id).await? {
+                    Some(rec) => from_record(&rec)?,
+                    None => {
+                        return Err(ApiError::NotFound {
+                            what: "robot",
+                            id: id.clone(),
+                        })
+                    }
+                }
+            };
+            Ok(Resolved {
+                id: Some(id.clone()),
+                chain: out.model.to_chain(field)?,
+                model: out.model,
+            })
+        }
+    }
+}
+
+/// List robots: the built-ins first, then stored ones by creation time.
+#[utoipa::path(get, path = "/v1/robots", tag = "robots",
+    responses((status = 200, description = "All robots", body = RobotList)))]
+pub async fn list(State(state): State<AppState>) -> Result<Json<RobotList>, ApiError> {
+    let mut robots = vec![builtin()];
+    for r in state.db.list_robots().await? {
+        robots.push(from_record(&r)?);
+    }
+    Ok(Json(RobotList { robots }))
+}
+
+/// Store a robot model.
+#[utoipa::path(post, path = "/v1/robots", tag = "robots", request_body = RobotModel,
+    responses((status = 201, description = "Stored", body = RobotOut),
+              (status = 422, description = "Invalid model", body = Problem, content_type = "application/problem+json")))]
+pub async fn create(
+    State(state): State<AppState>,
+    ApiJson(model): ApiJson<RobotModel>,
+) -> Result<(StatusCode, Json<RobotOut>), ApiError> {
+    model.to_chain("")?;
+    let rec = RobotRecord {
+        id: db::new_id("rob"),
+        name: model.name.clone(),
+        model: serde_json::to_string(&model).map_err(|e| ApiError::Internal(e.to_string()))?,
+        created_at: db::now_ms(),
+    };
+    state.db.insert_robot(&rec).await?;
+    Ok(super::created(from_record(&rec)?))
+}
+
+/// One robot.
+#[utoipa::path(get, path = "/v1/robots/{id}", tag = "robots",
+    params(("id" = String, Path, description = "Robot id")),
+    responses((status = 200, description = "The robot", body = RobotOut),
+              (status = 404, description = "Unknown robot", body = Problem, content_type = "application/problem+json")))]
+pub async fn get_one(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+) -> Result<Json<RobotOut>, ApiError> {
+    if id == ZEBRA_ZERO {
+        return Ok(Json(builtin()));
+    }
+    match state.db.get_robot(&id).await? {
+        Some(r) => Ok(Json(from_record(&r)?)),
+        None => Err(ApiError::NotFound { what: "robot", id }),
+    }
+}

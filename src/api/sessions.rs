@@ -1,0 +1,557 @@
+//! `/v1/sessions`: calibration sessions, their measurements and estimates.
+
+use axum::extract::{Path, Query, State};
+use axum::http::{HeaderValue, StatusCode};
+use axum::response::{IntoResponse, Response};
+use axum::Json;
+use nalgebra::Vector3;
+use sha2::{Digest, Sha256};
+
+use super::dto::*;
+use super::extract::{ApiJson, ApiJsonOrEmpty, IdempotencyKey};
+use super::{rfc3339, robots, ApiError, AppState, Problem};
+use crate::core::calib::camera::Camera;
+use crate::core::calib::points::{self, Parameterization, Solver};
+use crate::core::calib::velocity::VelocityOptions;
+use crate::core::lsq::Stopping;
+use crate::db::{self, BatchOutcome, ResultRecord, SessionRecord};
+use crate::session::{
+    self, CameraVariant, EstimateOptions, EstimateResult, Estimator, Frame, Method, NoiseModel,
+    Sample, SessionSpec,
+};
+
+/// Most samples in one batch.
+pub const MAX_BATCH_SAMPLES: usize = 100_000;
+/// Most grid points of a session.
+pub const MAX_GRID_POINTS: usize = 100_000;
+
+fn internal<E: std::fmt::Display>(what: &str) -> impl FnOnce(E) -> ApiError + '_ {
+    move |e| ApiError::Internal(format!("{what}: {e}"))
+}
+
+fn to_json<T: serde::Serialize>(v: &T) -> Result<String, ApiError> {
+    serde_json::to_string(v).map_err(internal("serialising"))
+}
+
+/// The core camera of a camera DTO; errors name `field`.
+pub fn camera_of(dto: &CameraDto, field: &str) -> Result<Camera, ApiError> {
+    let pose = dto.pose.to_pose(&format!("{field}.pose"))?;
+    Camera::new(dto.focal_length, dto.scale, dto.principal_point, pose)
+        .map_err(|e| ApiError::from(e).within(field))
+}
+
+/// A session as stored, parsed back.
+pub struct Loaded {
+    pub record: SessionRecord,
+    pub spec: SessionSpec,
+    pub robot: RobotModel,
+    pub grid: Option<Vec<[f64; 3]>>,
+    pub camera: Option<CameraDto>,
+}
+
+/// Loads a session or 404.
+pub async fn load(state: &AppState, id: &str) -> Result<Loaded, ApiError> {
+    let record = state.db.get_session(id).await?.ok_or_else(|| ApiError::NotFound {
+        what: "session",
+        id: id.to_string(),
+    })?;
+    let robot: RobotModel = serde_json::from_str(&record.robot).map_err(internal("stored robot"))?;
+    let grid: Option<Vec<[f64; 3]>> = match &record.grid {
+        Some(g) => Some(serde_json::from_str(g).map_err(internal("stored grid"))?),
+        None => None,
+    };
+    let camera: Option<CameraDto> = match &record.camera {
+        Some(c) => Some(serde_json::from_str(c).map_err(internal("stored camera"))?),
+        None => None,
+    };
+    let method = Method::parse(&record.method)
+        .ok_or_else(|| ApiError::Internal(format!("stored method {:?}", record.method)))?;
+    let spec = SessionSpec {
+        method,
+        chain: robot.to_chain("robot")?,
+        grid: grid.as_ref().map(|g| g.iter().map(|p| Vector3::from(*p)).collect()),
+        camera: match &camera {
+            Some(c) => Some(camera_of(c, "camera")?),
+            None => None,
+        },
+    };
+    Ok(Loaded {
+        record,
+        spec,
+        robot,
+        grid,
+        camera,
+    })
+}
+
+/// Create a calibration session.
+#[utoipa::path(post, path = "/v1/sessions", tag = "sessions", request_body = CreateSession,
+    responses((status = 201, description = "Created", body = SessionOut),
+              (status = 404, description = "Unknown robot", body = Problem, content_type = "application/problem+json"),
+              (status = 422, description = "Invalid input", body = Problem, content_type = "application/problem+json")))]
+pub async fn create(
+    State(state): State<AppState>,
+    ApiJson(req): ApiJson<CreateSession>,
+) -> Result<(StatusCode, Json<SessionOut>), ApiError> {
+    let robot = robots::resolve(&state, &req.robot, "robot").await?;
+    if let Some(label) = &req.label {
+        if label.chars().count() > MAX_NAME {
+            return Err(ApiError::invalid("label", format!("at most {MAX_NAME} characters")));
+        }
+    }
+    if let Some(grid) = &req.grid {
+        if grid.is_empty() || grid.len() > MAX_GRID_POINTS {
+            return Err(ApiError::invalid(
+                "grid",
+                format!("give 1 to {MAX_GRID_POINTS} points, or leave it out"),
+            ));
+        }
+        grid_points("grid", grid)?;
+    }
+    let method: Method = req.method.into();
+    match (&req.camera, method) {
+        (None, Method::Camera) => {
+            return Err(ApiError::invalid("camera", "is required for sessions of method `camera`"))
+        }
+        (Some(c), _) => {
+            camera_of(c, "camera")?;
+        }
+        _ => {}
+    }
+    let record = SessionRecord {
+        id: db::new_id("ses"),
+        method: method.as_str().to_string(),
+        label: req.label.clone(),
+        robot_id: robot.id.clone(),
+        robot: to_json(&robot.model)?,
+        grid: req.grid.as_ref().map(to_json).transpose()?,
+        camera: req.camera.as_ref().map(to_json).transpose()?,
+        created_at: db::now_ms(),
+    };
+    state.db.insert_session(&record).await?;
+    let out = session_out(&state, &record.id).await?;
+    Ok(super::created(out))
+}
+
+/// Query of the session list.
+#[derive(Debug, serde::Deserialize, utoipa::IntoParams)]
+pub struct ListQuery {
+    /// Most sessions returned (1 to 1000, default 100), newest first.
+    pub limit: Option<i64>,
+}
+
+/// List sessions, newest first.
+#[utoipa::path(get, path = "/v1/sessions", tag = "sessions", params(ListQuery),
+    responses((status = 200, description = "Sessions", body = SessionList)))]
+pub async fn list(
+    State(state): State<AppState>,
+    query: Result<Query<ListQuery>, axum::extract::rejection::QueryRejection>,
+) -> Result<Json<SessionList>, ApiError> {
+    let Query(q) = query.map_err(|e| ApiError::invalid("limit", e.body_text()))?;
+    let limit = q.limit.unwrap_or(100);
+    if !(1..=1000).contains(&limit) {
+        return Err(ApiError::invalid("limit", "must be 1 to 1000"));
+    }
+    let rows = state.db.list_sessions(limit).await?;
+    let sessions = rows
+        .into_iter()
+        .map(|r| {
+            let robot = r.robot_id.clone().unwrap_or_else(|| {
+                serde_json::from_str::<RobotModel>(&r.robot)
+                    .map(|m| m.name)
+                    .unwrap_or_default()
+            });
+            Ok(SessionListItem {
+                method: Method::parse(&r.method)
+                    .map(MethodDto::from)
+                    .ok_or_else(|| ApiError::Internal(format!("stored method {:?}", r.method)))?,
+                id: r.id,
+                label: r.label,
+                robot,
+                created_at: rfc3339(r.created_at),
+            })
+        })
+        .collect::<Result<Vec<_>, ApiError>>()?;
+    Ok(Json(SessionList { sessions }))
+}
+
+async fn session_out(state: &AppState, id: &str) -> Result<SessionOut, ApiError> {
+    let loaded = load(state, id).await?;
+    let counts = state.db.counts(id).await?;
+    let samples = state.db.samples(id).await?;
+    let pairs = loaded.spec.count_pairs(&samples);
+    let latest_estimate = match state.db.latest_estimate(id).await? {
+        Some(e) => Some(serde_json::from_str(&e.result).map_err(internal("stored estimate"))?),
+        None => None,
+    };
+    let replans = state
+        .db
+        .replans(id)
+        .await?
+        .iter()
+        .map(|r| serde_json::from_str::<ReplanSummary>(&r.meta).map_err(internal("stored replan")))
+        .collect::<Result<Vec<_>, _>>()?;
+    let r = loaded.record;
+    Ok(SessionOut {
+        id: r.id,
+        method: loaded.spec.method.into(),
+        label: r.label,
+        robot_id: r.robot_id,
+        robot: loaded.robot,
+        grid: loaded.grid,
+        camera: loaded.camera,
+        created_at: rfc3339(r.created_at),
+        measurements: MeasurementCounts {
+            batches: counts.batches,
+            original: counts.original,
+            current: counts.current,
+            pairs,
+        },
+        latest_estimate,
+        replans,
+    })
+}
+
+/// One session with its measurement counts, latest estimate and replans.
+#[utoipa::path(get, path = "/v1/sessions/{id}", tag = "sessions",
+    params(("id" = String, Path, description = "Session id")),
+    responses((status = 200, description = "The session", body = SessionOut),
+              (status = 404, description = "Unknown session", body = Problem, content_type = "application/problem+json")))]
+pub async fn get_one(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+) -> Result<Json<SessionOut>, ApiError> {
+    Ok(Json(session_out(&state, &id).await?))
+}
+
+/// Upload a batch of measurements; all samples are stored or none.
+///
+/// With `Idempotency-Key`, a retry with the same key and body returns the
+/// first answer (status 201, header `Idempotent-Replayed: true`) and stores
+/// nothing; the same key with another body is 422 `idempotency_conflict`.
+#[utoipa::path(post, path = "/v1/sessions/{id}/measurements", tag = "sessions", request_body = MeasurementBatch,
+    params(("id" = String, Path, description = "Session id"),
+           ("Idempotency-Key" = Option<String>, Header, description = "Structured-field string (\"batch-0001\") or bare token, at most 255 characters, scoped to the session")),
+    responses((status = 201, description = "Stored (or replayed)", body = BatchResponse),
+              (status = 400, description = "Malformed JSON or header", body = Problem, content_type = "application/problem+json"),
+              (status = 404, description = "Unknown session", body = Problem, content_type = "application/problem+json"),
+              (status = 413, description = "Body too large", body = Problem, content_type = "application/problem+json"),
+              (status = 422, description = "Invalid sample or idempotency conflict", body = Problem, content_type = "application/problem+json")))]
+pub async fn measurements(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+    IdempotencyKey(key): IdempotencyKey,
+    ApiJson(batch): ApiJson<MeasurementBatch>,
+) -> Result<Response, ApiError> {
+    let loaded = load(&state, &id).await?;
+    if batch.samples.is_empty() {
+        return Err(ApiError::invalid("samples", "must hold at least one sample"));
+    }
+    if batch.samples.len() > MAX_BATCH_SAMPLES {
+        return Err(ApiError::invalid(
+            "samples",
+            format!("at most {MAX_BATCH_SAMPLES} samples per batch"),
+        ));
+    }
+    let frame: Frame = batch.frame.into();
+    let samples: Vec<Sample> = batch
+        .samples
+        .iter()
+        .map(|s| Sample {
+            frame,
+            point: s.point,
+            joints: s.joints.clone(),
+            position: s.position,
+            image: s.image,
+            depth: s.depth,
+        })
+        .collect();
+    for (i, s) in samples.iter().enumerate() {
+        loaded.spec.check_sample(&format!("samples[{i}]"), s)?;
+    }
+    // The fingerprint is over the parsed body re-serialised, so formatting
+    // and key order do not matter.
+    let fingerprint = hex(&Sha256::digest(to_json(&batch)?.as_bytes()));
+    let spec = loaded.spec;
+    let accepted = samples.len();
+    let outcome = state
+        .db
+        .store_batch(&id, key.as_deref(), &fingerprint, frame, &samples, |batch_id, all| {
+            serde_json::to_string(&BatchResponse {
+                batch: batch_id.to_string(),
+                accepted,
+                pairs: spec.count_pairs(all),
+            })
+            .unwrap_or_default()
+        })
+        .await?;
+    let (body, replayed) = match outcome {
+        BatchOutcome::Stored(b) => (b, false),
+        BatchOutcome::Replayed(b) => (b, true),
+        BatchOutcome::Conflict => {
+            return Err(ApiError::IdempotencyConflict(key.unwrap_or_default()))
+        }
+    };
+    let mut resp = (
+        StatusCode::CREATED,
+        [(axum::http::header::CONTENT_TYPE, "application/json")],
+        body,
+    )
+        .into_response();
+    if replayed {
+        resp.headers_mut()
+            .insert("idempotent-replayed", HeaderValue::from_static("true"));
+    }
+    Ok(resp)
+}
+
+fn hex(bytes: &[u8]) -> String {
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+fn positive(field: &str, v: f64) -> Result<f64, ApiError> {
+    if v.is_finite() && v > 0.0 {
+        Ok(v)
+    } else {
+        Err(ApiError::invalid(field, "must be a finite number > 0"))
+    }
+}
+
+fn non_negative(field: &str, v: f64) -> Result<f64, ApiError> {
+    if v.is_finite() && v >= 0.0 {
+        Ok(v)
+    } else {
+        Err(ApiError::invalid(field, "must be a finite number >= 0"))
+    }
+}
+
+/// Parses estimate options against the session.
+fn options_of(req: &EstimateRequest, spec: &SessionSpec) -> Result<EstimateOptions, ApiError> {
+    let solver = match req.solver.unwrap_or(SolverDto::LevenbergMarquardt) {
+        SolverDto::GaussNewton => Solver::GaussNewton,
+        SolverDto::LevenbergMarquardt => Solver::LevenbergMarquardt,
+        SolverDto::ClosedForm => Solver::ClosedForm,
+    };
+    let parameterization = match req.parameterization.unwrap_or(ParameterizationDto::Quaternion) {
+        ParameterizationDto::EulerZyz => Parameterization::EulerZyz,
+        ParameterizationDto::Quaternion => Parameterization::Quaternion,
+    };
+    let step = match req.step {
+        None => 1.0,
+        Some(s) if s.is_finite() && s > 0.0 && s <= 1.0 => s,
+        Some(_) => return Err(ApiError::invalid("step", "must be in (0, 1]")),
+    };
+    let max_iterations = match req.max_iterations {
+        None => 100,
+        Some(n) if (1..=10_000).contains(&n) => n as usize,
+        Some(_) => return Err(ApiError::invalid("max_iterations", "must be 1 to 10000")),
+    };
+    let tolerance = match req.tolerance {
+        None => 1e-12,
+        Some(t) => positive("tolerance", t)?,
+    };
+    let initial = req.initial.as_ref().map(|p| p.to_pose("initial")).transpose()?;
+    let noise = match &req.noise {
+        None => None,
+        Some(n) => {
+            let joints_sigma = match &n.joints_sigma {
+                None => None,
+                Some(Sigmas::All(s)) => Some(vec![non_negative("noise.joints_sigma", *s)?; spec.chain.dof()]),
+                Some(Sigmas::PerJoint(v)) => {
+                    if v.len() != spec.chain.dof() {
+                        return Err(ApiError::invalid(
+                            "noise.joints_sigma",
+                            format!("has {} values, the robot has {} joints", v.len(), spec.chain.dof()),
+                        ));
+                    }
+                    for (i, s) in v.iter().enumerate() {
+                        non_negative(&format!("noise.joints_sigma[{i}]"), *s)?;
+                    }
+                    Some(v.clone())
+                }
+            };
+            Some(NoiseModel {
+                joints_sigma,
+                position_sigma: n.position_sigma.map(|s| positive("noise.position_sigma", s)).transpose()?,
+                image_sigma: n.image_sigma.map(|s| positive("noise.image_sigma", s)).transpose()?,
+            })
+        }
+    };
+    let estimator = match req.estimator {
+        Some(EstimatorDto::Weighted) => {
+            if noise.is_none() {
+                return Err(ApiError::invalid("noise", "the weighted estimator needs a noise model"));
+            }
+            Estimator::Weighted
+        }
+        Some(EstimatorDto::LeastSquares) => Estimator::LeastSquares,
+        None if noise.is_some() => Estimator::Weighted,
+        None => Estimator::LeastSquares,
+    };
+    let camera_variant = match req.camera_estimator {
+        None | Some(CameraEstimatorDto::Reprojection) => CameraVariant::Reprojection,
+        Some(CameraEstimatorDto::Depth) => CameraVariant::Depth,
+    };
+    if req.camera_estimator.is_some() && spec.method != Method::Camera {
+        return Err(ApiError::invalid("camera_estimator", "only camera sessions take it"));
+    }
+    let mut velocity = VelocityOptions::default();
+    if let Some(v) = &req.velocity {
+        if spec.method != Method::Velocity {
+            return Err(ApiError::invalid("velocity", "only velocity sessions take it"));
+        }
+        velocity.horizon = v.horizon.unwrap_or(velocity.horizon);
+        velocity.steps = v.steps.unwrap_or(velocity.steps);
+        velocity.alpha = v.alpha.unwrap_or(velocity.alpha);
+        velocity.backtracking = v.backtracking.unwrap_or(velocity.backtracking);
+        velocity.tolerance = v.tolerance.unwrap_or(velocity.tolerance);
+        velocity.max_iterations = v.max_iterations.unwrap_or(velocity.max_iterations);
+        velocity.validate().map_err(|e| ApiError::from(e).within("velocity"))?;
+    }
+    if spec.method == Method::Velocity && estimator == Estimator::Weighted {
+        return Err(ApiError::invalid("estimator", "velocity sessions have no weighted estimator"));
+    }
+    Ok(EstimateOptions {
+        points: points::Options {
+            solver,
+            parameterization,
+            step,
+            armijo: req.armijo.unwrap_or(false),
+            stopping: Stopping {
+                max_iterations,
+                tolerance,
+            },
+            initial,
+        },
+        estimator,
+        noise,
+        camera_variant,
+        velocity,
+    })
+}
+
+fn solver_name(s: Solver) -> &'static str {
+    match s {
+        Solver::ClosedForm => "closed-form",
+        Solver::GaussNewton => "gauss-newton",
+        Solver::LevenbergMarquardt => "levenberg-marquardt",
+    }
+}
+
+fn estimate_out(id: String, created_at: i64, opts: &EstimateOptions, r: &EstimateResult) -> EstimateResponse {
+    let (solver, parameterization) = match (r.method, &r.camera) {
+        (Method::Velocity, _) => ("newton".to_string(), "velocity-space".to_string()),
+        (Method::Camera, Some(c)) if c.variant == CameraVariant::Reprojection => {
+            ("levenberg-marquardt".to_string(), "quaternion".to_string())
+        }
+        (_, _) if r.estimator == Estimator::Weighted => {
+            ("levenberg-marquardt".to_string(), "quaternion".to_string())
+        }
+        _ => (
+            solver_name(opts.points.solver).to_string(),
+            match (opts.points.solver, opts.points.parameterization) {
+                (Solver::ClosedForm, _) => "none",
+                (_, Parameterization::EulerZyz) => "euler-zyz",
+                (_, Parameterization::Quaternion) => "quaternion",
+            }
+            .to_string(),
+        ),
+    };
+    let q = r.quality.as_ref();
+    EstimateResponse {
+        id,
+        created_at: rfc3339(created_at),
+        method: r.method.into(),
+        solver,
+        parameterization,
+        estimator: r.estimator.as_str().to_string(),
+        transform: PoseOut::from(&r.base_from_current),
+        points: r.labels.clone(),
+        points_used: r.points_used(),
+        iterations: r.iterations,
+        converged: r.converged,
+        residual_rms: q.and_then(|q| finite(q.residual_rms)),
+        residuals: q.map(|q| q.residuals.clone()).unwrap_or_default(),
+        covariance: q.and_then(|q| matrix6_rows(&q.covariance)),
+        std: q.and_then(|q| {
+            let ok = q.std_position.iter().chain(&q.std_rotation).all(|v| v.is_finite());
+            ok.then(|| StdDto {
+                position: q.std_position,
+                rotation: q.std_rotation,
+            })
+        }),
+        condition_number: q.and_then(|q| finite(q.condition_number)),
+        camera: r.camera.as_ref().map(|c| CameraReportDto {
+            estimator: match c.variant {
+                CameraVariant::Reprojection => CameraEstimatorDto::Reprojection,
+                CameraVariant::Depth => CameraEstimatorDto::Depth,
+            },
+            coplanar: c.coplanar,
+            ambiguous: c.ambiguous,
+            alternative: c.alternative.as_ref().map(|(p, rms)| AlternativeDto {
+                transform: PoseOut::from(p),
+                residual_rms: *rms,
+            }),
+            internal: c.internal.as_ref().map(|i| InternalCheckDto {
+                transform: PoseOut::from(&i.estimate.base_from_current),
+                points_used: i.estimate.points_used,
+                residual_rms: i.estimate.quality.residual_rms,
+                disagreement: DisagreementDto {
+                    position: i.position_disagreement,
+                    rotation: i.rotation_disagreement,
+                },
+            }),
+        }),
+        velocity: r.velocity.as_ref().map(|v| VelocityDto {
+            dt: v.profile.dt,
+            linear: v.profile.linear.iter().map(|x| [x.x, x.y, x.z]).collect(),
+            angular: v.profile.angular.iter().map(|x| [x.x, x.y, x.z]).collect(),
+            horizon: v.options.horizon,
+            steps: v.options.steps,
+            alpha: v.options.alpha,
+            backtracking: v.options.backtracking,
+            tolerance: v.options.tolerance,
+            max_iterations: v.options.max_iterations,
+            final_error: v.final_error,
+            underdetermined: v.underdetermined,
+        }),
+    }
+}
+
+/// Estimate T_bb1 from the session's measurements; the estimate is stored.
+#[utoipa::path(post, path = "/v1/sessions/{id}/estimate", tag = "sessions", request_body(content = EstimateRequest, description = "Options; the body may be empty"),
+    params(("id" = String, Path, description = "Session id")),
+    responses((status = 200, description = "The estimate (stored with the session)", body = EstimateResponse),
+              (status = 404, description = "Unknown session", body = Problem, content_type = "application/problem+json"),
+              (status = 422, description = "Invalid options, degenerate points (`degenerate_points`), not converged", body = Problem, content_type = "application/problem+json")))]
+pub async fn estimate(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+    ApiJsonOrEmpty(req): ApiJsonOrEmpty<EstimateRequest>,
+) -> Result<Json<EstimateResponse>, ApiError> {
+    let loaded = load(&state, &id).await?;
+    let opts = options_of(&req, &loaded.spec)?;
+    let samples = state.db.samples(&id).await?;
+    let spec = loaded.spec;
+    let (opts, result) = state
+        .compute(move || {
+            let r = session::estimate(&spec, &samples, &opts)?;
+            Ok((opts, r))
+        })
+        .await?;
+    let est_id = db::new_id("est");
+    let now = db::now_ms();
+    let out = estimate_out(est_id.clone(), now, &opts, &result);
+    state
+        .db
+        .insert_estimate(&ResultRecord {
+            id: est_id,
+            session_id: id,
+            estimate_id: String::new(),
+            meta: to_json(&req)?,
+            result: to_json(&out)?,
+            created_at: now,
+        })
+        .await?;
+    Ok(Json(out))
+}

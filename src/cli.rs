@@ -1,0 +1,58 @@
+//! Command line: `recal serve`, `recal openapi`, `recal simulate`.
+
+use clap::{Parser, Subcommand};
+
+use crate::config::Config;
+
+/// recal: remote calibration of robot cells.
+#[derive(Debug, Parser)]
+#[command(name = "recal", version, about)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// Subcommands.
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Run the HTTP service.
+    Serve(Config),
+    /// Print the OpenAPI document (how `openapi/openapi.json` is made).
+    Openapi,
+}
+
+/// Runs the parsed command line; the process exit code.
+pub fn run(cli: Cli) -> i32 {
+    match cli.command {
+        Command::Serve(config) => {
+            init_tracing();
+            let rt = match tokio::runtime::Builder::new_multi_thread().enable_all().build() {
+                Ok(rt) => rt,
+                Err(e) => {
+                    eprintln!("recal: cannot start the runtime: {e}");
+                    return 1;
+                }
+            };
+            match rt.block_on(crate::server::serve(config, crate::server::shutdown_signal())) {
+                Ok(()) => 0,
+                Err(e) => {
+                    eprintln!("recal: {e}");
+                    1
+                }
+            }
+        }
+        Command::Openapi => {
+            println!("{}", crate::api::openapi::document_json());
+            0
+        }
+    }
+}
+
+fn init_tracing() {
+    let filter = tracing_subscriber::EnvFilter::try_from_env("RECAL_LOG")
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,sqlx=warn"));
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .try_init();
+}

@@ -1,0 +1,267 @@
+//! The product's own nouns (robots, sessions, samples, estimates) and the
+//! pure functions that pair samples, turn joint readings into points and
+//! pick the estimator for a session's method. No I/O, no HTTP.
+
+use std::collections::BTreeMap;
+
+use nalgebra::Vector3;
+
+use crate::core::chain::Chain;
+use crate::core::{self as numcore};
+
+mod estimate;
+pub use estimate::*;
+
+/// Errors of the session layer: numerical ones, and input that only the
+/// session can judge (a sample that does not fit the session's robot).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum Error {
+    #[error(transparent)]
+    Core(#[from] numcore::Error),
+    #[error("{field}: {reason}")]
+    Invalid { field: String, reason: String },
+}
+
+impl Error {
+    /// Shorthand for [`Error::Invalid`].
+    pub fn invalid(field: impl Into<String>, reason: impl Into<String>) -> Self {
+        Error::Invalid {
+            field: field.into(),
+            reason: reason.into(),
+        }
+    }
+}
+
+/// Result of the session layer.
+pub type Result<T> = std::result::Result<T, Error>;
+
+/// Estimation method of a session (SPEC §4–6).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Method {
+    /// Internal sensors: point pairs from joint readings (method 1).
+    Internal,
+    /// A fixed camera sees the touched points (method 2).
+    Camera,
+    /// Velocity space (method 3).
+    Velocity,
+}
+
+impl Method {
+    /// The wire name.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Method::Internal => "internal",
+            Method::Camera => "camera",
+            Method::Velocity => "velocity",
+        }
+    }
+
+    /// From the wire name.
+    pub fn parse(s: &str) -> Option<Self> {
+        match s {
+            "internal" => Some(Method::Internal),
+            "camera" => Some(Method::Camera),
+            "velocity" => Some(Method::Velocity),
+            _ => None,
+        }
+    }
+}
+
+/// Which base a measurement was taken in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+pub enum Frame {
+    /// E_b, the base assumed when planning.
+    Original,
+    /// E_b1, the base as installed.
+    Current,
+}
+
+impl Frame {
+    /// The wire name.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Frame::Original => "original",
+            Frame::Current => "current",
+        }
+    }
+
+    /// From the wire name.
+    pub fn parse(s: &str) -> Option<Self> {
+        match s {
+            "original" => Some(Frame::Original),
+            "current" => Some(Frame::Current),
+            _ => None,
+        }
+    }
+}
+
+/// One measurement of a grid point.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Sample {
+    pub frame: Frame,
+    /// Grid index or client label pairing original and current samples.
+    pub point: i64,
+    /// Encoder readings (rad for revolute, mm for prismatic joints).
+    pub joints: Option<Vec<f64>>,
+    /// The point in that frame's robot coordinates (mm).
+    pub position: Option<[f64; 3]>,
+    /// Image point seen by the camera (px), camera sessions.
+    pub image: Option<[f64; 2]>,
+    /// Depth z_c of the point in the camera frame (mm), for the thesis'
+    /// lifted camera variant.
+    pub depth: Option<f64>,
+}
+
+/// What a session is: its method, robot, optional grid and camera.
+#[derive(Debug, Clone)]
+pub struct SessionSpec {
+    pub method: Method,
+    pub chain: Chain,
+    /// Grid points in E_b (mm); index k stands as point k's original
+    /// measurement.
+    pub grid: Option<Vec<Vector3<f64>>>,
+    pub camera: Option<crate::core::calib::camera::Camera>,
+}
+
+impl SessionSpec {
+    /// Checks a sample against the session before it is stored; `field` is
+    /// the sample's JSON path (e.g. `samples[3]`).
+    pub fn check_sample(&self, field: &str, s: &Sample) -> Result<()> {
+        let f = |name: &str| format!("{field}.{name}");
+        match (&s.joints, &s.position) {
+            (None, None) => {
+                return Err(Error::invalid(
+                    field,
+                    "a sample needs `joints` (encoder readings) or `position`",
+                ))
+            }
+            (Some(_), Some(_)) => {
+                return Err(Error::invalid(
+                    field,
+                    "give either `joints` or `position`, not both",
+                ))
+            }
+            _ => {}
+        }
+        if let Some(q) = &s.joints {
+            self.chain
+                .check_joints(&f("joints"), q)
+                .map_err(|e| match e {
+                    numcore::Error::InvalidInput { field, reason } => Error::Invalid { field, reason },
+                    other => Error::Core(other),
+                })?;
+        }
+        if let Some(p) = &s.position {
+            finite(&f("position"), p)?;
+        }
+        if let Some(im) = &s.image {
+            if self.method != Method::Camera {
+                return Err(Error::invalid(
+                    f("image"),
+                    "image points are only taken by sessions of method `camera`",
+                ));
+            }
+            finite(&f("image"), im)?;
+        }
+        if let Some(d) = s.depth {
+            if !(d.is_finite() && d > 0.0) {
+                return Err(Error::invalid(f("depth"), "must be a positive number of mm"));
+            }
+            if s.image.is_none() {
+                return Err(Error::invalid(f("depth"), "is only meaningful with an `image` point"));
+            }
+        }
+        Ok(())
+    }
+
+    /// The point a sample measures, in its frame's robot coordinates (mm).
+    pub fn point_of(&self, s: &Sample) -> Result<Vector3<f64>> {
+        match (&s.joints, &s.position) {
+            (Some(q), _) => Ok(self.chain.forward(q)?.translation),
+            (None, Some(p)) => Ok(Vector3::from(*p)),
+            (None, None) => Err(Error::invalid("samples", "a sample has neither joints nor position")),
+        }
+    }
+
+    /// The latest sample of each point in each frame (later samples replace
+    /// earlier ones of the same point and frame).
+    pub fn latest<'a>(&self, samples: &'a [Sample]) -> BTreeMap<(Frame, i64), &'a Sample> {
+        let mut out = BTreeMap::new();
+        for s in samples {
+            out.insert((s.frame, s.point), s);
+        }
+        out
+    }
+
+    /// The grid point standing for label `point`, if any.
+    pub fn grid_point(&self, point: i64) -> Option<Vector3<f64>> {
+        let g = self.grid.as_ref()?;
+        usize::try_from(point).ok().and_then(|k| g.get(k)).copied()
+    }
+
+    /// Number of points usable by the session's method: points with an
+    /// original (sample or grid) and a current sample for `internal` and
+    /// `velocity`; current samples with an image for `camera`.
+    pub fn count_pairs(&self, samples: &[Sample]) -> usize {
+        let latest = self.latest(samples);
+        latest
+            .iter()
+            .filter(|((frame, point), s)| {
+                *frame == Frame::Current
+                    && match self.method {
+                        Method::Camera => s.image.is_some(),
+                        _ => {
+                            latest.contains_key(&(Frame::Original, *point))
+                                || self.grid_point(*point).is_some()
+                        }
+                    }
+            })
+            .count()
+    }
+
+    /// Point pairs (original in E_b, current in E_b1) by ascending label.
+    pub fn pairs(&self, samples: &[Sample]) -> Result<Pairs> {
+        let latest = self.latest(samples);
+        let mut out = Pairs::default();
+        for ((frame, point), cur) in &latest {
+            if *frame != Frame::Current {
+                continue;
+            }
+            let orig_sample = latest.get(&(Frame::Original, *point)).copied();
+            let original = match orig_sample {
+                Some(o) => self.point_of(o)?,
+                None => match self.grid_point(*point) {
+                    Some(g) => g,
+                    None => continue,
+                },
+            };
+            out.labels.push(*point);
+            out.original.push(original);
+            out.current.push(self.point_of(cur)?);
+            out.original_sample.push(orig_sample.cloned());
+            out.current_sample.push((*cur).clone());
+        }
+        Ok(out)
+    }
+}
+
+fn finite(field: &str, v: &[f64]) -> Result<()> {
+    numcore::error::ensure_finite(field, v).map_err(|e| match e {
+        numcore::Error::InvalidInput { field, reason } => Error::Invalid { field, reason },
+        other => Error::Core(other),
+    })
+}
+
+/// Paired points of a session.
+#[derive(Debug, Clone, Default)]
+pub struct Pairs {
+    /// Point labels, ascending.
+    pub labels: Vec<i64>,
+    /// λ_i in E_b (mm).
+    pub original: Vec<Vector3<f64>>,
+    /// c_i in E_b1 (mm).
+    pub current: Vec<Vector3<f64>>,
+    /// The original sample (None when the grid stood for it).
+    pub original_sample: Vec<Option<Sample>>,
+    pub current_sample: Vec<Sample>,
+}
