@@ -1,7 +1,66 @@
-//! Benchmarks: kinematics (in progress).
+//! Forward kinematics, Jacobian and method 1 on the thesis grid.
+//!
+//! `cargo bench --bench kinematics`
+
+use std::hint::black_box;
+
 use criterion::{criterion_group, criterion_main, Criterion};
+use nalgebra::Vector3;
+use recal::core::calib::points::{self, Options, Parameterization, Solver};
+use recal::core::chain::zebra_zero;
 
-fn placeholder(_c: &mut Criterion) {}
+fn thesis_pairs() -> (Vec<Vector3<f64>>, Vec<Vector3<f64>>) {
+    let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/data/zebra_zero.json")).unwrap();
+    let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let chain = zebra_zero();
+    let pts = |key: &str| -> Vec<Vector3<f64>> {
+        v[key]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|q| {
+                let q: Vec<f64> = q.as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect();
+                chain.forward(&q).unwrap().translation
+            })
+            .collect()
+    };
+    // deterministic ±0.5 mm perturbation so the solvers have work to do
+    let mut original = pts("joints_original");
+    for (i, p) in original.iter_mut().enumerate() {
+        let s = (i as f64 * 1.7).sin() * 0.5;
+        *p += Vector3::new(s, -s * 0.7, s * 0.3);
+    }
+    (original, pts("joints_current"))
+}
 
-criterion_group!(benches, placeholder);
+fn bench(c: &mut Criterion) {
+    let chain = zebra_zero();
+    let q = [0.3, -0.5, 0.9, 1.1, -0.4, 2.0];
+    c.bench_function("fk_6dof", |b| b.iter(|| chain.forward_unchecked(black_box(&q))));
+    c.bench_function("fk_jacobian_6dof", |b| {
+        b.iter(|| chain.forward_and_jacobian_unchecked(black_box(&q)))
+    });
+    let (original, current) = thesis_pairs();
+    let mut g = c.benchmark_group("method1_18_points");
+    let cases = [
+        ("closed-form", Solver::ClosedForm, Parameterization::Quaternion),
+        ("gauss-newton-quaternion", Solver::GaussNewton, Parameterization::Quaternion),
+        ("gauss-newton-euler", Solver::GaussNewton, Parameterization::EulerZyz),
+        ("levenberg-marquardt-quaternion", Solver::LevenbergMarquardt, Parameterization::Quaternion),
+        ("levenberg-marquardt-euler", Solver::LevenbergMarquardt, Parameterization::EulerZyz),
+    ];
+    for (name, solver, parameterization) in cases {
+        let o = Options {
+            solver,
+            parameterization,
+            ..Options::default()
+        };
+        g.bench_function(name, |b| {
+            b.iter(|| points::estimate(black_box(&original), black_box(&current), &o).unwrap())
+        });
+    }
+    g.finish();
+}
+
+criterion_group!(benches, bench);
 criterion_main!(benches);

@@ -166,24 +166,28 @@ pub fn quaternion_from_matrix(r: &Matrix3<f64>) -> [f64; 4] {
     canonical_quaternion(q)
 }
 
-/// Normalises `q` and flips its sign so that `w >= 0` (for `w == 0`, the
-/// first non-zero vector component is made positive).
+/// Normalises `q` and flips its sign so that `w >= 0`; for `w == 0` the
+/// component of largest magnitude is made positive (what Shepperd's method
+/// gives, and SciPy's output here).
 pub fn canonical_quaternion(q: [f64; 4]) -> [f64; 4] {
     let n = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt();
     let mut out = [q[0] / n, q[1] / n, q[2] / n, q[3] / n];
     let flip = if out[0] != 0.0 {
         out[0] < 0.0
     } else {
-        out[1..]
+        let big = out[1..]
             .iter()
-            .find(|c| **c != 0.0)
-            .is_some_and(|c| *c < 0.0)
+            .copied()
+            .fold(0.0f64, |a, c| if c.abs() > a.abs() { c } else { a });
+        big < 0.0
     };
     if flip {
         for c in &mut out {
             *c = -*c;
         }
     }
+    // no negative zero in w
+    out[0] = out[0].abs();
     out
 }
 
