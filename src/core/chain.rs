@@ -194,13 +194,42 @@ impl Chain {
         }
     }
 
+    /// `t ← t · A_i(q)`, multiplied out column by column so the zeros and
+    /// ones of the elementary rotations cost nothing:
+    /// standard: `R' = R Rz(θ) Rx(α)`, `t' = t + R [a cθ, a sθ, d]`;
+    /// modified: `R' = R Rx(α) Rz(θ)`, `t' = t + a R e_x + d R Rx(α) e_z`.
+    #[inline]
+    fn apply_link(&self, t: &mut Pose, i: usize, q: f64) {
+        let j = &self.joints[i];
+        let (theta, d) = j.theta_d(q);
+        let (st, ct) = theta.sin_cos();
+        let (sa, ca) = self.trig_alpha[i];
+        let c0 = t.rotation.column(0).into_owned();
+        let c1 = t.rotation.column(1).into_owned();
+        let c2 = t.rotation.column(2).into_owned();
+        let (n0, n1, n2, dt) = match self.convention {
+            Convention::Standard => {
+                let u0 = c0 * ct + c1 * st;
+                let u1 = c1 * ct - c0 * st;
+                (u0, u1 * ca + c2 * sa, c2 * ca - u1 * sa, u0 * j.a + c2 * d)
+            }
+            Convention::Modified => {
+                let w1 = c1 * ca + c2 * sa;
+                let w2 = c2 * ca - c1 * sa;
+                (c0 * ct + w1 * st, w1 * ct - c0 * st, w2, c0 * j.a + w2 * d)
+            }
+        };
+        t.rotation = Matrix3::from_columns(&[n0, n1, n2]);
+        t.translation += dt;
+    }
+
     /// Forward kinematics: the tool pose in E_b, `base_from_tool`. `q` must
     /// have [`Chain::dof`] values (unchecked here: see [`Chain::forward`]).
     #[inline]
     pub fn forward_unchecked(&self, q: &[f64]) -> Pose {
         let mut t = self.base;
         for (i, qi) in q.iter().enumerate() {
-            t = t.compose(&self.link(i, *qi));
+            self.apply_link(&mut t, i, *qi);
         }
         t.compose(&self.tool)
     }
@@ -222,10 +251,10 @@ impl Chain {
             match self.convention {
                 Convention::Standard => {
                     axes[i] = (t.rotation.column(2).into_owned(), t.translation);
-                    t = t.compose(&self.link(i, *qi));
+                    self.apply_link(&mut t, i, *qi);
                 }
                 Convention::Modified => {
-                    t = t.compose(&self.link(i, *qi));
+                    self.apply_link(&mut t, i, *qi);
                     axes[i] = (t.rotation.column(2).into_owned(), t.translation);
                 }
             }
@@ -315,6 +344,25 @@ mod tests {
     }
 
     proptest! {
+        #[test]
+        fn fast_product_equals_link_matrices(
+            modified in any::<bool>(),
+            kinds in proptest::collection::vec(any::<bool>(), 6),
+            params in proptest::collection::vec((-300.0..300.0f64, -3.0..3.0f64, -300.0..300.0f64, -1.0..1.0f64), 6),
+            q in proptest::collection::vec(-3.0..3.0f64, 6),
+        ) {
+            let conv = if modified { Convention::Modified } else { Convention::Standard };
+            let chain = random_chain(conv, kinds, params);
+            let mut t = chain.base;
+            for (i, qi) in q.iter().enumerate() {
+                t = t.compose(&chain.link(i, *qi));
+            }
+            let t = t.compose(&chain.tool);
+            let f = chain.forward(&q).unwrap();
+            prop_assert!((t.rotation - f.rotation).amax() < 1e-13);
+            prop_assert!((t.translation - f.translation).amax() < 1e-10);
+        }
+
         #[test]
         fn jacobian_matches_finite_differences(
             modified in any::<bool>(),

@@ -341,7 +341,29 @@ pub fn quality_from_normal(
 ) -> Result<Quality> {
     let n = residuals.len().max(1) as f64;
     let residual_rms = (residuals.iter().map(|r| r * r).sum::<f64>() / n).sqrt();
-    let inv = lsq::inverse_spd(&ne.jtj)?;
+    // One eigendecomposition of the scaled normal matrix A = S JᵀJ S gives
+    // both the condition number and (JᵀJ)⁻¹ = S A⁻¹ S.
+    let rho = rms_radius.max(f64::MIN_POSITIVE);
+    let sd = Vector6::new(1.0, 1.0, 1.0, 1.0 / rho, 1.0 / rho, 1.0 / rho);
+    let s = Matrix6::from_diagonal(&sd);
+    let a = s * ne.jtj * s;
+    if !a.iter().all(|v| v.is_finite()) {
+        return Err(Error::singular("JᵀJ is not finite"));
+    }
+    let eig = nalgebra::linalg::SymmetricEigen::try_new(a, f64::EPSILON, 1000)
+        .ok_or_else(|| Error::singular("eigendecomposition of JᵀJ did not converge"))?;
+    let (lmax, lmin) = (eig.eigenvalues.max(), eig.eigenvalues.min());
+    if !(lmin > 1e-15 * lmax) {
+        return Err(Error::singular(format!(
+            "JᵀJ is singular (condition number {:.3e})",
+            if lmin > 0.0 { lmax / lmin } else { f64::INFINITY }
+        )));
+    }
+    let condition_number = (lmax / lmin).sqrt();
+    let inv_a = eig.eigenvectors
+        * Matrix6::from_diagonal(&eig.eigenvalues.map(|l| 1.0 / l))
+        * eig.eigenvectors.transpose();
+    let inv = s * inv_a * s;
     let sigma2 = if unit_variance {
         1.0
     } else if scalar_residuals > 6 {
@@ -351,9 +373,6 @@ pub fn quality_from_normal(
         f64::NAN
     };
     let covariance = inv * sigma2;
-    let rho = rms_radius.max(f64::MIN_POSITIVE);
-    let s = Matrix6::from_diagonal(&Vector6::new(1.0, 1.0, 1.0, 1.0 / rho, 1.0 / rho, 1.0 / rho));
-    let condition_number = lsq::condition_spd(&(s * ne.jtj * s)).sqrt();
     Ok(Quality {
         residuals,
         residual_rms,
@@ -376,12 +395,12 @@ pub fn estimate(
         return Err(Error::invalid("step", "must be in (0, 1]"));
     }
     let problem = PointsProblem { original, current };
-    let start = match opts.initial {
-        Some(p) => p,
-        None => closed_form(original, current)?,
+    let start = match (opts.initial, opts.solver) {
+        (Some(p), s) if s != Solver::ClosedForm => p,
+        _ => closed_form(original, current)?,
     };
     let (pose, iterations, converged) = match (opts.solver, opts.parameterization) {
-        (Solver::ClosedForm, _) => (closed_form(original, current)?, 0, true),
+        (Solver::ClosedForm, _) => (start, 0, true),
         (solver, Parameterization::Quaternion) => {
             let p = LeftProblem(problem);
             let s = match solver {
