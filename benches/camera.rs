@@ -1,7 +1,121 @@
-//! Benchmarks: camera (in progress).
-use criterion::{criterion_group, criterion_main, Criterion};
+//! Benchmarks of method 2 (camera): the PnP estimate of T_bb1 on the
+//! thesis' 18-point grid (case `pnp-0` of ../shared/reference/pnp.json, its
+//! images perturbed by the thesis' image noise U[0, 1) px from a fixed seed),
+//! the thesis' lifted variant, and the projection of one point.
+//!
+//! Run: `cargo bench --bench camera -- --warm-up-time 1 --measurement-time 3`.
+//! Target: the whole `estimate_pnp` on 18 points within ~18 µs (OpenCV
+//! SQPnP's time on this machine).
 
-fn placeholder(_c: &mut Criterion) {}
+use criterion::{black_box, criterion_group, criterion_main, Criterion};
+use nalgebra::{Vector2, Vector3};
+use rand::{Rng, SeedableRng};
+use recal::core::calib::camera::{estimate_lifted, estimate_pnp, Camera, CameraOptions};
+use recal::core::calib::points;
+use recal::core::pose::Pose;
 
-criterion_group!(benches, placeholder);
+struct Case {
+    camera: Camera,
+    current: Vec<Vector3<f64>>,
+    image: Vec<Vector2<f64>>,
+    truth: Pose,
+}
+
+fn f(v: &serde_json::Value) -> f64 {
+    v.as_f64().expect("number")
+}
+
+fn pose(v: &serde_json::Value) -> Pose {
+    let p = &v["position"];
+    let q = &v["quaternion"];
+    Pose::from_quaternion(
+        [f(&p[0]), f(&p[1]), f(&p[2])],
+        [f(&q[0]), f(&q[1]), f(&q[2]), f(&q[3])],
+    )
+    .expect("pose")
+}
+
+fn thesis_grid_case() -> Case {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/reference/pnp.json");
+    let text = std::fs::read_to_string(path).expect("pnp.json");
+    let v: serde_json::Value = serde_json::from_str(&text).expect("json");
+    let c = &v["cases"][0];
+    let cam = &c["camera"];
+    let camera = Camera::new(
+        f(&cam["focal_length"]),
+        [f(&cam["scale"][0]), f(&cam["scale"][1])],
+        [f(&cam["principal_point"][0]), f(&cam["principal_point"][1])],
+        pose(&cam["pose"]),
+    )
+    .expect("camera");
+    let current: Vec<Vector3<f64>> = c["current_points"]
+        .as_array()
+        .expect("points")
+        .iter()
+        .map(|p| Vector3::new(f(&p[0]), f(&p[1]), f(&p[2])))
+        .collect();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2005);
+    let image = c["image"]
+        .as_array()
+        .expect("image")
+        .iter()
+        .map(|m| Vector2::new(f(&m[0]) + rng.gen::<f64>(), f(&m[1]) + rng.gen::<f64>()))
+        .collect();
+    Case {
+        camera,
+        current,
+        image,
+        truth: pose(&c["truth"]),
+    }
+}
+
+fn bench_camera(c: &mut Criterion) {
+    let case = thesis_grid_case();
+    let opts = CameraOptions::default();
+    let e = estimate_pnp(&case.camera, &case.current, &case.image, &opts).expect("estimate");
+    let (dp, dr) = e.estimate.base_from_current.distance(&case.truth);
+    eprintln!(
+        "pnp-0 with U[0,1) px noise: {dp:.4} mm, {dr:.3e} rad from the truth; rms {:.3} px; coplanar {}, ambiguous {}, {} iterations",
+        e.estimate.quality.residual_rms, e.coplanar, e.ambiguous, e.estimate.iterations
+    );
+    c.bench_function("estimate_pnp/thesis_grid_18_noisy", |b| {
+        b.iter(|| {
+            estimate_pnp(
+                black_box(&case.camera),
+                black_box(&case.current),
+                black_box(&case.image),
+                &opts,
+            )
+        })
+    });
+
+    let in_base: Vec<Vector3<f64>> = case
+        .current
+        .iter()
+        .map(|p| case.truth.transform_point(p))
+        .collect();
+    let depth: Vec<f64> = in_base.iter().map(|p| case.camera.depth(p)).collect();
+    let popts = points::Options::default();
+    c.bench_function("estimate_lifted/thesis_grid_18_noisy", |b| {
+        b.iter(|| {
+            estimate_lifted(
+                black_box(&case.camera),
+                black_box(&case.current),
+                black_box(&case.image),
+                black_box(&depth),
+                &popts,
+            )
+        })
+    });
+
+    let p = in_base[0];
+    c.bench_function("project/one_point", |b| {
+        b.iter(|| case.camera.project(black_box(&p)))
+    });
+    c.bench_function("project_with_jacobian/one_point", |b| {
+        b.iter(|| case.camera.project_with_jacobian(black_box(&p)))
+    });
+}
+
+criterion_group!(benches, bench_camera);
 criterion_main!(benches);
