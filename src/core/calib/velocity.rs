@@ -61,9 +61,11 @@
 //! coincident or collinear points: `underdetermined`), the unobservable
 //! rotation (all of it, or the one about the points' line through their
 //! centroid) is left at zero, so the one-point example of the thesis is a
-//! pure translation. (The origin-referenced `D⁺ e` would instead turn the
-//! single point about the origin of E_b, because a rotation of 0.34 rad is
-//! "shorter" than a 100 mm translation in an unweighted norm.)
+//! pure translation. (The origin-referenced `D⁺ e` would instead, in its
+//! first step, translate the point only along its own radius, 62 mm, and
+//! produce the other 79 mm of the displacement by turning it 0.27 rad about
+//! the origin of E_b, a rotation being "shorter" than a translation in the
+//! unweighted norm.)
 //!
 //! Iteration: `u(0) = 0`; a step of length `α` (backtracked by halving while
 //! it would increase `‖e‖`, unless disabled); converged when the full Newton
