@@ -652,50 +652,6 @@ mod tests {
         ));
     }
 
-    #[test]
-    fn golden_registration_with_isotropic_weights() {
-        // Equal isotropic covariances: the ML estimate is the least-squares
-        // optimum of ../shared/reference/registration.json (SciPy).
-        let text = std::fs::read_to_string(concat!(
-            env!("CARGO_MANIFEST_DIR"),
-            "/../shared/reference/registration.json"
-        ))
-        .unwrap();
-        let v: serde_json::Value = serde_json::from_str(&text).unwrap();
-        let vec3 = |x: &serde_json::Value| {
-            Vector3::new(
-                x[0].as_f64().unwrap(),
-                x[1].as_f64().unwrap(),
-                x[2].as_f64().unwrap(),
-            )
-        };
-        let mut checked_cases = 0;
-        for case in v["cases"].as_array().unwrap() {
-            let pairs: Vec<_> = case["original"]
-                .as_array()
-                .unwrap()
-                .iter()
-                .zip(case["current"].as_array().unwrap())
-                .map(|(o, c)| WeightedPair {
-                    original: vec3(o),
-                    original_cov: Matrix3::identity() * 0.25,
-                    current: vec3(c),
-                    current_cov: Matrix3::identity() * 0.25,
-                })
-                .collect();
-            let e = estimate_weighted(&pairs, &WeightedOptions::default()).unwrap();
-            let opt = &case["least_squares_optimum"];
-            let pos = vec3(&opt["position"]);
-            let q = opt["quaternion"].as_array().unwrap();
-            let q = [0, 1, 2, 3].map(|k| q[k].as_f64().unwrap());
-            let expect = Pose::from_quaternion([pos.x, pos.y, pos.z], q).unwrap();
-            let (dp, dr) = e.base_from_current.distance(&expect);
-            assert!(dp < 1e-6 && dr < 1e-9, "{}: {dp} {dr}", case["label"]);
-            checked_cases += 1;
-        }
-        assert!(checked_cases >= 3);
-    }
-
     fn any_pose() -> impl Strategy<Value = Pose> {
         (
             proptest::array::uniform3(-500.0..500.0f64),

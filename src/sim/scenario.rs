@@ -1,0 +1,424 @@
+//! Scenarios of `recal simulate`: a robot, a calibration grid (E_b, mm), the
+//! true displacement T_bb1 = `base_from_current`, an optional camera and the
+//! noise-free joint readings of the robot touching the grid from both bases.
+//!
+//! The built-in `thesis` scenario is `data/zebra_zero.json` (a copy of
+//! `../shared/reference/zebra_zero.json`, SPEC §9). Any other scenario is a
+//! JSON file of the same shape:
+//!
+//! ```json
+//! {"robot": {"name": "...", "convention": "standard" | "modified",
+//!            "joints": [{"type": "revolute" | "prismatic", "a": 0, "alpha": 0,
+//!                        "d": 0, "theta": 0, "offset": 0, "limits": [lo, hi]}],
+//!            "base": pose, "tool": pose},
+//!  "grid": [[x, y, z], ...],
+//!  "truth": {"position": [x, y, z], "quaternion": [w, x, y, z]} | {"position", "euler_zyz"},
+//!  "camera": {"focal_length": mm, "scale": [px/mm, px/mm],
+//!             "principal_point": [px, px], "pose": pose of the camera in E_b},
+//!  "joints_original": [[q...], ...], "joints_current": [[q...], ...]}
+//! ```
+//!
+//! Poses are `{"position", "quaternion" | "euler_zyz" | "matrix"}` as in
+//! API.md (several orientations must agree to 1e-6). The joint readings
+//! are required (no inverse kinematics here): `joints_original[i]` touches
+//! grid point i from E_b, `joints_current[i]` the same physical point from
+//! E_b1. Forward kinematics of the readings defines the true points; they
+//! must agree with the truth (`λ_i = T_bb1 c_i`) to [`CONSISTENCY_MM`].
+
+use nalgebra::{Matrix2x3, Matrix4, Vector2, Vector3};
+use serde::Deserialize;
+
+use crate::core::chain::{Chain, Convention, Joint, JointKind};
+use crate::core::pose::Pose;
+use crate::core::rotation;
+
+/// Largest disagreement (mm) between `k(joints_original[i])` and
+/// `T_bb1 · k(joints_current[i])` a scenario may have.
+pub const CONSISTENCY_MM: f64 = 1e-3;
+
+/// The thesis scenario, embedded.
+pub const THESIS_JSON: &str = include_str!("../../data/zebra_zero.json");
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct PoseJson {
+    position: Option<[f64; 3]>,
+    quaternion: Option<[f64; 4]>,
+    euler_zyz: Option<[f64; 3]>,
+    matrix: Option<[[f64; 4]; 4]>,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+struct JointJson {
+    #[serde(rename = "type")]
+    kind: String,
+    a: f64,
+    alpha: f64,
+    #[serde(default)]
+    d: f64,
+    #[serde(default)]
+    theta: f64,
+    #[serde(default)]
+    offset: f64,
+    limits: Option<[f64; 2]>,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+struct RobotJson {
+    name: Option<String>,
+    convention: String,
+    joints: Vec<JointJson>,
+    base: Option<PoseJson>,
+    tool: Option<PoseJson>,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+struct CameraJson {
+    focal_length: f64,
+    scale: [f64; 2],
+    principal_point: Option<[f64; 2]>,
+    pose: PoseJson,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+struct ScenarioJson {
+    robot: RobotJson,
+    grid: Vec<[f64; 3]>,
+    truth: PoseJson,
+    camera: Option<CameraJson>,
+    joints_original: Option<Vec<Vec<f64>>>,
+    joints_current: Option<Vec<Vec<f64>>>,
+}
+
+/// A pinhole camera fixed in E_b (SPEC §5, (3.13)–(3.19)):
+/// `p_c = R_cb (p_b − P_bc)`, `[u, v] = f/z_c · diag(α1, α2) · [x_c, y_c] + c`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CameraModel {
+    /// f (mm).
+    pub focal_length: f64,
+    /// α1, α2 (px/mm).
+    pub scale: [f64; 2],
+    /// Principal point (px).
+    pub principal_point: [f64; 2],
+    /// Pose of the camera in E_b.
+    pub base_from_camera: Pose,
+}
+
+impl CameraModel {
+    /// Image point (px), depth z_c (mm) and `∂[u, v]/∂p_b` (px/mm) of a point
+    /// in E_b; `None` behind the camera.
+    pub fn project(&self, p_b: &Vector3<f64>) -> Option<(Vector2<f64>, f64, Matrix2x3<f64>)> {
+        let rcb = self.base_from_camera.rotation.transpose();
+        let pc = rcb * (p_b - self.base_from_camera.translation);
+        if pc.z.is_nan() || pc.z <= 0.0 {
+            return None;
+        }
+        let (fx, fy) = (
+            self.focal_length * self.scale[0],
+            self.focal_length * self.scale[1],
+        );
+        let z = pc.z;
+        let uv = Vector2::new(
+            fx * pc.x / z + self.principal_point[0],
+            fy * pc.y / z + self.principal_point[1],
+        );
+        let d = Matrix2x3::new(
+            fx / z,
+            0.0,
+            -fx * pc.x / (z * z),
+            0.0,
+            fy / z,
+            -fy * pc.y / (z * z),
+        );
+        Some((uv, z, d * rcb))
+    }
+
+    /// The point in E_b seen at image point `uv` (px) with depth `z` (mm):
+    /// the thesis' lifting (3.27)–(3.30).
+    pub fn lift(&self, uv: &Vector2<f64>, z: f64) -> Vector3<f64> {
+        let (fx, fy) = (
+            self.focal_length * self.scale[0],
+            self.focal_length * self.scale[1],
+        );
+        let pc = Vector3::new(
+            (uv.x - self.principal_point[0]) * z / fx,
+            (uv.y - self.principal_point[1]) * z / fy,
+            z,
+        );
+        self.base_from_camera.transform_point(&pc)
+    }
+}
+
+/// A simulation scenario (mm, rad).
+#[derive(Debug, Clone)]
+pub struct Scenario {
+    /// `thesis` or the file's robot name.
+    pub name: String,
+    pub chain: Chain,
+    /// The grid as given (E_b, mm).
+    pub grid: Vec<Vector3<f64>>,
+    /// True T_bb1.
+    pub base_from_current: Pose,
+    pub camera: Option<CameraModel>,
+    /// Noise-free readings touching grid point i from E_b.
+    pub joints_original: Vec<Vec<f64>>,
+    /// Noise-free readings touching grid point i from E_b1.
+    pub joints_current: Vec<Vec<f64>>,
+    /// `k(joints_original[i])`: the true points in E_b (mm).
+    pub original_points: Vec<Vector3<f64>>,
+    /// `k(joints_current[i])`: the true points in E_b1 (mm).
+    pub current_points: Vec<Vector3<f64>>,
+    /// Largest `|grid_i − k(joints_original[i])|` (mm): how far the readings
+    /// are from the grid as given (informative only).
+    pub grid_mismatch_mm: f64,
+}
+
+fn pose_from_json(field: &str, p: &PoseJson) -> Result<Pose, String> {
+    let err = |e: crate::core::Error| format!("{field}: {e}");
+    let mut candidates: Vec<(&str, Pose)> = Vec::new();
+    let position = p.position;
+    if let Some(m) = p.matrix {
+        let m4 = Matrix4::from_fn(|i, j| m[i][j]);
+        candidates.push(("matrix", Pose::from_matrix4(&m4, 1e-6).map_err(err)?));
+    }
+    let t = match (position, candidates.first()) {
+        (Some(t), _) => t,
+        (None, Some((_, pm))) => pm.position(),
+        (None, None) => return Err(format!("{field}: `position` is required")),
+    };
+    if let Some(q) = p.quaternion {
+        candidates.push(("quaternion", Pose::from_quaternion(t, q).map_err(err)?));
+    }
+    if let Some(e) = p.euler_zyz {
+        candidates.push(("euler_zyz", Pose::from_euler_zyz(t, e).map_err(err)?));
+    }
+    let Some((_, first)) = candidates.first().copied() else {
+        return Err(format!(
+            "{field}: give the orientation as `quaternion`, `euler_zyz` or `matrix`"
+        ));
+    };
+    for (name, c) in &candidates {
+        let dr = rotation::angle_between(&c.rotation, &first.rotation);
+        let dp = (c.translation - Vector3::from(t)).amax();
+        if dr > 1e-6 || dp > 1e-6 {
+            return Err(format!(
+                "{field}: `{name}` disagrees with `{}` ({dp:.3e} mm, {dr:.3e} rad)",
+                candidates[0].0
+            ));
+        }
+    }
+    Ok(Pose::new(first.rotation, Vector3::from(t)))
+}
+
+fn chain_from_json(r: &RobotJson) -> Result<Chain, String> {
+    let convention = match r.convention.as_str() {
+        "standard" => Convention::Standard,
+        "modified" => Convention::Modified,
+        other => {
+            return Err(format!(
+                "robot.convention: `{other}` is not `standard` or `modified`"
+            ))
+        }
+    };
+    let joints = r
+        .joints
+        .iter()
+        .enumerate()
+        .map(|(i, j)| {
+            let kind = match j.kind.as_str() {
+                "revolute" => JointKind::Revolute,
+                "prismatic" => JointKind::Prismatic,
+                other => {
+                    return Err(format!(
+                        "robot.joints[{i}].type: `{other}` is not `revolute` or `prismatic`"
+                    ))
+                }
+            };
+            Ok(Joint {
+                kind,
+                a: j.a,
+                alpha: j.alpha,
+                d: j.d,
+                theta: j.theta,
+                offset: j.offset,
+                limits: j.limits,
+            })
+        })
+        .collect::<Result<Vec<_>, String>>()?;
+    let base = match &r.base {
+        Some(p) => pose_from_json("robot.base", p)?,
+        None => Pose::identity(),
+    };
+    let tool = match &r.tool {
+        Some(p) => pose_from_json("robot.tool", p)?,
+        None => Pose::identity(),
+    };
+    Chain::new(convention, joints, base, tool).map_err(|e| format!("robot: {e}"))
+}
+
+impl Scenario {
+    /// The thesis scenario (Zebra Zero, Table 3.2 grid, Table 3.3 truth).
+    pub fn thesis() -> Result<Scenario, String> {
+        let mut s = Scenario::from_json(THESIS_JSON)?;
+        s.name = "thesis".into();
+        Ok(s)
+    }
+
+    /// A scenario from JSON text (shape in the module docs).
+    pub fn from_json(text: &str) -> Result<Scenario, String> {
+        let raw: ScenarioJson = serde_json::from_str(text).map_err(|e| format!("scenario: {e}"))?;
+        let chain = chain_from_json(&raw.robot)?;
+        let base_from_current = pose_from_json("truth", &raw.truth)?;
+        let camera = match &raw.camera {
+            None => None,
+            Some(c) => {
+                let vals = [c.focal_length, c.scale[0], c.scale[1]];
+                if vals.iter().any(|v| !(v.is_finite() && *v > 0.0)) {
+                    return Err("camera: focal_length and scale must be finite numbers > 0".into());
+                }
+                let pp = c.principal_point.unwrap_or([0.0, 0.0]);
+                if pp.iter().any(|v| !v.is_finite()) {
+                    return Err("camera.principal_point: must be finite".into());
+                }
+                Some(CameraModel {
+                    focal_length: c.focal_length,
+                    scale: c.scale,
+                    principal_point: pp,
+                    base_from_camera: pose_from_json("camera.pose", &c.pose)?,
+                })
+            }
+        };
+        let grid: Vec<Vector3<f64>> = raw.grid.iter().map(|p| Vector3::from(*p)).collect();
+        if grid.is_empty() {
+            return Err("grid: no points".into());
+        }
+        if let Some(i) = grid.iter().position(|p| !p.iter().all(|v| v.is_finite())) {
+            return Err(format!("grid[{i}]: must be finite"));
+        }
+        let (Some(jo), Some(jc)) = (raw.joints_original, raw.joints_current) else {
+            return Err(
+                "joints_original and joints_current are required (the noise-free readings touching each grid point from E_b and from E_b1)".into(),
+            );
+        };
+        for (name, js) in [("joints_original", &jo), ("joints_current", &jc)] {
+            if js.len() != grid.len() {
+                return Err(format!(
+                    "{name}: has {} readings, the grid has {} points",
+                    js.len(),
+                    grid.len()
+                ));
+            }
+        }
+        let fk = |name: &str, js: &[Vec<f64>]| -> Result<Vec<Vector3<f64>>, String> {
+            js.iter()
+                .enumerate()
+                .map(|(i, q)| {
+                    chain
+                        .forward(q)
+                        .map(|p| p.translation)
+                        .map_err(|e| format!("{name}[{i}]: {e}"))
+                })
+                .collect()
+        };
+        let original_points = fk("joints_original", &jo)?;
+        let current_points = fk("joints_current", &jc)?;
+        for (i, (l, c)) in original_points.iter().zip(&current_points).enumerate() {
+            let d = (l - base_from_current.transform_point(c)).norm();
+            if d.is_nan() || d > CONSISTENCY_MM {
+                return Err(format!(
+                    "joints_current[{i}]: touches a point {d:.4} mm away from truth · k(joints_current) = k(joints_original) (tolerance {CONSISTENCY_MM} mm)"
+                ));
+            }
+        }
+        let grid_mismatch_mm = grid
+            .iter()
+            .zip(&original_points)
+            .map(|(g, l)| (g - l).norm())
+            .fold(0.0, f64::max);
+        Ok(Scenario {
+            name: raw.robot.name.unwrap_or_else(|| "file".into()),
+            chain,
+            grid,
+            base_from_current,
+            camera,
+            joints_original: jo,
+            joints_current: jc,
+            original_points,
+            current_points,
+            grid_mismatch_mm,
+        })
+    }
+
+    /// Number of grid points.
+    pub fn len(&self) -> usize {
+        self.grid.len()
+    }
+
+    /// Whether the grid is empty (never, once built).
+    pub fn is_empty(&self) -> bool {
+        self.grid.is_empty()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn thesis_scenario_is_consistent() {
+        let s = Scenario::thesis().unwrap();
+        assert_eq!(s.len(), 18);
+        assert_eq!(s.chain.dof(), 6);
+        // the worked example of SPEC §1: λ1 in E_b1
+        let c1 = s.base_from_current.inverse().transform_point(&s.grid[0]);
+        assert!((c1 - Vector3::new(157.250708, -79.630045, 251.899962)).amax() < 1e-5);
+        assert!((s.current_points[0] - c1).norm() < 1e-3);
+        // the readings touch the grid as printed
+        assert!(s.grid_mismatch_mm < 1e-3, "{}", s.grid_mismatch_mm);
+        let cam = s.camera.unwrap();
+        let (uv, z, _) = cam.project(&s.grid[0]).unwrap();
+        let back = cam.lift(&uv, z);
+        assert!((back - s.grid[0]).norm() < 1e-9);
+    }
+
+    #[test]
+    fn camera_jacobian_matches_finite_differences() {
+        let cam = Scenario::thesis().unwrap().camera.unwrap();
+        let p = Vector3::new(210.0, 40.0, 300.0);
+        let (_, _, j) = cam.project(&p).unwrap();
+        for k in 0..3 {
+            let mut e = Vector3::zeros();
+            e[k] = 1e-4;
+            let d = (cam.project(&(p + e)).unwrap().0 - cam.project(&(p - e)).unwrap().0) / 2e-4;
+            assert!((d - j.column(k)).amax() < 1e-6, "{k}: {d} {}", j.column(k));
+        }
+    }
+
+    #[test]
+    fn file_scenarios_are_checked() {
+        let good: serde_json::Value = serde_json::from_str(THESIS_JSON).unwrap();
+        let mut v = good.clone();
+        v["joints_current"] = serde_json::Value::Null;
+        assert!(Scenario::from_json(&v.to_string())
+            .unwrap_err()
+            .contains("joints_original"));
+        let mut v = good.clone();
+        v["truth"]["position"][0] = serde_json::json!(51.0);
+        assert!(Scenario::from_json(&v.to_string())
+            .unwrap_err()
+            .contains("joints_current[0]"));
+        let mut v = good.clone();
+        v["robot"]["convention"] = serde_json::json!("craig");
+        assert!(Scenario::from_json(&v.to_string())
+            .unwrap_err()
+            .contains("convention"));
+        let mut v = good.clone();
+        v["truth"]["quaternion"] = serde_json::json!([1.0, 0.0, 0.0, 0.0]);
+        assert!(Scenario::from_json(&v.to_string())
+            .unwrap_err()
+            .contains("disagrees"));
+        let mut v = good;
+        v["truth"] = serde_json::json!({"position": [50.0, 100.0, 150.0], "quaternion": [0.998098438999, 0.043565604086, 0.043565444061, 0.001896389316]});
+        assert!(Scenario::from_json(&v.to_string()).is_ok());
+    }
+}

@@ -1,0 +1,266 @@
+//! Tests of `recal simulate` (through [`super::run`] and [`super::simulate`]).
+
+use super::*;
+
+fn args(noise: &str, points: usize, trials: usize, estimator: EstimatorKind) -> SimulateArgs {
+    SimulateArgs {
+        noise: noise.into(),
+        points: Some(points),
+        trials,
+        estimator,
+        format: Format::Json,
+        threads: 1,
+        ..SimulateArgs::default()
+    }
+}
+
+fn json_of(a: &SimulateArgs) -> serde_json::Value {
+    let mut out = Vec::new();
+    run(a, &mut out).unwrap();
+    serde_json::from_slice(&out).unwrap()
+}
+
+#[test]
+fn same_seed_same_numbers_any_thread_count() {
+    let a = args("thesis", 10, 40, EstimatorKind::LeastSquares);
+    let one = json_of(&a);
+    let again = json_of(&a);
+    assert_eq!(one, again);
+    let two = json_of(&SimulateArgs {
+        threads: 2,
+        ..a.clone()
+    });
+    assert_eq!(one, two);
+    let other = json_of(&SimulateArgs { seed: 2, ..a });
+    assert_ne!(one["position_rms"], other["position_rms"]);
+    for key in ["position_rms", "rotation_rms"] {
+        assert!(one[key].as_f64().unwrap() > 0.0);
+    }
+    assert!(one["crlb"]["position"].as_f64().unwrap() > 0.0);
+    assert!(one["crlb"]["rotation"].as_f64().unwrap() > 0.0);
+}
+
+#[test]
+fn collinear_subset_is_reported_as_degenerate() {
+    let a = args("thesis", 3, 30, EstimatorKind::LeastSquares);
+    let v = json_of(&a);
+    assert_eq!(v["degenerate"], true);
+    assert!(v["degenerate_reason"]
+        .as_str()
+        .unwrap()
+        .contains("collinear"));
+    assert!(v["position_rms"].is_null());
+    assert!(v["crlb"].is_null());
+    // the estimator itself refuses (nearly) every noisy trial as well
+    assert!(
+        v["rejected_trials"].as_u64().unwrap() >= 25,
+        "{}",
+        v["rejected_trials"]
+    );
+    let mut out = Vec::new();
+    run(
+        &SimulateArgs {
+            format: Format::Table,
+            ..a
+        },
+        &mut out,
+    )
+    .unwrap();
+    assert!(String::from_utf8(out).unwrap().contains("DEGENERATE"));
+}
+
+#[test]
+fn noise_free_runs_are_exact() {
+    let v = json_of(&args("none", 18, 3, EstimatorKind::LeastSquares));
+    assert!(v["position_rms"].as_f64().unwrap() < 1e-8);
+    assert!(v["crlb"].is_null(), "zero noise has no bound");
+}
+
+#[test]
+fn bad_flags_are_refused_with_a_reason() {
+    for (a, needle) in [
+        (
+            args("gauss:1", 18, 1, EstimatorKind::LeastSquares),
+            "unknown model",
+        ),
+        (args("thesis", 19, 1, EstimatorKind::LeastSquares), "points"),
+        (
+            args("none", 18, 1, EstimatorKind::Weighted),
+            "zero variance",
+        ),
+        (
+            SimulateArgs {
+                scenario: "/nonexistent.json".into(),
+                ..SimulateArgs::default()
+            },
+            "nonexistent",
+        ),
+    ] {
+        let mut out = Vec::new();
+        let e = run(&a, &mut out).unwrap_err().to_string();
+        assert!(e.contains(needle), "{e}");
+    }
+}
+
+/// The efficiency check of the issue: gaussian:0.003 on the thesis grid.
+/// The weighted ML is at the bound, the unweighted least squares above it.
+/// 1000 trials, as the acceptance criterion: the relative standard error of
+/// an RMS over m trials of a roughly chi-distributed error (3 dof) is
+/// between 1/sqrt(3m) and 1/sqrt(2m), about 2%, so 5% is 2.5 standard
+/// errors; the unweighted estimator sits at 1.12–1.15 here.
+#[test]
+fn weighted_reaches_the_bound_and_least_squares_does_not() {
+    let s = Scenario::thesis().unwrap();
+    for n in [18, 10] {
+        let w = simulate(
+            &s,
+            &args("gaussian:0.003", n, 1000, EstimatorKind::Weighted),
+            2,
+            &|| {},
+        )
+        .unwrap();
+        let u = simulate(
+            &s,
+            &args("gaussian:0.003", n, 1000, EstimatorKind::LeastSquares),
+            2,
+            &|| {},
+        )
+        .unwrap();
+        let [wp, wr] = w.efficiency.unwrap();
+        let [up, ur] = u.efficiency.unwrap();
+        assert!(
+            (wp - 1.0).abs() < 0.05 && (wr - 1.0).abs() < 0.05,
+            "N={n} weighted {wp} {wr}"
+        );
+        // same noise draws (same seed): the comparison is paired
+        assert!(
+            up > wp * 1.07 && ur > wr * 1.07,
+            "N={n} unweighted {up} {ur} vs weighted {wp} {wr}"
+        );
+        assert_eq!(w.accepted_trials, 1000);
+        assert_eq!(w.not_converged, 0);
+    }
+}
+
+#[test]
+fn known_mean_removes_the_bias_of_thesis_noise() {
+    let s = Scenario::thesis().unwrap();
+    let raw = simulate(
+        &s,
+        &args("thesis", 18, 300, EstimatorKind::LeastSquares),
+        2,
+        &|| {},
+    )
+    .unwrap();
+    let fixed = simulate(
+        &s,
+        &SimulateArgs {
+            known_mean: true,
+            ..args("thesis", 18, 300, EstimatorKind::LeastSquares)
+        },
+        2,
+        &|| {},
+    )
+    .unwrap();
+    let norm = |b: [f64; 3]| (b[0] * b[0] + b[1] * b[1] + b[2] * b[2]).sqrt();
+    let braw = norm(raw.errors.as_ref().unwrap().position_bias);
+    let bfix = norm(fixed.errors.as_ref().unwrap().position_bias);
+    // standard error of the mean over 300 trials ≈ crlb / sqrt(300)
+    let se = fixed.crlb.as_ref().unwrap().position / 300f64.sqrt();
+    assert!(braw > 10.0 * se, "bias {braw} vs se {se}");
+    assert!(
+        bfix < 4.0 * se,
+        "bias after subtracting the mean {bfix} vs se {se}"
+    );
+    assert!(raw.position_rms.unwrap() > fixed.position_rms.unwrap());
+}
+
+#[test]
+fn camera_depth_and_velocity_run() {
+    let s = Scenario::thesis().unwrap();
+    for method in [Method::CameraDepth, Method::Velocity] {
+        let a = SimulateArgs {
+            method,
+            ..args("gaussian:0.003", 10, 20, EstimatorKind::LeastSquares)
+        };
+        let r = simulate(&s, &a, 1, &|| {}).unwrap();
+        assert_eq!(r.accepted_trials, 20, "{method:?} {:?}", r.first_failure);
+        assert!(r.position_rms.unwrap() < 10.0);
+    }
+    // velocity must agree with method 1 on the same draws
+    let a = args("gaussian:0.003", 10, 10, EstimatorKind::LeastSquares);
+    let m1 = simulate(&s, &a, 1, &|| {}).unwrap();
+    let m3 = simulate(
+        &s,
+        &SimulateArgs {
+            method: Method::Velocity,
+            ..a
+        },
+        1,
+        &|| {},
+    )
+    .unwrap();
+    assert!((m1.position_rms.unwrap() - m3.position_rms.unwrap()).abs() < 1e-6);
+}
+
+#[test]
+fn golden_registration_with_isotropic_weights() {
+    // Equal isotropic covariances: the weighted ML estimate is the
+    // least-squares optimum of ../shared/reference/registration.json (SciPy).
+    use crate::core::calib::weighted::{estimate_weighted, WeightedOptions, WeightedPair};
+    use crate::core::pose::Pose;
+    use nalgebra::{Matrix3, Vector3};
+    let text = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../shared/reference/registration.json"
+    ))
+    .unwrap();
+    let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let vec3 = |x: &serde_json::Value| {
+        Vector3::new(
+            x[0].as_f64().unwrap(),
+            x[1].as_f64().unwrap(),
+            x[2].as_f64().unwrap(),
+        )
+    };
+    let mut checked = 0;
+    for case in v["cases"].as_array().unwrap() {
+        let pairs: Vec<_> = case["original"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .zip(case["current"].as_array().unwrap())
+            .map(|(o, c)| WeightedPair {
+                original: vec3(o),
+                original_cov: Matrix3::identity() * 0.25,
+                current: vec3(c),
+                current_cov: Matrix3::identity() * 0.25,
+            })
+            .collect();
+        let e = estimate_weighted(&pairs, &WeightedOptions::default()).unwrap();
+        let opt = &case["least_squares_optimum"];
+        let pos = vec3(&opt["position"]);
+        let q = opt["quaternion"].as_array().unwrap();
+        let q = [0, 1, 2, 3].map(|k| q[k].as_f64().unwrap());
+        let expect = Pose::from_quaternion([pos.x, pos.y, pos.z], q).unwrap();
+        let (dp, dr) = e.base_from_current.distance(&expect);
+        assert!(dp < 1e-6 && dr < 1e-9, "{}: {dp} {dr}", case["label"]);
+        checked += 1;
+    }
+    assert!(checked >= 3);
+    // and the degenerate case is refused
+    let d = &v["degenerate"][0];
+    let pairs: Vec<_> = d["original"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .zip(d["current"].as_array().unwrap())
+        .map(|(o, c)| WeightedPair {
+            original: vec3(o),
+            original_cov: Matrix3::identity(),
+            current: vec3(c),
+            current_cov: Matrix3::identity(),
+        })
+        .collect();
+    assert!(estimate_weighted(&pairs, &WeightedOptions::default()).is_err());
+}
