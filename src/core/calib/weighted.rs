@@ -66,7 +66,9 @@
 //! covariance (`H_i` the 2x3 Jacobian of the projection with respect to the
 //! point in E_b), see [`camera_crlb_from_jacobians`].
 
-use nalgebra::{Matrix2, Matrix2x3, Matrix3, Matrix6, SVector, Vector3, Vector6};
+use nalgebra::{Matrix2, Matrix2x3, Matrix3, Matrix6, SVector, Vector2, Vector3, Vector6};
+
+use crate::core::calib::camera::{self, Camera, CameraOptions};
 
 use crate::core::calib::points::{self, Estimate};
 use crate::core::chain::{Chain, JointKind};
@@ -417,6 +419,223 @@ pub fn camera_crlb_from_jacobians(
     lsq::inverse_spd(&info)
 }
 
+/// One image point for [`estimate_pnp_weighted`]: the measured image
+/// `[u, v]` (px) of a point known in E_b1 as `current` (mm, forward
+/// kinematics of the displaced robot) with covariance `current_cov` (mm²).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ImagePoint {
+    pub image: Vector2<f64>,
+    pub current: Vector3<f64>,
+    pub current_cov: Matrix3<f64>,
+}
+
+/// Outer re-weighting passes of [`estimate_pnp_weighted`] at most.
+pub const MAX_REWEIGHTINGS: usize = 20;
+
+/// Image covariance weights `C_i⁻¹`, `C_i = σ² I + H_i R Σ_ci Rᵀ H_iᵀ`, and
+/// the Jacobians `H_i` at `pose`.
+fn image_weights(
+    camera: &Camera,
+    pts: &[ImagePoint],
+    pose: &Pose,
+    sigma: f64,
+) -> Result<Vec<Matrix2<f64>>> {
+    pts.iter()
+        .enumerate()
+        .map(|(i, p)| {
+            let (_, h) = camera.project_with_jacobian(&pose.transform_point(&p.current))?;
+            let c = Matrix2::identity() * (sigma * sigma)
+                + h * pose.rotation * p.current_cov * pose.rotation.transpose() * h.transpose();
+            c.try_inverse()
+                .filter(|m| m.iter().all(|v| v.is_finite()))
+                .ok_or_else(|| {
+                    Error::singular(format!("image point {i}: its covariance is singular"))
+                })
+        })
+        .collect()
+}
+
+struct WeightedPnp<'a> {
+    camera: &'a Camera,
+    pts: &'a [ImagePoint],
+    weights: Vec<Matrix2<f64>>,
+}
+
+impl WeightedPnp<'_> {
+    fn normal(&self, pose: &Pose) -> Result<Normal<6>> {
+        let mut ne = Normal {
+            jtj: Matrix6::zeros(),
+            jtf: Vector6::zeros(),
+            cost: 0.0,
+        };
+        for (p, w) in self.pts.iter().zip(&self.weights) {
+            let rc = pose.rotation * p.current;
+            let (uv, h) = self
+                .camera
+                .project_with_jacobian(&(rc + pose.translation))?;
+            let r = uv - p.image;
+            // ∂(uv)/∂(δp, δ) = H [I, −[R c]×]
+            let mut a = nalgebra::Matrix3x6::zeros();
+            a.fixed_view_mut::<3, 3>(0, 0)
+                .copy_from(&Matrix3::identity());
+            a.fixed_view_mut::<3, 3>(0, 3)
+                .copy_from(&(-rotation::skew(&rc)));
+            let g = h * a;
+            ne.jtj += g.transpose() * w * g;
+            ne.jtf += g.transpose() * (w * r);
+            ne.cost += r.dot(&(w * r));
+        }
+        Ok(ne)
+    }
+}
+
+impl Problem<6> for WeightedPnp<'_> {
+    type Params = Pose;
+    fn cost(&self, x: &Pose) -> Result<f64> {
+        let mut cost = 0.0;
+        for (p, w) in self.pts.iter().zip(&self.weights) {
+            // a pose that puts a point behind the camera is not a step to take
+            let Ok(uv) = self.camera.project(&x.transform_point(&p.current)) else {
+                return Ok(f64::INFINITY);
+            };
+            let r = uv - p.image;
+            cost += r.dot(&(w * r));
+        }
+        Ok(cost)
+    }
+    fn linearize(&self, x: &Pose) -> Result<Normal<6>> {
+        self.normal(x)
+    }
+    fn retract(&self, x: &Pose, d: &SVector<f64, 6>) -> Pose {
+        WeightedProblem(&[]).retract(x, d)
+    }
+    fn scale(&self, x: &Pose) -> f64 {
+        x.translation.amax()
+    }
+}
+
+/// T_bb1 from images (px) of points known in E_b1 with known covariances,
+/// by a camera known in E_b (SPEC §5): weighted reprojection error
+/// `Σ r_iᵀ C_i⁻¹ r_i`, `r_i = project(P + R c_i) − m_i`,
+/// `C_i = σ² I + H_i R Σ_ci Rᵀ H_iᵀ` (the pixel noise plus the point's own
+/// noise carried into the image through the projection Jacobian `H_i`).
+/// Started from [`camera::estimate_pnp`] (global starts), then iteratively
+/// re-weighted: `C_i` is evaluated at the current pose and held while
+/// Levenberg–Marquardt solves, until the pose moves by less than the
+/// tolerance (at most [`MAX_REWEIGHTINGS`] passes). Holding `C_i` drops
+/// its derivative from the gradient: a second-order effect in the noise, so
+/// the estimate stays efficient to first order (with `Σ_ci = 0` the
+/// weights are constant and this is the exact ML estimate).
+///
+/// `quality.covariance` is the Cramér–Rao bound at the solution,
+/// `(Σ G_iᵀ C_i⁻¹ G_i)⁻¹`; `quality.residuals` are reprojection errors (px).
+pub fn estimate_pnp_weighted(
+    camera: &Camera,
+    pts: &[ImagePoint],
+    image_sigma: f64,
+    opts: &WeightedOptions,
+) -> Result<Estimate> {
+    if !(image_sigma.is_finite() && image_sigma >= 0.0) {
+        return Err(Error::invalid(
+            "image_sigma",
+            "must be a finite number >= 0 (px)",
+        ));
+    }
+    for (i, p) in pts.iter().enumerate() {
+        ensure_finite(&format!("image[{i}]"), p.image.as_slice())?;
+        check_cov("current_cov", i, &p.current_cov)?;
+    }
+    let current: Vec<_> = pts.iter().map(|p| p.current).collect();
+    let image: Vec<_> = pts.iter().map(|p| p.image).collect();
+    let mut pose = match opts.initial {
+        Some(p) => p,
+        None => {
+            let o = CameraOptions {
+                image_sigma: (image_sigma > 0.0).then_some(image_sigma),
+                ..CameraOptions::default()
+            };
+            camera::estimate_pnp(camera, &current, &image, &o)?
+                .estimate
+                .base_from_current
+        }
+    };
+    let mut iterations = 0;
+    let mut converged = false;
+    for _ in 0..MAX_REWEIGHTINGS {
+        let problem = WeightedPnp {
+            camera,
+            pts,
+            weights: image_weights(camera, pts, &pose, image_sigma)?,
+        };
+        let sol = lsq::levenberg_marquardt(&problem, pose, opts.stopping)?;
+        iterations += sol.iterations;
+        let (dp, dr) = sol.x.distance(&pose);
+        pose = sol.x;
+        let rho = points::geometry(&current).rms_radius.max(1.0);
+        if dp + rho * dr <= 1e3 * opts.stopping.tolerance * (1.0 + pose.translation.amax()) {
+            converged = sol.converged;
+            break;
+        }
+    }
+    let problem = WeightedPnp {
+        camera,
+        pts,
+        weights: image_weights(camera, pts, &pose, image_sigma)?,
+    };
+    let ne = problem.normal(&pose)?;
+    let residuals = pts
+        .iter()
+        .map(|p| Ok((camera.project(&pose.transform_point(&p.current))? - p.image).norm()))
+        .collect::<Result<Vec<_>>>()?;
+    let rms_radius = points::geometry(&current).rms_radius;
+    let quality = points::quality_from_normal(&ne, residuals, 2 * pts.len(), rms_radius, true)?;
+    Ok(Estimate {
+        base_from_current: pose,
+        points_used: pts.len(),
+        iterations,
+        converged,
+        quality,
+    })
+}
+
+/// Cramér–Rao bound of the camera method (PnP, camera pose in E_b known)
+/// at the true `base_from_current`, for points known in E_b1 with
+/// covariances `current_covs` (mm², zeros when exact) and pixel noise
+/// `image_sigma` (px): [`camera_crlb_from_jacobians`] with `H_i` from
+/// [`Camera::project_with_jacobian`] at the true points in E_b.
+pub fn camera_crlb(
+    camera: &Camera,
+    points_in_current: &[Vector3<f64>],
+    current_covs: &[Matrix3<f64>],
+    base_from_current: &Pose,
+    image_sigma: f64,
+) -> Result<Matrix6<f64>> {
+    camera.validate()?;
+    if current_covs.len() != points_in_current.len() {
+        return Err(Error::invalid(
+            "current_covs",
+            format!(
+                "has {} values, points_in_current has {}",
+                current_covs.len(),
+                points_in_current.len()
+            ),
+        ));
+    }
+    let obs = points_in_current
+        .iter()
+        .zip(current_covs)
+        .map(|(c, cov)| {
+            let (_, h) = camera.project_with_jacobian(&base_from_current.transform_point(c))?;
+            Ok(ImageObservation {
+                projection_jacobian: h,
+                current: *c,
+                current_cov: *cov,
+            })
+        })
+        .collect::<Result<Vec<_>>>()?;
+    camera_crlb_from_jacobians(&obs, base_from_current, image_sigma)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -650,6 +869,104 @@ mod tests {
             crlb(&line, &Pose::identity()),
             Err(Error::Degenerate { .. })
         ));
+    }
+
+    fn thesis_camera() -> Camera {
+        Camera::new(
+            6.0,
+            [100.0, 100.0],
+            [0.0, 0.0],
+            Pose::from_quaternion([1200.0, 0.0, 280.0], [0.5, -0.5, -0.5, 0.5]).unwrap(),
+        )
+        .unwrap()
+    }
+
+    #[test]
+    fn camera_bound_matches_finite_difference_fisher_information() {
+        let cam = thesis_camera();
+        let t = truth();
+        let pts = cube_points();
+        let sigma = 0.7;
+        let covs: Vec<_> = (0..pts.len()).map(|i| spd(i, 0.3)).collect();
+        // image-only noise: I = Dᵀ D / σ², D = ∂image/∂(δp, δ) by central differences
+        let mean = |x: &Vector6<f64>| -> Vec<Vector2<f64>> {
+            let r = rotation::exp_so3(&Vector3::new(x[3], x[4], x[5])) * t.rotation;
+            let tt = t.translation + Vector3::new(x[0], x[1], x[2]);
+            pts.iter()
+                .map(|c| cam.project(&(r * c + tt)).unwrap())
+                .collect()
+        };
+        let mut info = Matrix6::zeros();
+        let mut d = nalgebra::DMatrix::zeros(2 * pts.len(), 6);
+        for k in 0..6 {
+            let mut e = Vector6::zeros();
+            e[k] = 1e-6;
+            let (p, m) = (mean(&e), mean(&(-e)));
+            for i in 0..pts.len() {
+                let col = (p[i] - m[i]) / 2e-6;
+                d[(2 * i, k)] = col.x;
+                d[(2 * i + 1, k)] = col.y;
+            }
+        }
+        let dtd = d.transpose() * d / (sigma * sigma);
+        info.copy_from(&dtd);
+        let fd = info.try_inverse().unwrap();
+        let zero = vec![Matrix3::zeros(); pts.len()];
+        let c = camera_crlb(&cam, &pts, &zero, &t, sigma).unwrap();
+        assert!((c - fd).amax() < 1e-5 * c.amax(), "{c}\n{fd}");
+        // noisy points can only loosen the bound
+        let cn = camera_crlb(&cam, &pts, &covs, &t, sigma).unwrap();
+        assert!(bound_norms(&cn).0 > bound_norms(&c).0);
+        assert!(camera_crlb(&cam, &pts, &zero, &t, 0.0).is_err());
+    }
+
+    #[test]
+    fn weighted_pnp_equals_pnp_with_exact_points_and_recovers_noise_free_poses() {
+        let cam = thesis_camera();
+        let t = truth();
+        let pts = cube_points();
+        let noise =
+            |i: usize| Vector2::new((i as f64 * 1.7).sin() * 0.6, (i as f64 * 0.9).cos() * 0.6);
+        let image: Vec<_> = pts
+            .iter()
+            .enumerate()
+            .map(|(i, c)| cam.project(&t.transform_point(c)).unwrap() + noise(i))
+            .collect();
+        let ip: Vec<_> = pts
+            .iter()
+            .zip(&image)
+            .map(|(c, m)| ImagePoint {
+                image: *m,
+                current: *c,
+                current_cov: Matrix3::zeros(),
+            })
+            .collect();
+        let w = estimate_pnp_weighted(&cam, &ip, 0.5, &WeightedOptions::default()).unwrap();
+        let u = camera::estimate_pnp(&cam, &pts, &image, &CameraOptions::default()).unwrap();
+        let (dp, dr) = w.base_from_current.distance(&u.estimate.base_from_current);
+        assert!(dp < 1e-6 && dr < 1e-9, "{dp} {dr}");
+        let c = camera_crlb(
+            &cam,
+            &pts,
+            &vec![Matrix3::zeros(); 8],
+            &w.base_from_current,
+            0.5,
+        )
+        .unwrap();
+        assert!((c - w.quality.covariance).amax() < 1e-9 * c.amax());
+        // noise-free images with noisy-point covariances: still exact
+        let exact: Vec<_> = pts
+            .iter()
+            .enumerate()
+            .map(|(i, c)| ImagePoint {
+                image: cam.project(&t.transform_point(c)).unwrap(),
+                current: *c,
+                current_cov: spd(i, 0.5),
+            })
+            .collect();
+        let w = estimate_pnp_weighted(&cam, &exact, 0.5, &WeightedOptions::default()).unwrap();
+        let (dp, dr) = w.base_from_current.distance(&t);
+        assert!(dp < 1e-7 && dr < 1e-10, "{dp} {dr}");
     }
 
     fn any_pose() -> impl Strategy<Value = Pose> {
