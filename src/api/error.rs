@@ -77,8 +77,12 @@ pub enum ApiError {
     Singular(String),
     #[error("{0}")]
     NotConverged(String),
-    #[error("{0}")]
-    Unreachable(String),
+    #[error("{detail}")]
+    Unreachable {
+        detail: String,
+        /// The trajectory sample at fault, as a JSON path.
+        field: Option<String>,
+    },
     #[error("Idempotency-Key {0:?} was already used with a different body")]
     IdempotencyConflict(String),
     #[error("the session has no estimate yet: POST /v1/sessions/{0}/estimate first")]
@@ -143,7 +147,7 @@ impl ApiError {
                 "not_converged",
                 "Not converged",
             ),
-            Unreachable(_) => (StatusCode::UNPROCESSABLE_ENTITY, "unreachable", "Unreachable"),
+            Unreachable { .. } => (StatusCode::UNPROCESSABLE_ENTITY, "unreachable", "Unreachable"),
             IdempotencyConflict(_) => (
                 StatusCode::UNPROCESSABLE_ENTITY,
                 "idempotency_conflict",
@@ -173,6 +177,7 @@ impl ApiError {
         let field = match self {
             ApiError::Invalid { field, .. } => Some(field.clone()),
             ApiError::InvalidHeader { header, .. } => Some(header.clone()),
+            ApiError::Unreachable { field, .. } => field.clone(),
             _ => None,
         };
         Problem {
@@ -225,7 +230,10 @@ impl From<core::Error> for ApiError {
             E::Singular { .. } => ApiError::Singular(e.to_string()),
             E::NotConverged { .. } => ApiError::NotConverged(e.to_string()),
             E::InvalidInput { field, reason } => ApiError::Invalid { field, reason },
-            E::Unreachable { .. } => ApiError::Unreachable(e.to_string()),
+            E::Unreachable { sample, .. } => ApiError::Unreachable {
+                detail: e.to_string(),
+                field: sample.map(|k| format!("trajectory[{k}]")),
+            },
         }
     }
 }

@@ -23,6 +23,7 @@ pub mod dto;
 pub mod error;
 pub mod extract;
 pub mod kinematics;
+pub mod motion;
 pub mod openapi;
 pub mod robots;
 pub mod sessions;
@@ -119,10 +120,15 @@ pub fn router(state: AppState) -> Router {
         .route("/v1/robots", get(robots::list).post(robots::create))
         .route("/v1/robots/{id}", get(robots::get_one))
         .route("/v1/kinematics/forward", post(kinematics::forward))
+        .route("/v1/kinematics/inverse", post(motion::inverse))
+        .route("/v1/trajectories", post(motion::trajectory))
+        .route("/v1/trajectories/cartesian", post(motion::cartesian_path))
         .route("/v1/sessions", get(sessions::list).post(sessions::create))
         .route("/v1/sessions/{id}", get(sessions::get_one))
         .route("/v1/sessions/{id}/measurements", post(sessions::measurements))
         .route("/v1/sessions/{id}/estimate", post(sessions::estimate))
+        .route("/v1/sessions/{id}/replan", post(motion::replan_session))
+        .route("/v1/sessions/{id}/replans/{replan_id}", get(motion::get_replan))
         .fallback(no_route)
         .method_not_allowed_fallback(method_not_allowed)
         .layer(DefaultBodyLimit::max(limit))

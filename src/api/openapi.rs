@@ -5,7 +5,8 @@ use std::sync::OnceLock;
 use utoipa::OpenApi;
 
 use super::dto::*;
-use super::{kinematics, robots, sessions, Health, Problem};
+use super::motion::*;
+use super::{kinematics, motion, robots, sessions, Health, Problem};
 
 /// The service's OpenAPI document.
 #[derive(OpenApi)]
@@ -17,8 +18,10 @@ use super::{kinematics, robots, sessions, Health, Problem};
     paths(
         super::health,
         robots::list, robots::create, robots::get_one,
-        kinematics::forward,
+        kinematics::forward, motion::inverse,
+        motion::trajectory, motion::cartesian_path,
         sessions::create, sessions::list, sessions::get_one, sessions::measurements, sessions::estimate,
+        motion::replan_session, motion::get_replan,
     ),
     components(schemas(
         Problem, Health, PoseIn, PoseOut, RobotModel, JointDto, ConventionDto, JointTypeDto, RobotOut, RobotList, RobotRef,
@@ -27,10 +30,13 @@ use super::{kinematics, robots, sessions, Health, Problem};
         MeasurementBatch, SampleDto, FrameDto, BatchResponse,
         EstimateRequest, SolverDto, ParameterizationDto, EstimatorDto, NoiseDto, Sigmas, CameraEstimatorDto, VelocityParamsDto,
         EstimateResponse, StdDto, CameraReportDto, InternalCheckDto, DisagreementDto, AlternativeDto, VelocityDto,
+        InverseRequest, InverseResponse, ProfileDto, TrajectoryRequest, TrajectoryResponse, PathKindDto,
+        CartesianRequest, CartesianResponse, PlannedTrajectory, ReplanRequest, ReplanResponse,
     )),
     tags(
         (name = "robots", description = "Kinematic models"),
-        (name = "kinematics", description = "Forward kinematics"),
+        (name = "kinematics", description = "Forward and inverse kinematics"),
+        (name = "trajectories", description = "Joint-space and Cartesian trajectory planning"),
         (name = "sessions", description = "Calibration sessions: measurements, estimates"),
         (name = "operations", description = "Health"),
     )

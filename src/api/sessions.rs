@@ -29,7 +29,8 @@ fn internal<E: std::fmt::Display>(what: &str) -> impl FnOnce(E) -> ApiError + '_
     move |e| ApiError::Internal(format!("{what}: {e}"))
 }
 
-fn to_json<T: serde::Serialize>(v: &T) -> Result<String, ApiError> {
+/// JSON of a value to store.
+pub fn to_json<T: serde::Serialize>(v: &T) -> Result<String, ApiError> {
     serde_json::to_string(v).map_err(internal("serialising"))
 }
 
