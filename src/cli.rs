@@ -19,6 +19,8 @@ pub enum Command {
     Serve(Config),
     /// Print the OpenAPI document (how `openapi/openapi.json` is made).
     Openapi,
+    /// Rerun the thesis' simulations as seeded Monte Carlo experiments.
+    Simulate(crate::sim::SimulateArgs),
 }
 
 /// Runs the parsed command line; the process exit code.
@@ -44,6 +46,17 @@ pub fn run(cli: Cli) -> i32 {
         Command::Openapi => {
             println!("{}", crate::api::openapi::document_json());
             0
+        }
+        Command::Simulate(args) => {
+            let stdout = std::io::stdout();
+            let mut out = stdout.lock();
+            match crate::sim::run(&args, &mut out) {
+                Ok(()) => 0,
+                Err(e) => {
+                    eprintln!("recal simulate: {e}");
+                    2
+                }
+            }
         }
     }
 }
