@@ -3,6 +3,8 @@
 //! parameterisation, and the `Idempotency-Key` semantics of measurement
 //! batches. Lengths in mm, angles in rad.
 
+#![allow(clippy::needless_range_loop)] // matrix index arithmetic reads better
+
 mod common;
 
 use common::*;
@@ -181,7 +183,7 @@ fn check_quality(what: &str, e: &Value, n: usize) {
     );
     let cond = e["condition_number"].as_f64().expect("condition_number");
     assert!(
-        cond.is_finite() && cond >= 1.0 && cond < 1e6,
+        (1.0..1e6).contains(&cond),
         "{what}: condition number {cond}"
     );
 }

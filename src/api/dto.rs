@@ -850,6 +850,15 @@ pub fn grid_points(field: &str, grid: &[[f64; 3]]) -> Result<Vec<Vector3<f64>>, 
         .map(|(i, p)| {
             crate::core::error::ensure_finite(&format!("{field}[{i}]"), p)
                 .map_err(|e| core_err(e, ""))?;
+            if !crate::session::within_reach(p) {
+                return Err(ApiError::invalid(
+                    format!("{field}[{i}]"),
+                    format!(
+                        "coordinates are limited to {:.0e} mm",
+                        crate::session::MAX_COORDINATE_MM
+                    ),
+                ));
+            }
             Ok(Vector3::from(*p))
         })
         .collect()

@@ -112,6 +112,16 @@ pub struct Sample {
     pub depth: Option<f64>,
 }
 
+/// Largest coordinate (mm) a measured or grid point may have: 10⁹ mm
+/// (1000 km) is beyond any robot cell and keeps the sums of squares of the
+/// estimators finite.
+pub const MAX_COORDINATE_MM: f64 = 1e9;
+
+/// Whether every coordinate of `p` is within ±[`MAX_COORDINATE_MM`].
+pub fn within_reach(p: &[f64]) -> bool {
+    p.iter().all(|v| v.abs() <= MAX_COORDINATE_MM)
+}
+
 /// What a session is: its method, robot, optional grid and camera.
 #[derive(Debug, Clone)]
 pub struct SessionSpec {
@@ -153,6 +163,17 @@ impl SessionSpec {
         }
         if let Some(p) = &s.position {
             finite(&f("position"), p)?;
+        }
+        let p = self.point_of(s)?;
+        if !within_reach(p.as_slice()) {
+            let which = if s.joints.is_some() { "joints" } else { "position" };
+            return Err(Error::invalid(
+                f(which),
+                format!(
+                    "puts the point {:.3e} mm from the origin; coordinates are limited to {MAX_COORDINATE_MM:.0e} mm",
+                    p.amax()
+                ),
+            ));
         }
         if let Some(im) = &s.image {
             if self.method != Method::Camera {
@@ -264,4 +285,49 @@ pub struct Pairs {
     /// The original sample (None when the grid stood for it).
     pub original_sample: Vec<Option<Sample>>,
     pub current_sample: Vec<Sample>,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn spec() -> SessionSpec {
+        SessionSpec {
+            method: Method::Internal,
+            chain: crate::core::chain::zebra_zero(),
+            grid: None,
+            camera: None,
+        }
+    }
+
+    fn position(p: [f64; 3]) -> Sample {
+        Sample {
+            frame: Frame::Current,
+            point: 0,
+            joints: None,
+            position: Some(p),
+            image: None,
+            depth: None,
+        }
+    }
+
+    #[test]
+    fn coordinates_beyond_reach_are_refused_naming_the_field() {
+        let s = spec();
+        assert!(s.check_sample("samples[0]", &position([1e9, -1e9, 0.0])).is_ok());
+        for bad in [[1e300, 0.0, 0.0], [0.0, -2e9, 0.0]] {
+            match s.check_sample("samples[4]", &position(bad)) {
+                Err(Error::Invalid { field, .. }) => assert_eq!(field, "samples[4].position"),
+                other => panic!("{bad:?}: {other:?}"),
+            }
+        }
+        let mut q = position([0.0; 3]);
+        q.position = None;
+        q.joints = Some(vec![1e300, -1e300, 3.0, 0.0, 0.0, 0.0]);
+        // Revolute joints keep the point within the arm's reach.
+        assert!(s.check_sample("samples[0]", &q).is_ok());
+        assert!(within_reach(&[0.0, MAX_COORDINATE_MM]));
+        assert!(!within_reach(&[f64::NAN]));
+        assert!(!within_reach(&[f64::INFINITY]));
+    }
 }
