@@ -17,7 +17,7 @@ use serde::Serialize;
 use super::noise::NoiseModel;
 use super::scenario::{CameraModel, Scenario};
 use super::stats::{angle_difference, Summary};
-use crate::core::calib::{points, velocity, weighted};
+use crate::core::calib::{camera, points, velocity, weighted};
 use crate::core::pose::Pose;
 use crate::core::rotation;
 use crate::core::Error;
@@ -171,15 +171,14 @@ pub fn validate(setting: &Setting) -> Result<(), String> {
                 "estimator weighted: not available for the velocity method (use internal)".into(),
             );
         }
-        if setting.method == Method::Camera {
-            return Err("estimator weighted: the camera (PnP) method is not available yet".into());
-        }
         if setting.noise.joints.sigma() == 0.0 {
             return Err("estimator weighted: the joint noise has zero variance, so there is nothing to weight by".into());
         }
     }
     if setting.method == Method::Camera {
-        return Err("method camera (perspective-n-point): the estimator is not available yet; use camera-depth (the thesis' variant)".into());
+        camera_of(setting)?
+            .to_camera()
+            .map_err(|e| format!("camera: {e}"))?;
     }
     Ok(())
 }
@@ -260,6 +259,9 @@ pub fn run_trial(setting: &Setting, k: usize) -> Trial {
     };
     let o: Vec<_> = orig.iter().map(|p| p.0).collect();
     let c: Vec<_> = cur.iter().map(|p| p.0).collect();
+    if setting.method == Method::Camera {
+        return camera_trial(setting, &cur, &d);
+    }
     match (setting.method, setting.estimator) {
         (Method::Velocity, _) => {
             match velocity::estimate(&o, &c, &velocity::VelocityOptions::default()) {
@@ -292,6 +294,56 @@ pub fn run_trial(setting: &Setting, k: usize) -> Trial {
                 Err(e) => outcome(Err(e), false, setting),
             }
         }
+    }
+}
+
+/// Method 2 by perspective-n-point: the camera sees the true points in E_b
+/// (plus image noise); the points in E_b1 come from the noisy readings.
+fn camera_trial(setting: &Setting, cur: &[(Vector3<f64>, Matrix3<f64>)], d: &Draw) -> Trial {
+    let s = setting.scenario;
+    let cam = match s.camera.as_ref().map(|c| c.to_camera()) {
+        Some(Ok(c)) => c,
+        Some(Err(e)) => return Trial::Failed(e.to_string()),
+        None => return Trial::Failed("no camera".into()),
+    };
+    let mut image = Vec::with_capacity(cur.len());
+    for (i, p) in s.original_points[..cur.len()].iter().enumerate() {
+        match cam.project(p) {
+            Ok(uv) => image.push(uv + d.image[i]),
+            Err(e) => return Trial::Failed(e.to_string()),
+        }
+    }
+    let sigma = setting.noise.image.sigma();
+    let r = match setting.estimator {
+        EstimatorKind::LeastSquares => {
+            let c: Vec<_> = cur.iter().map(|p| p.0).collect();
+            let o = camera::CameraOptions {
+                image_sigma: (sigma > 0.0).then_some(sigma),
+                ..camera::CameraOptions::default()
+            };
+            camera::estimate_pnp(&cam, &c, &image, &o).map(|e| e.estimate)
+        }
+        EstimatorKind::Weighted => {
+            let pts: Vec<_> = cur
+                .iter()
+                .zip(&image)
+                .map(|(p, m)| weighted::ImagePoint {
+                    image: *m,
+                    current: p.0,
+                    current_cov: p.1,
+                })
+                .collect();
+            weighted::estimate_pnp_weighted(
+                &cam,
+                &pts,
+                sigma,
+                &weighted::WeightedOptions::default(),
+            )
+        }
+    };
+    match r {
+        Ok(e) => outcome(Ok(e.base_from_current), e.converged, setting),
+        Err(e) => outcome(Err(e), false, setting),
     }
 }
 
@@ -391,7 +443,22 @@ pub fn bound(setting: &Setting) -> Result<Bound, String> {
             p.current_cov += lift_covariance(cam, zc, sigma);
         }
     }
-    let cov = weighted::crlb(&pairs, &s.base_from_current).map_err(|e| e.to_string())?;
+    let cov = if setting.method == Method::Camera {
+        let cam = camera_of(setting)?.to_camera().map_err(|e| e.to_string())?;
+        exact &= setting.noise.image.is_gaussian();
+        let c: Vec<_> = pairs.iter().map(|p| p.current).collect();
+        let covs: Vec<_> = pairs.iter().map(|p| p.current_cov).collect();
+        weighted::camera_crlb(
+            &cam,
+            &c,
+            &covs,
+            &s.base_from_current,
+            setting.noise.image.sigma(),
+        )
+    } else {
+        weighted::crlb(&pairs, &s.base_from_current)
+    }
+    .map_err(|e| e.to_string())?;
     let (position, rotation) = weighted::bound_norms(&cov);
     let mut rows = [[0.0; 6]; 6];
     for (i, row) in rows.iter_mut().enumerate() {

@@ -133,6 +133,16 @@ impl CameraModel {
         Some((uv, z, d * rcb))
     }
 
+    /// The same camera as the core's method-2 type (validated).
+    pub fn to_camera(&self) -> crate::core::Result<crate::core::calib::camera::Camera> {
+        crate::core::calib::camera::Camera::new(
+            self.focal_length,
+            self.scale,
+            self.principal_point,
+            self.base_from_camera,
+        )
+    }
+
     /// The point in E_b seen at image point `uv` (px) with depth `z` (mm):
     /// the thesis' lifting (3.27)–(3.30).
     pub fn lift(&self, uv: &Vector2<f64>, z: f64) -> Vector3<f64> {

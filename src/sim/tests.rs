@@ -178,10 +178,10 @@ fn known_mean_removes_the_bias_of_thesis_noise() {
 #[test]
 fn camera_depth_and_velocity_run() {
     let s = Scenario::thesis().unwrap();
-    for method in [Method::CameraDepth, Method::Velocity] {
+    for method in [Method::CameraDepth, Method::Camera, Method::Velocity] {
         let a = SimulateArgs {
             method,
-            ..args("gaussian:0.003", 10, 20, EstimatorKind::LeastSquares)
+            ..args("gaussian:0.003", 18, 20, EstimatorKind::LeastSquares)
         };
         let r = simulate(&s, &a, 1, &|| {}).unwrap();
         assert_eq!(r.accepted_trials, 20, "{method:?} {:?}", r.first_failure);
@@ -201,6 +201,48 @@ fn camera_depth_and_velocity_run() {
     )
     .unwrap();
     assert!((m1.position_rms.unwrap() - m3.position_rms.unwrap()).abs() < 1e-6);
+}
+
+#[test]
+fn weighted_camera_reaches_its_bound() {
+    let s = Scenario::thesis().unwrap();
+    let a = SimulateArgs {
+        method: Method::Camera,
+        image_noise: Some("gaussian:0.5".into()),
+        ..args("gaussian:0.003", 18, 400, EstimatorKind::Weighted)
+    };
+    let w = simulate(&s, &a, 2, &|| {}).unwrap();
+    let u = simulate(
+        &s,
+        &SimulateArgs {
+            estimator: EstimatorKind::LeastSquares,
+            ..a.clone()
+        },
+        2,
+        &|| {},
+    )
+    .unwrap();
+    let [wp, wr] = w.efficiency.unwrap();
+    let [up, _] = u.efficiency.unwrap();
+    // 400 trials: ~3% standard error; 10% is > 3 of them
+    assert!(
+        (wp - 1.0).abs() < 0.1 && (wr - 1.0).abs() < 0.1,
+        "{wp} {wr}"
+    );
+    assert!(up >= wp, "{up} {wp}");
+    // PnP needs 4 points: N = 3 is degenerate for the camera too
+    let d = simulate(
+        &s,
+        &SimulateArgs {
+            points: Some(3),
+            trials: 5,
+            ..a.clone()
+        },
+        1,
+        &|| {},
+    )
+    .unwrap();
+    assert!(d.degenerate);
 }
 
 #[test]
