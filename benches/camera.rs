@@ -89,6 +89,21 @@ fn bench_camera(c: &mut Criterion) {
         })
     });
 
+    let strict = CameraOptions {
+        stopping: recal::core::lsq::Stopping::default(),
+        ..CameraOptions::default()
+    };
+    c.bench_function("estimate_pnp/thesis_grid_18_noisy_tol_1e-12", |b| {
+        b.iter(|| {
+            estimate_pnp(
+                black_box(&case.camera),
+                black_box(&case.current),
+                black_box(&case.image),
+                &strict,
+            )
+        })
+    });
+
     let in_base: Vec<Vector3<f64>> = case
         .current
         .iter()

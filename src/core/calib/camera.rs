@@ -1058,29 +1058,37 @@ pub fn estimate_pnp(
     } else {
         let normalised: Vec<Vector2<f64>> = image.iter().map(|m| proj.normalise(m)).collect();
         let n = points_in_current.len();
-        // the DLT where it is well posed, else EPnP (and P3P below six points)
-        let linear = if n >= DLT_MIN_POINTS && s3 >= DLT_MIN_RATIO * s1 {
-            dlt(&axes, points_in_current, &normalised)
-        } else {
-            None
-        };
-        if let Some(x) = linear {
-            starts.push(base_from_camera.compose(&x));
-        } else if s3 >= EPNP_MIN_RATIO * s1 {
-            if let Some(x) = epnp(&axes, points_in_current, &normalised) {
-                starts.push(base_from_camera.compose(&x));
-            }
-            // EPnP's null space has up to four dimensions below six points
-            if points_in_current.len() < P3P_BELOW {
-                if let Some(x) = p3p(points_in_current, &normalised) {
-                    starts.push(base_from_camera.compose(&x));
+        // Keeps a start (as T_bb1) when it puts every point in front of the
+        // camera; says whether it did.
+        let mut keep = |x: Option<Pose>| -> bool {
+            match x.map(|x| base_from_camera.compose(&x)) {
+                Some(t) if problem.first_behind(&t).is_none() => {
+                    starts.push(t);
+                    true
                 }
+                _ => false,
+            }
+        };
+        let has_depth = s3 >= EPNP_MIN_RATIO * s1;
+        // The DLT where it is well posed; else (or when it fails) EPnP, and
+        // P3P below six points (EPnP's null space has up to four dimensions
+        // there) or when EPnP fails; the homography for coplanar sets or
+        // when all else failed; P3P as the last resort.
+        let mut found = n >= DLT_MIN_POINTS
+            && s3 >= DLT_MIN_RATIO * s1
+            && keep(dlt(&axes, points_in_current, &normalised));
+        if !found && has_depth {
+            found = keep(epnp(&axes, points_in_current, &normalised));
+            if n < P3P_BELOW || !found {
+                found |= keep(p3p(points_in_current, &normalised));
             }
         }
-        if coplanar {
-            if let Some(x) = homography(&axes, points_in_current, &normalised) {
-                starts.push(base_from_camera.compose(&x));
-            }
+        if coplanar || !found {
+            found |= keep(homography(&axes, points_in_current, &normalised));
+        }
+        // a homography from few points is fragile with noise
+        if !found || (coplanar && !has_depth && n < P3P_BELOW) {
+            keep(p3p(points_in_current, &normalised));
         }
     }
 
@@ -1179,8 +1187,25 @@ pub fn estimate_pnp(
     })
 }
 
+/// Gauss–Newton iterations (Armijo rule) tried before Levenberg–Marquardt.
+const GAUSS_NEWTON_ITERATIONS: usize = 10;
+
+/// Refines a start: a few Gauss–Newton steps with the Armijo rule (fast from
+/// the good starts above, where LM's initial damping μ₀ = 10⁻⁴·tr(JᵀJ) only
+/// slows it), then Levenberg–Marquardt, from the Gauss–Newton result when it
+/// converged (LM then just confirms it) or from the start otherwise. The
+/// reported iterations are the linearisations of both.
 fn refine(problem: &PnpProblem<'_>, start: Pose, stop: Stopping) -> Result<lsq::Solution<Pose>> {
-    let s = lsq::levenberg_marquardt(problem, start, stop)?;
+    let gn_stop = Stopping {
+        max_iterations: GAUSS_NEWTON_ITERATIONS.min(stop.max_iterations),
+        ..stop
+    };
+    let (from, done) = match lsq::gauss_newton(problem, start, 1.0, true, gn_stop) {
+        Ok(g) if g.converged && g.cost.is_finite() => (g.x, g.iterations),
+        _ => (start, 0),
+    };
+    let mut s = lsq::levenberg_marquardt(problem, from, stop)?;
+    s.iterations += done;
     if s.cost.is_finite() {
         Ok(s)
     } else {
@@ -1665,6 +1690,40 @@ mod tests {
             prop_assert!(!e.ambiguous);
             let (dp, dr) = e.estimate.base_from_current.distance(&truth);
             prop_assert!(dp < 1e-6 && dr < 1e-9, "{} mm {} rad, rms {}", dp, dr, e.estimate.quality.residual_rms);
+        }
+
+        /// With 0.5 px noise the estimate must fit the image at least as
+        /// well as the truth does (else a wrong local minimum was found).
+        #[test]
+        fn noisy_estimates_fit_better_than_the_truth(
+            truth in any_pose(),
+            raw in proptest::collection::vec(proptest::array::uniform3(-150.0..150.0f64), 4..14),
+            planar in any::<bool>(),
+            noise in proptest::collection::vec(proptest::array::uniform2(-0.5..0.5f64), 14),
+            distance in 400.0..1500.0f64,
+            azimuth in -std::f64::consts::PI..std::f64::consts::PI,
+            elevation in -1.2..1.2f64,
+        ) {
+            let current: Vec<Vector3<f64>> = raw
+                .iter()
+                .map(|p| Vector3::new(p[0], p[1], if planar { 0.0 } else { p[2] }))
+                .collect();
+            let g = points::geometry(&current);
+            let [s1, s2, s3] = g.singular_values;
+            prop_assume!(s2 > 0.2 * s1 && (planar || s3 > 0.2 * s1));
+            let in_base: Vec<_> = current.iter().map(|c| truth.transform_point(c)).collect();
+            let centroid = in_base.iter().fold(Vector3::zeros(), |a, p| a + p) / in_base.len() as f64;
+            let cam = camera_looking_at(centroid, distance, azimuth, elevation, 0.3, 6.0, [100.0, 100.0], [0.0, 0.0]);
+            let image: Vec<_> = in_base
+                .iter()
+                .zip(&noise)
+                .map(|(p, n)| cam.project(p).unwrap() + Vector2::new(n[0], n[1]))
+                .collect();
+            let e = estimate_pnp(&cam, &current, &image, &CameraOptions::default()).unwrap();
+            let problem = PnpProblem { proj: cam.projector(), current: &current, image: &image, rot_scale: 1.0 };
+            let fit = problem.cost(&e.estimate.base_from_current).unwrap();
+            let at_truth = problem.cost(&truth).unwrap();
+            prop_assert!(fit <= at_truth * (1.0 + 1e-9), "{} > {}", fit, at_truth);
         }
 
         #[test]
