@@ -199,3 +199,54 @@ async fn kill9_while_uploading_leaves_whole_batches_only() {
     let e = expect_json(&srv.estimate(&id, &json!({})).await, 200);
     assert_truth("after an interrupted upload", &e);
 }
+
+#[tokio::test]
+async fn sigterm_lets_an_inflight_upload_finish() {
+    use std::io::{Read, Write};
+    use std::time::Duration;
+    let z = thesis();
+    let mut srv = Server::start();
+    let id = srv
+        .create_session(&json!({"robot": "zebra-zero", "method": "internal", "grid": z["grid"]}))
+        .await;
+    let batch = joint_batch("current", &z["joints_current"], &labels());
+    let body = serde_json::to_vec(&batch).unwrap();
+    let addr = srv.base.trim_start_matches("http://").to_string();
+    let mut conn = std::net::TcpStream::connect(&addr).expect("connect");
+    conn.set_read_timeout(Some(Duration::from_secs(30)))
+        .unwrap();
+    let head = format!(
+        "POST /v1/sessions/{id}/measurements HTTP/1.1\r\nHost: {addr}\r\n\
+         Content-Type: application/json\r\nContent-Length: {}\r\n\
+         Idempotency-Key: \"inflight\"\r\n\r\n",
+        body.len()
+    );
+    let half = body.len() / 2;
+    conn.write_all(head.as_bytes()).unwrap();
+    conn.write_all(&body[..half]).unwrap();
+    conn.flush().unwrap();
+    std::thread::sleep(Duration::from_millis(200));
+    // The request is half way in: SIGTERM must let it finish.
+    srv.signal_term();
+    std::thread::sleep(Duration::from_millis(200));
+    assert!(srv.running(), "the server quit with a request in flight");
+    conn.write_all(&body[half..]).unwrap();
+    let mut answer = String::new();
+    let _ = conn.read_to_string(&mut answer);
+    assert!(
+        answer.starts_with("HTTP/1.1 201"),
+        "the in-flight upload is answered 201, got: {answer}"
+    );
+    let store = srv.wait_stopped();
+
+    let srv = Server::start_on(store, &[]);
+    assert_eq!(
+        srv.counts(&id).await,
+        json!({"batches": 1, "original": 0, "current": 18, "pairs": 18})
+    );
+    let r = srv.upload(&id, &batch, Some("\"inflight\"")).await;
+    expect_json(&r, 201);
+    assert_eq!(r.header("idempotent-replayed"), Some("true"));
+    let e = expect_json(&srv.estimate(&id, &json!({})).await, 200);
+    assert_truth("after a graceful stop", &e);
+}

@@ -203,9 +203,8 @@ impl Server {
         }
     }
 
-    /// SIGTERM, wait for a clean exit (status 0), and hand back the
-    /// database directory.
-    pub fn sigterm(mut self) -> Store {
+    /// Sends SIGTERM and returns at once.
+    pub fn signal_term(&self) {
         let pid = self.pid();
         let st = Command::new("kill")
             .arg("-TERM")
@@ -213,6 +212,16 @@ impl Server {
             .status()
             .expect("cannot run kill(1)");
         assert!(st.success(), "kill -TERM {pid} failed");
+    }
+
+    /// Whether the child is still running.
+    pub fn running(&mut self) -> bool {
+        matches!(self.child.as_mut().map(|c| c.try_wait()), Some(Ok(None)))
+    }
+
+    /// Waits for the child to exit cleanly (status 0) after a SIGTERM, and
+    /// hands back the database directory.
+    pub fn wait_stopped(mut self) -> Store {
         let status = self.wait_exit(STOP_TIMEOUT);
         match status {
             Some(s) if s.success() => {}
@@ -223,6 +232,13 @@ impl Server {
         }
         self.child = None;
         self.store.take().expect("store")
+    }
+
+    /// SIGTERM, wait for a clean exit (status 0), and hand back the
+    /// database directory.
+    pub fn sigterm(self) -> Store {
+        self.signal_term();
+        self.wait_stopped()
     }
 
     /// SIGKILL (no chance to flush or checkpoint), reap, and hand back the
