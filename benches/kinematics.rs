@@ -60,6 +60,16 @@ fn bench(c: &mut Criterion) {
         });
     }
     g.finish();
+    // the parts of an estimate
+    let mut g = c.benchmark_group("method1_parts");
+    g.bench_function("check_pairs", |b| b.iter(|| points::check_pairs(black_box(&original), black_box(&current))));
+    g.bench_function("closed_form", |b| b.iter(|| points::closed_form(black_box(&original), black_box(&current))));
+    let e = points::estimate(&original, &current, &Options::default()).unwrap();
+    let m = e.quality.covariance;
+    g.bench_function("symmetric_eigen_6x6", |b| {
+        b.iter(|| nalgebra::linalg::SymmetricEigen::try_new(black_box(m), f64::EPSILON, 1000))
+    });
+    g.finish();
 }
 
 criterion_group!(benches, bench);

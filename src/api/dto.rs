@@ -172,7 +172,7 @@ pub enum JointTypeDto {
 
 /// One joint of a DH model.
 #[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
-#[schema(example = json!({"type": "revolute", "a": 0.0, "alpha": 1.5707963267948966, "d": 0.0, "offset": 0.0, "limits": [-3.14, 3.14]}))]
+#[schema(example = json!({"type": "revolute", "a": 0.0, "alpha": std::f64::consts::FRAC_PI_2, "d": 0.0, "offset": 0.0, "limits": [-3.14, 3.14]}))]
 pub struct JointDto {
     /// `revolute` or `prismatic`.
     #[serde(rename = "type")]
@@ -200,11 +200,11 @@ pub struct JointDto {
 /// A kinematic model (API.md § Robots).
 #[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
 #[schema(example = json!({"name": "zebra-zero", "convention": "standard", "joints": [
-    {"type": "revolute", "a": 0, "alpha": 1.5707963267948966, "d": 0},
+    {"type": "revolute", "a": 0, "alpha": std::f64::consts::FRAC_PI_2, "d": 0},
     {"type": "revolute", "a": 279.4, "alpha": 0, "d": 0},
-    {"type": "revolute", "a": 0, "alpha": -1.5707963267948966, "d": 0},
-    {"type": "revolute", "a": 0, "alpha": 1.5707963267948966, "d": 228.6},
-    {"type": "revolute", "a": 0, "alpha": -1.5707963267948966, "d": 0},
+    {"type": "revolute", "a": 0, "alpha": -(std::f64::consts::FRAC_PI_2), "d": 0},
+    {"type": "revolute", "a": 0, "alpha": std::f64::consts::FRAC_PI_2, "d": 228.6},
+    {"type": "revolute", "a": 0, "alpha": -(std::f64::consts::FRAC_PI_2), "d": 0},
     {"type": "revolute", "a": 0, "alpha": 0, "d": 0}]}))]
 pub struct RobotModel {
     /// A name for people.

@@ -136,18 +136,34 @@ pub fn geometry(points: &[Vector3<f64>]) -> Geometry {
         let d = p - centroid;
         scatter += d * d.transpose();
     }
-    let eig = nalgebra::linalg::SymmetricEigen::new(scatter);
-    let mut s = [
-        eig.eigenvalues[0].max(0.0).sqrt(),
-        eig.eigenvalues[1].max(0.0).sqrt(),
-        eig.eigenvalues[2].max(0.0).sqrt(),
-    ];
-    s.sort_by(|a, b| b.total_cmp(a));
+    let l = symmetric3_eigenvalues(&scatter);
+    let s = [l[0].max(0.0).sqrt(), l[1].max(0.0).sqrt(), l[2].max(0.0).sqrt()];
     Geometry {
         centroid,
         singular_values: s,
         rms_radius: (scatter.trace() / n).sqrt(),
     }
+}
+
+/// Eigenvalues of a symmetric 3x3 matrix, descending, in closed form
+/// (the trigonometric solution of the characteristic cubic, O. K. Smith
+/// 1961): exact to rounding relative to the largest, which is what the
+/// thresholds on their ratios need, and free of iteration.
+pub fn symmetric3_eigenvalues(a: &Matrix3<f64>) -> [f64; 3] {
+    let p1 = a[(0, 1)].powi(2) + a[(0, 2)].powi(2) + a[(1, 2)].powi(2);
+    let q = a.trace() / 3.0;
+    let p2 = (a[(0, 0)] - q).powi(2) + (a[(1, 1)] - q).powi(2) + (a[(2, 2)] - q).powi(2) + 2.0 * p1;
+    if p2 <= f64::MIN_POSITIVE {
+        return [q, q, q];
+    }
+    let p = (p2 / 6.0).sqrt();
+    let b = (a - Matrix3::identity() * q) / p;
+    let r = (b.determinant() / 2.0).clamp(-1.0, 1.0);
+    let phi = r.acos() / 3.0;
+    let l1 = q + 2.0 * p * phi.cos();
+    let l3 = q + 2.0 * p * (phi + 2.0 * std::f64::consts::FRAC_PI_3).cos();
+    let l2 = 3.0 * q - l1 - l3;
+    [l1, l2, l3]
 }
 
 /// Refuses point sets that do not determine a rigid transform: fewer than
@@ -183,7 +199,7 @@ pub fn check_geometry(name: &str, points: &[Vector3<f64>], min_points: usize) ->
 
 /// Checks a set of pairs: equal lengths, at least 3, finite, neither set
 /// coincident nor collinear.
-pub fn check_pairs(original: &[Vector3<f64>], current: &[Vector3<f64>]) -> Result<()> {
+pub fn check_pairs(original: &[Vector3<f64>], current: &[Vector3<f64>]) -> Result<Geometry> {
     if original.len() != current.len() {
         return Err(Error::invalid(
             "current",
@@ -195,8 +211,7 @@ pub fn check_pairs(original: &[Vector3<f64>], current: &[Vector3<f64>]) -> Resul
         ));
     }
     check_geometry("original", original, 3)?;
-    check_geometry("current", current, 3)?;
-    Ok(())
+    check_geometry("current", current, 3)
 }
 
 /// Closed-form least-squares T_bb1 (no initial guess): the rotation nearest
@@ -390,7 +405,7 @@ pub fn estimate(
     current: &[Vector3<f64>],
     opts: &Options,
 ) -> Result<Estimate> {
-    check_pairs(original, current)?;
+    let current_geometry = check_pairs(original, current)?;
     if !(opts.step > 0.0 && opts.step <= 1.0) {
         return Err(Error::invalid("step", "must be in (0, 1]"));
     }
@@ -438,8 +453,7 @@ pub fn estimate(
         .zip(current)
         .map(|(l, c)| (l - pose.transform_point(c)).norm())
         .collect();
-    let rms_radius = geometry(current).rms_radius;
-    let quality = quality_from_normal(&ne, residuals, 3 * original.len(), rms_radius, false)?;
+    let quality = quality_from_normal(&ne, residuals, 3 * original.len(), current_geometry.rms_radius, false)?;
     Ok(Estimate {
         base_from_current: pose,
         points_used: original.len(),
@@ -477,6 +491,26 @@ mod tests {
         let mut bad = cube_points();
         bad[2].x = f64::NAN;
         assert!(matches!(check_pairs(&bad, &bad), Err(Error::InvalidInput { .. })));
+    }
+
+    #[test]
+    fn closed_form_eigenvalues_match_nalgebra() {
+        let pts = cube_points();
+        let mut m = Matrix3::zeros();
+        for p in &pts {
+            m += p * p.transpose();
+        }
+        m[(0, 1)] += 3.0;
+        m[(1, 0)] += 3.0;
+        let ours = symmetric3_eigenvalues(&m);
+        let mut theirs: Vec<f64> = nalgebra::linalg::SymmetricEigen::new(m).eigenvalues.iter().copied().collect();
+        theirs.sort_by(|a, b| b.total_cmp(a));
+        for k in 0..3 {
+            assert!((ours[k] - theirs[k]).abs() < 1e-9 * theirs[0], "{ours:?} {theirs:?}");
+        }
+        assert_eq!(symmetric3_eigenvalues(&Matrix3::identity()), [1.0, 1.0, 1.0]);
+        let d = symmetric3_eigenvalues(&Matrix3::from_diagonal(&Vector3::new(2.0, 5.0, 0.0)));
+        assert!((d[0] - 5.0).abs() < 1e-14 && (d[1] - 2.0).abs() < 1e-14 && d[2].abs() < 1e-14);
     }
 
     #[test]
