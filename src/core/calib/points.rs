@@ -177,8 +177,8 @@ pub fn check_geometry(name: &str, points: &[Vector3<f64>], min_points: usize) ->
             points.len()
         )));
     }
-    for (i, p) in points.iter().enumerate() {
-        ensure_finite(&format!("{name}[{i}]"), p.as_slice())?;
+    if let Some(i) = points.iter().position(|p| !p.iter().all(|v| v.is_finite())) {
+        ensure_finite(&format!("{name}[{i}]"), points[i].as_slice())?;
     }
     let g = geometry(points);
     let [s1, s2, _] = g.singular_values;
