@@ -36,7 +36,7 @@ THESIS = {
     },
 }
 PARAMS = ["position_x", "position_y", "position_z", "phi", "theta", "psi"]
-PNAMES = ["|ΔP_x| mm", "|ΔP_y| mm", "|ΔP_z| mm", "|Δφ| rad", "|Δϑ| rad", "|Δψ| rad"]
+PNAMES = ["ΔP_x (abs, mm)", "ΔP_y (abs, mm)", "ΔP_z (abs, mm)", "Δφ (abs, rad)", "Δϑ (abs, rad)", "Δψ (abs, rad)"]
 SUBSETS = [18, 10, 5, 3]
 
 
@@ -219,7 +219,8 @@ def main():
     w("![internal vs camera N=10](plots/internal_vs_camera_N10.svg)\n")
 
     for th, method, tables in [("internal", "internal", "3.4, 3.6–3.9"),
-                               ("camera", "camera-depth", "3.12–3.15")]:
+                               ("camera", "camera-depth", "3.12–3.15"),
+                               ("camera", "camera-depth-image-only", "3.12–3.15")]:
         w(f"## Per-parameter errors, {method} (Tables {tables})\n")
         w("Thesis: absolute error of its single run. recal: median and 95th percentile of the "
           "absolute error over the trials.\n")
@@ -264,7 +265,7 @@ def main():
     w("Thesis noise, internal sensors. `--known-mean` subtracts the noise's mean "
       "(π/600 rad) from every joint reading before estimating. The CRLB column is the bound "
       "for Gaussian noise of the same variance ((2π/600)²/12).\n")
-    w("| N | readings | bias of P (mm) | |bias| | position RMS | rotation RMS | CRLB position | CRLB rotation |")
+    w("| N | readings | bias of P (mm) | norm of bias (mm) | position RMS | rotation RMS | CRLB position | CRLB rotation |")
     w("|---|---|---|---|---|---|---|---|")
     for (n, label), r in bias.items():
         b = r["errors"]["position_bias"]
@@ -276,9 +277,10 @@ def main():
     ri = runs[("internal", 18)]["errors"]
     w("## Reading\n")
     w("- **One run is not a statistic.** The thesis' single-run position errors (2.90, 2.43, "
-      "7.72 mm for N = 18, 10, 5, internal) are draws from distributions whose spread the "
-      "tables above show; its non-monotone ordering in N (N = 10 better than 18, N = 3 best "
-      "of all) is what single draws do.")
+      "7.72 mm for N = 18, 10, 5, internal) are single draws; its non-monotone ordering in N "
+      "(N = 10 better than 18, N = 3 best of all) is what single draws do. Its N = 18 and "
+      "N = 5 values lie in the upper tail of recal's distributions (near the 95th percentile), "
+      "N = 10 within them.")
     w(f"- **ZYZ angles near ϑ ≈ 0.** The true ϑ = 0.1233 is close to the Euler singularity, "
       f"where φ and ψ trade off: their individual errors are large (median |Δφ| "
       f"{f(ri['phi']['median'])}, |Δψ| {f(ri['psi']['median'])} rad at N = 18) while the rotation "
@@ -299,8 +301,13 @@ def main():
       "12–16% in RMS here. The weighted ML estimator is at the bound.")
     w("- **Camera.** The thesis' camera figures (0.11 mm at N = 18) are far below what its "
       "stated noise allows when joint noise is present in both frames; they are consistent "
-      "with image noise only (column 'image noise only'). PnP failures, if any, are counted "
-      "as failed trials (the estimator returned an error), never as numbers.")
+      "with image noise only (column 'image noise only', and its per-parameter table). "
+      "PnP (the estimator a real camera allows) is much less accurate on this set-up: the "
+      "camera is 1 m away, so depth is poorly observed (CRLB 3.6 mm at N = 18 for 0.5 px), and "
+      "the U[0,1) image noise adds a 0.5 px bias. At N = 10 a few PnP trials end in a wrong "
+      "local minimum (large RMS, see the efficiency table) — a property of the PnP estimator's "
+      "starts, reported as is. Failed trials (the estimator returned an error) are counted, "
+      "never turned into numbers.")
     w("")
     w("Commands (each with `--format json --trials 1000 --seed 1 --samples`):\n")
     w("```")
