@@ -258,3 +258,43 @@ impl From<sqlx::Error> for ApiError {
         }
     }
 }
+
+/// A problem+json response for an error answered by a layer below the
+/// handlers (a framework rejection that was not already a problem), with
+/// `detail` from its body; 5xx details stay in the log.
+pub fn problem_for_status(status: StatusCode, detail: String) -> Response {
+    let (code, title) = match status.as_u16() {
+        400 => ("bad_request", "Bad request"),
+        404 => ("not_found", "Not found"),
+        405 => ("method_not_allowed", "Method not allowed"),
+        408 => ("request_timeout", "Request timeout"),
+        413 => ("payload_too_large", "Payload too large"),
+        415 => ("unsupported_media_type", "Unsupported media type"),
+        422 => ("invalid_input", "Invalid input"),
+        503 => ("service_unavailable", "Service unavailable"),
+        s if s >= 500 => ("internal", "Internal server error"),
+        _ => ("http_error", "HTTP error"),
+    };
+    let detail = if status.is_server_error() {
+        tracing::error!(%status, %detail, "error response from a lower layer");
+        "an internal error occurred; it has been logged".to_string()
+    } else if detail.is_empty() {
+        title.to_string()
+    } else {
+        detail
+    };
+    let problem = Problem {
+        kind: format!("urn:recal:problem:{code}"),
+        title: title.to_string(),
+        status: status.as_u16(),
+        detail,
+        code: code.to_string(),
+        field: None,
+    };
+    let mut resp = (status, serde_json::to_vec(&problem).unwrap_or_default()).into_response();
+    resp.headers_mut().insert(
+        header::CONTENT_TYPE,
+        HeaderValue::from_static("application/problem+json"),
+    );
+    resp
+}

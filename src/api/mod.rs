@@ -107,6 +107,26 @@ async fn method_not_allowed() -> ApiError {
     ApiError::MethodNotAllowed
 }
 
+/// Turns any error response that is not yet problem+json (a rejection by a
+/// framework layer: path decoding, a timeout, ...) into one.
+async fn problem_safety_net(req: axum::extract::Request, next: axum::middleware::Next) -> Response {
+    let resp = next.run(req).await;
+    let status = resp.status();
+    if !(status.is_client_error() || status.is_server_error()) {
+        return resp;
+    }
+    let is_problem = resp
+        .headers()
+        .get(axum::http::header::CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+        .is_some_and(|ct| ct.starts_with("application/problem+json"));
+    if is_problem {
+        return resp;
+    }
+    let body = axum::body::to_bytes(resp.into_body(), 16 * 1024).await.unwrap_or_default();
+    error::problem_for_status(status, String::from_utf8_lossy(&body).trim().to_string())
+}
+
 fn panic_response(_: Box<dyn std::any::Any + Send + 'static>) -> Response {
     ApiError::Internal("a handler panicked".into()).into_response()
 }
@@ -133,6 +153,7 @@ pub fn router(state: AppState) -> Router {
         .method_not_allowed_fallback(method_not_allowed)
         .layer(DefaultBodyLimit::max(limit))
         .layer(CatchPanicLayer::custom(panic_response))
+        .layer(axum::middleware::from_fn(problem_safety_net))
         .layer(TraceLayer::new_for_http())
         .with_state(state)
 }
