@@ -10,4 +10,6 @@
 //! Units: mm, rad, s.
 
 pub mod cartesian;
+pub mod ik;
 pub mod plan;
+pub mod replan;

@@ -860,8 +860,8 @@ mod tests {
                 }
             }
             let last = tr.t.len() - 1;
-            for j in 0..3 {
-                prop_assert!((tr.positions[last][j] - wp[wp.len() - 1][j]).abs() < 1e-9);
+            for (p, w) in tr.positions[last].iter().zip(&wp[wp.len() - 1]) {
+                prop_assert!((p - w).abs() < 1e-9);
             }
             // total time is the sum of the per-segment least times
             let expected: f64 = wp.windows(2).map(|s| (0..3)
