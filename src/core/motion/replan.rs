@@ -547,6 +547,42 @@ mod tests {
     }
 
     #[test]
+    fn a_sample_outside_the_joint_limits_is_unreachable() {
+        // PUMA 560, joint 5 limited to ±100° (1.745 rad); the plan drives it
+        // from 1.5 to 1.9 rad. Its wrist-flipped twin has q5 < −1.745 too.
+        let chain = puma560();
+        let planned: Vec<Vec<f64>> = (0..41)
+            .map(|k| vec![0.3, 0.6, -1.8, 0.4, 1.5 + 0.01 * k as f64, 0.2])
+            .collect();
+        let first_out = planned
+            .iter()
+            .position(|q| q[4] > 100f64.to_radians())
+            .unwrap();
+        match replan_joints(
+            &chain,
+            &Pose::identity(),
+            &planned,
+            0.01,
+            &ReplanOptions::default(),
+        ) {
+            Err(Error::Unreachable {
+                sample: Some(k), ..
+            }) => assert_eq!(k, first_out),
+            other => panic!("{other:?}"),
+        }
+        // the part inside the limits replans exactly
+        let r = replan_joints(
+            &chain,
+            &Pose::identity(),
+            &planned[..first_out],
+            0.01,
+            &ReplanOptions::default(),
+        )
+        .unwrap();
+        assert!(r.max_position_error < 1e-9 && r.max_orientation_error < 1e-12);
+    }
+
+    #[test]
     fn a_jump_is_an_error_not_a_jump() {
         let chain = zebra_zero();
         let mut poses = circle(200);
