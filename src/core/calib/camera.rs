@@ -83,6 +83,11 @@ const DLT_MIN_RATIO: f64 = 0.05;
 /// Point sets with depth and fewer points than this also get a P3P start.
 const P3P_BELOW: usize = 6;
 
+/// `s₃ / s₁` below which the mirror of the best solution through the
+/// points' best-fit plane is also refined (the second minimum of planar and
+/// nearly planar targets).
+const NEAR_PLANAR_RATIO: f64 = 0.25;
+
 /// A pinhole camera fixed in the workspace (SPEC §5).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Camera {
@@ -1070,15 +1075,17 @@ pub fn estimate_pnp(
             }
         };
         let has_depth = s3 >= EPNP_MIN_RATIO * s1;
-        // The DLT where it is well posed; else (or when it fails) EPnP, and
-        // P3P below six points (EPnP's null space has up to four dimensions
-        // there) or when EPnP fails; the homography for coplanar sets or
-        // when all else failed; P3P as the last resort.
-        let mut found = n >= DLT_MIN_POINTS
-            && s3 >= DLT_MIN_RATIO * s1
-            && keep(dlt(&axes, points_in_current, &normalised));
-        if !found && has_depth {
-            found = keep(epnp(&axes, points_in_current, &normalised));
+        // Every well-posed closed-form start is computed (they are cheap):
+        // the DLT where it is well posed, EPnP where the set has depth, P3P
+        // below six points (EPnP's null space has up to four dimensions
+        // there) or when the others fail, the homography for coplanar sets
+        // or when all else failed.
+        let mut found = false;
+        if n >= DLT_MIN_POINTS && s3 >= DLT_MIN_RATIO * s1 {
+            found |= keep(dlt(&axes, points_in_current, &normalised));
+        }
+        if has_depth {
+            found |= keep(epnp(&axes, points_in_current, &normalised));
             if n < P3P_BELOW || !found {
                 found |= keep(p3p(points_in_current, &normalised));
             }
@@ -1092,10 +1099,22 @@ pub fn estimate_pnp(
         }
     }
 
-    // Refine every start; keep the lowest cost.
+    // Refine the starts in order of their cost; a further start is refined
+    // only when it already fits better than the best refined solution (a
+    // start that noise sent into another basin is caught this way, at the
+    // price of one more refinement only when it happens).
+    let mut order: Vec<(f64, Pose)> = starts
+        .iter()
+        .map(|s| (problem.cost(s).unwrap_or(f64::INFINITY), *s))
+        .collect();
+    order.sort_by(|a, b| a.0.total_cmp(&b.0));
     let mut solutions: Vec<lsq::Solution<Pose>> = Vec::with_capacity(4);
     let mut last_error = None;
-    for start in &starts {
+    for (start_cost, start) in &order {
+        let best_so_far = solutions.iter().map(|s| s.cost).fold(f64::INFINITY, f64::min);
+        if !solutions.is_empty() && !(*start_cost < best_so_far) {
+            continue;
+        }
         match refine(&problem, *start, opts.stopping) {
             Ok(s) => solutions.push(s),
             Err(e) => last_error = Some(e),
@@ -1104,8 +1123,9 @@ pub fn estimate_pnp(
     let best_index = |sols: &[lsq::Solution<Pose>]| {
         (0..sols.len()).min_by(|&a, &b| sols[a].cost.total_cmp(&sols[b].cost))
     };
-    // The planar target's mirror of the best so far.
-    if coplanar {
+    // The mirror of the best so far through the points' plane: the other
+    // minimum of planar and nearly planar targets.
+    if s3 < NEAR_PLANAR_RATIO * s1 {
         if let Some(b) = best_index(&solutions) {
             let x = problem.proj.camera_from_base.compose(&solutions[b].x);
             if let Some(m) = mirror(&axes, &x) {
