@@ -778,13 +778,21 @@ async fn velocity_one_point_example_is_a_pure_translation() {
     let o = floats(&ex["original"]);
     let c = floats(&ex["current"]);
     expect_json(
-        &srv.upload(&id, &position_batch("original", &[o.clone()]), None)
-            .await,
+        &srv.upload(
+            &id,
+            &position_batch("original", std::slice::from_ref(&o)),
+            None,
+        )
+        .await,
         201,
     );
     let r = expect_json(
-        &srv.upload(&id, &position_batch("current", &[c.clone()]), None)
-            .await,
+        &srv.upload(
+            &id,
+            &position_batch("current", std::slice::from_ref(&c)),
+            None,
+        )
+        .await,
         201,
     );
     assert_eq!(r["pairs"], 1);
