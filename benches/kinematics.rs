@@ -10,7 +10,9 @@ use recal::core::calib::points::{self, Options, Parameterization, Solver};
 use recal::core::chain::zebra_zero;
 
 fn thesis_pairs() -> (Vec<Vector3<f64>>, Vec<Vector3<f64>>) {
-    let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/data/zebra_zero.json")).unwrap();
+    let text =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/data/zebra_zero.json"))
+            .unwrap();
     let v: serde_json::Value = serde_json::from_str(&text).unwrap();
     let chain = zebra_zero();
     let pts = |key: &str| -> Vec<Vector3<f64>> {
@@ -19,7 +21,12 @@ fn thesis_pairs() -> (Vec<Vector3<f64>>, Vec<Vector3<f64>>) {
             .unwrap()
             .iter()
             .map(|q| {
-                let q: Vec<f64> = q.as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect();
+                let q: Vec<f64> = q
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .map(|x| x.as_f64().unwrap())
+                    .collect();
                 chain.forward(&q).unwrap().translation
             })
             .collect()
@@ -36,18 +43,40 @@ fn thesis_pairs() -> (Vec<Vector3<f64>>, Vec<Vector3<f64>>) {
 fn bench(c: &mut Criterion) {
     let chain = zebra_zero();
     let q = [0.3, -0.5, 0.9, 1.1, -0.4, 2.0];
-    c.bench_function("fk_6dof", |b| b.iter(|| chain.forward_unchecked(black_box(&q))));
+    c.bench_function("fk_6dof", |b| {
+        b.iter(|| chain.forward_unchecked(black_box(&q)))
+    });
     c.bench_function("fk_jacobian_6dof", |b| {
         b.iter(|| chain.forward_and_jacobian_unchecked(black_box(&q)))
     });
     let (original, current) = thesis_pairs();
     let mut g = c.benchmark_group("method1_18_points");
     let cases = [
-        ("closed-form", Solver::ClosedForm, Parameterization::Quaternion),
-        ("gauss-newton-quaternion", Solver::GaussNewton, Parameterization::Quaternion),
-        ("gauss-newton-euler", Solver::GaussNewton, Parameterization::EulerZyz),
-        ("levenberg-marquardt-quaternion", Solver::LevenbergMarquardt, Parameterization::Quaternion),
-        ("levenberg-marquardt-euler", Solver::LevenbergMarquardt, Parameterization::EulerZyz),
+        (
+            "closed-form",
+            Solver::ClosedForm,
+            Parameterization::Quaternion,
+        ),
+        (
+            "gauss-newton-quaternion",
+            Solver::GaussNewton,
+            Parameterization::Quaternion,
+        ),
+        (
+            "gauss-newton-euler",
+            Solver::GaussNewton,
+            Parameterization::EulerZyz,
+        ),
+        (
+            "levenberg-marquardt-quaternion",
+            Solver::LevenbergMarquardt,
+            Parameterization::Quaternion,
+        ),
+        (
+            "levenberg-marquardt-euler",
+            Solver::LevenbergMarquardt,
+            Parameterization::EulerZyz,
+        ),
     ];
     for (name, solver, parameterization) in cases {
         let o = Options {
@@ -62,8 +91,12 @@ fn bench(c: &mut Criterion) {
     g.finish();
     // the parts of an estimate
     let mut g = c.benchmark_group("method1_parts");
-    g.bench_function("check_pairs", |b| b.iter(|| points::check_pairs(black_box(&original), black_box(&current))));
-    g.bench_function("closed_form", |b| b.iter(|| points::closed_form(black_box(&original), black_box(&current))));
+    g.bench_function("check_pairs", |b| {
+        b.iter(|| points::check_pairs(black_box(&original), black_box(&current)))
+    });
+    g.bench_function("closed_form", |b| {
+        b.iter(|| points::closed_form(black_box(&original), black_box(&current)))
+    });
     let e = points::estimate(&original, &current, &Options::default()).unwrap();
     let m = e.quality.covariance;
     g.bench_function("symmetric_eigen_6x6", |b| {

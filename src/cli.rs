@@ -28,14 +28,20 @@ pub fn run(cli: Cli) -> i32 {
     match cli.command {
         Command::Serve(config) => {
             init_tracing();
-            let rt = match tokio::runtime::Builder::new_multi_thread().enable_all().build() {
+            let rt = match tokio::runtime::Builder::new_multi_thread()
+                .enable_all()
+                .build()
+            {
                 Ok(rt) => rt,
                 Err(e) => {
                     eprintln!("recal: cannot start the runtime: {e}");
                     return 1;
                 }
             };
-            match rt.block_on(crate::server::serve(config, crate::server::shutdown_signal())) {
+            match rt.block_on(crate::server::serve(
+                config,
+                crate::server::shutdown_signal(),
+            )) {
                 Ok(()) => 0,
                 Err(e) => {
                     eprintln!("recal: {e}");

@@ -27,11 +27,16 @@ pub enum ServeError {
 
 /// Opens and migrates the database, binds, prints `listening on ADDR` on
 /// stdout, and serves until `shutdown` resolves; in-flight requests finish.
-pub async fn serve(config: Config, shutdown: impl Future<Output = ()> + Send + 'static) -> Result<(), ServeError> {
-    let db = Db::open(&config.database).await.map_err(|source| ServeError::Database {
-        path: config.database.display().to_string(),
-        source,
-    })?;
+pub async fn serve(
+    config: Config,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> Result<(), ServeError> {
+    let db = Db::open(&config.database)
+        .await
+        .map_err(|source| ServeError::Database {
+            path: config.database.display().to_string(),
+            source,
+        })?;
     let listener = tokio::net::TcpListener::bind(&config.listen)
         .await
         .map_err(|source| ServeError::Bind {

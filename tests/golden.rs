@@ -68,18 +68,31 @@ fn check_fk(file: &str) {
         let q: Vec<f64> = c["joints"].as_array().unwrap().iter().map(f).collect();
         let (pose, jac) = chain.forward_and_jacobian(&q).unwrap();
         let p = vec3(&c["pose"]["position"]);
-        assert!((pose.translation - p).amax() < 1e-6, "{file} case {k}: {} vs {p}", pose.translation);
+        assert!(
+            (pose.translation - p).amax() < 1e-6,
+            "{file} case {k}: {} vs {p}",
+            pose.translation
+        );
         let m = mat3(&c["pose"]["matrix"]);
-        assert!((pose.rotation - m).amax() < 1e-9, "{file} case {k} rotation");
+        assert!(
+            (pose.rotation - m).amax() < 1e-9,
+            "{file} case {k} rotation"
+        );
         let qr = c["pose"]["quaternion"].as_array().unwrap();
         let q_ours = pose.quaternion();
         for i in 0..4 {
-            assert!((q_ours[i] - f(&qr[i])).abs() < 1e-9, "{file} case {k} quaternion");
+            assert!(
+                (q_ours[i] - f(&qr[i])).abs() < 1e-9,
+                "{file} case {k} quaternion"
+            );
         }
         let jr = c["jacobian"].as_array().unwrap();
         for (row, jrow) in jr.iter().enumerate() {
             for (col, v) in jrow.as_array().unwrap().iter().enumerate() {
-                assert!((jac[(row, col)] - f(v)).abs() < 1e-6, "{file} case {k} J[{row},{col}]");
+                assert!(
+                    (jac[(row, col)] - f(v)).abs() < 1e-6,
+                    "{file} case {k} J[{row},{col}]"
+                );
             }
         }
     }
@@ -106,21 +119,31 @@ fn forward_kinematics_puma560() {
 fn rotations() {
     let r = reference("rotations.json");
     for (k, c) in r["cases"].as_array().unwrap().iter().enumerate() {
-        let e = [f(&c["euler_zyz"][0]), f(&c["euler_zyz"][1]), f(&c["euler_zyz"][2])];
+        let e = [
+            f(&c["euler_zyz"][0]),
+            f(&c["euler_zyz"][1]),
+            f(&c["euler_zyz"][2]),
+        ];
         let m = mat3(&c["matrix"]);
         let q: Vec<f64> = c["quaternion"].as_array().unwrap().iter().map(f).collect();
         let from_euler = rotation::matrix_from_euler_zyz(e);
         assert!((from_euler - m).amax() < 1e-9, "case {k}: euler -> matrix");
         let q_ours = rotation::quaternion_from_matrix(&m);
         for i in 0..4 {
-            assert!((q_ours[i] - q[i]).abs() < 1e-9, "case {k}: matrix -> quaternion {q_ours:?} vs {q:?}");
+            assert!(
+                (q_ours[i] - q[i]).abs() < 1e-9,
+                "case {k}: matrix -> quaternion {q_ours:?} vs {q:?}"
+            );
         }
         let m_q = rotation::matrix_from_quaternion([q[0], q[1], q[2], q[3]]).unwrap();
         assert!((m_q - m).amax() < 1e-9, "case {k}: quaternion -> matrix");
         let e_ours = rotation::euler_zyz_from_matrix(&m);
         let want = &c["euler_zyz_from_matrix"];
         for i in 0..3 {
-            assert!((e_ours[i] - f(&want[i])).abs() < 1e-9, "case {k}: matrix -> euler {e_ours:?} vs {want}");
+            assert!(
+                (e_ours[i] - f(&want[i])).abs() < 1e-9,
+                "case {k}: matrix -> euler {e_ours:?} vs {want}"
+            );
         }
         if c["singular"].as_bool().unwrap() {
             assert_eq!(e_ours[2], 0.0, "case {k}: psi = 0 at the singularity");
@@ -132,10 +155,16 @@ fn rotations() {
 fn thesis_worked_example() {
     let r = reference("zebra_zero.json");
     let t = &r["truth"];
-    let e = [f(&t["euler_zyz"][0]), f(&t["euler_zyz"][1]), f(&t["euler_zyz"][2])];
+    let e = [
+        f(&t["euler_zyz"][0]),
+        f(&t["euler_zyz"][1]),
+        f(&t["euler_zyz"][2]),
+    ];
     let base_from_current = Pose::new(rotation::matrix_from_euler_zyz(e), vec3(&t["position"]));
     let w = &r["worked_example"];
-    let current = base_from_current.inverse().transform_point(&vec3(&w["original"]));
+    let current = base_from_current
+        .inverse()
+        .transform_point(&vec3(&w["original"]));
     assert!((current - vec3(&w["current_exact"])).amax() < 1e-5);
     // The thesis prints x = 157.24 where 157.2507 is exact: its figures are
     // good to about 0.02 mm.
@@ -186,10 +215,19 @@ fn registration_reaches_the_least_squares_optimum() {
         for o in all_options() {
             let e = points::estimate(&original, &current, &o).unwrap();
             let (dp, dr) = e.base_from_current.distance(&want);
-            assert!(dp < 1e-6 && dr < 1e-9, "{label} {:?}/{:?}: {dp} mm {dr} rad", o.solver, o.parameterization);
+            assert!(
+                dp < 1e-6 && dr < 1e-9,
+                "{label} {:?}/{:?}: {dp} mm {dr} rad",
+                o.solver,
+                o.parameterization
+            );
             assert!(e.converged, "{label} {:?}", o.solver);
             let rms = f(&c["residual_rms_mm"]);
-            assert!((e.quality.residual_rms - rms).abs() < 1e-6 * rms.max(1.0), "{label}: rms {} vs {rms}", e.quality.residual_rms);
+            assert!(
+                (e.quality.residual_rms - rms).abs() < 1e-6 * rms.max(1.0),
+                "{label}: rms {} vs {rms}",
+                e.quality.residual_rms
+            );
         }
     }
 }
@@ -202,7 +240,9 @@ fn registration_rejects_degenerate_input() {
         let current = points(&c["current"]);
         for o in all_options() {
             match points::estimate(&original, &current, &o) {
-                Err(Error::Degenerate { reason }) => assert!(reason.contains("collinear"), "{reason}"),
+                Err(Error::Degenerate { reason }) => {
+                    assert!(reason.contains("collinear"), "{reason}")
+                }
                 other => panic!("{}: expected degenerate, got {other:?}", c["label"]),
             }
         }
@@ -218,9 +258,16 @@ fn covariance_matches_the_scatter_of_noisy_estimates() {
     let r = reference("zebra_zero.json");
     let grid = points(&r["grid"]);
     let t = &r["truth"];
-    let e = [f(&t["euler_zyz"][0]), f(&t["euler_zyz"][1]), f(&t["euler_zyz"][2])];
+    let e = [
+        f(&t["euler_zyz"][0]),
+        f(&t["euler_zyz"][1]),
+        f(&t["euler_zyz"][2]),
+    ];
     let truth = Pose::new(rotation::matrix_from_euler_zyz(e), vec3(&t["position"]));
-    let current: Vec<_> = grid.iter().map(|p| truth.inverse().transform_point(p)).collect();
+    let current: Vec<_> = grid
+        .iter()
+        .map(|p| truth.inverse().transform_point(p))
+        .collect();
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
     let normal = Normal::new(0.0, 0.5).unwrap();
     let trials = 2000;
@@ -229,7 +276,13 @@ fn covariance_matches_the_scatter_of_noisy_estimates() {
     for _ in 0..trials {
         let noisy: Vec<_> = grid
             .iter()
-            .map(|p| p + Vector3::new(normal.sample(&mut rng), normal.sample(&mut rng), normal.sample(&mut rng)))
+            .map(|p| {
+                p + Vector3::new(
+                    normal.sample(&mut rng),
+                    normal.sample(&mut rng),
+                    normal.sample(&mut rng),
+                )
+            })
             .collect();
         let est = points::estimate(&noisy, &current, &Options::default()).unwrap();
         sum_sq += (est.base_from_current.translation - truth.translation).norm_squared();
@@ -238,5 +291,8 @@ fn covariance_matches_the_scatter_of_noisy_estimates() {
     let empirical = (sum_sq / trials as f64).sqrt();
     let predicted = (reported / trials as f64).sqrt();
     // 2000 trials: sampling error of an RMS ~ 1/sqrt(2·2000·3) ≈ 1%.
-    assert!((empirical / predicted - 1.0).abs() < 0.05, "empirical {empirical} vs predicted {predicted}");
+    assert!(
+        (empirical / predicted - 1.0).abs() < 0.05,
+        "empirical {empirical} vs predicted {predicted}"
+    );
 }

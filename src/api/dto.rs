@@ -61,7 +61,9 @@ impl PoseIn {
         if let Some(m) = self.matrix {
             let m4 = Matrix4::from_fn(|i, j| m[i][j]);
             let pose = Pose::from_matrix4(&m4, POSE_AGREEMENT_TOL).map_err(|e| match e {
-                crate::core::Error::InvalidInput { reason, .. } => ApiError::invalid(f("matrix"), reason),
+                crate::core::Error::InvalidInput { reason, .. } => {
+                    ApiError::invalid(f("matrix"), reason)
+                }
                 other => core_err(other, ""),
             })?;
             if let Some(p) = position {
@@ -77,7 +79,9 @@ impl PoseIn {
         }
         if let Some(q) = self.quaternion {
             let r = rotation::matrix_from_quaternion(q).map_err(|e| match e {
-                crate::core::Error::InvalidInput { reason, .. } => ApiError::invalid(f("quaternion"), reason),
+                crate::core::Error::InvalidInput { reason, .. } => {
+                    ApiError::invalid(f("quaternion"), reason)
+                }
                 other => core_err(other, ""),
             })?;
             rotations.push(("quaternion", r));
@@ -172,7 +176,7 @@ pub enum JointTypeDto {
 
 /// One joint of a DH model.
 #[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
-#[schema(example = json!({"type": "revolute", "a": 0.0, "alpha": std::f64::consts::FRAC_PI_2, "d": 0.0, "offset": 0.0, "limits": [-3.14, 3.14]}))]
+#[schema(example = json!({"type": "revolute", "a": 0.0, "alpha": std::f64::consts::FRAC_PI_2, "d": 0.0, "offset": 0.0, "limits": [-3.0, 3.0]}))]
 pub struct JointDto {
     /// `revolute` or `prismatic`.
     #[serde(rename = "type")]
@@ -229,7 +233,10 @@ impl RobotModel {
     pub fn to_chain(&self, prefix: &str) -> Result<Chain, ApiError> {
         let p = |m: &str| super::error::join_field(prefix, m);
         if self.name.trim().is_empty() || self.name.chars().count() > MAX_NAME {
-            return Err(ApiError::invalid(p("name"), format!("must be 1 to {MAX_NAME} characters")));
+            return Err(ApiError::invalid(
+                p("name"),
+                format!("must be 1 to {MAX_NAME} characters"),
+            ));
         }
         let joints = self
             .joints
@@ -311,6 +318,7 @@ pub struct RobotList {
 }
 
 /// A robot by id (string) or an inline model (object).
+#[allow(clippy::large_enum_variant)] // parsed once per request
 #[derive(Debug, Clone, Serialize, ToSchema)]
 #[serde(untagged)]
 pub enum RobotRef {
@@ -325,11 +333,9 @@ impl<'de> Deserialize<'de> for RobotRef {
         let v = serde_json::Value::deserialize(d)?;
         match v {
             serde_json::Value::String(s) => Ok(RobotRef::Id(s)),
-            serde_json::Value::Object(_) => {
-                serde_path_to_error::deserialize::<_, RobotModel>(v).map(RobotRef::Model).map_err(|e| {
-                    serde::de::Error::custom(format!("{}: {}", e.path(), e.inner()))
-                })
-            }
+            serde_json::Value::Object(_) => serde_path_to_error::deserialize::<_, RobotModel>(v)
+                .map(RobotRef::Model)
+                .map_err(|e| serde::de::Error::custom(format!("{}: {}", e.path(), e.inner()))),
             _ => Err(serde::de::Error::custom(
                 "expected a robot id (string) or a model (object)",
             )),
@@ -832,7 +838,11 @@ pub struct EstimateResponse {
 /// 6x6 matrix as rows, `None` if any entry is not finite.
 pub fn matrix6_rows(m: &nalgebra::Matrix6<f64>) -> Option<Vec<Vec<f64>>> {
     if m.iter().all(|v| v.is_finite()) {
-        Some((0..6).map(|i| (0..6).map(|j| m[(i, j)]).collect()).collect())
+        Some(
+            (0..6)
+                .map(|i| (0..6).map(|j| m[(i, j)]).collect())
+                .collect(),
+        )
     } else {
         None
     }

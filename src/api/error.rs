@@ -117,7 +117,11 @@ impl ApiError {
     fn parts(&self) -> (StatusCode, &'static str, &'static str) {
         use ApiError::*;
         match self {
-            Invalid { .. } => (StatusCode::UNPROCESSABLE_ENTITY, "invalid_input", "Invalid input"),
+            Invalid { .. } => (
+                StatusCode::UNPROCESSABLE_ENTITY,
+                "invalid_input",
+                "Invalid input",
+            ),
             MalformedJson(_) => (StatusCode::BAD_REQUEST, "malformed_json", "Malformed JSON"),
             InvalidHeader { .. } => (StatusCode::BAD_REQUEST, "invalid_header", "Invalid header"),
             UnsupportedMediaType => (
@@ -141,13 +145,21 @@ impl ApiError {
                 "degenerate_points",
                 "Degenerate points",
             ),
-            Singular(_) => (StatusCode::UNPROCESSABLE_ENTITY, "singular", "Singular problem"),
+            Singular(_) => (
+                StatusCode::UNPROCESSABLE_ENTITY,
+                "singular",
+                "Singular problem",
+            ),
             NotConverged(_) => (
                 StatusCode::UNPROCESSABLE_ENTITY,
                 "not_converged",
                 "Not converged",
             ),
-            Unreachable { .. } => (StatusCode::UNPROCESSABLE_ENTITY, "unreachable", "Unreachable"),
+            Unreachable { .. } => (
+                StatusCode::UNPROCESSABLE_ENTITY,
+                "unreachable",
+                "Unreachable",
+            ),
             IdempotencyConflict(_) => (
                 StatusCode::UNPROCESSABLE_ENTITY,
                 "idempotency_conflict",

@@ -21,7 +21,12 @@ fn is_json(parts_ct: Option<&header::HeaderValue>) -> bool {
     let Some(ct) = parts_ct.and_then(|v| v.to_str().ok()) else {
         return false;
     };
-    let mime = ct.split(';').next().unwrap_or("").trim().to_ascii_lowercase();
+    let mime = ct
+        .split(';')
+        .next()
+        .unwrap_or("")
+        .trim()
+        .to_ascii_lowercase();
     mime == "application/json" || (mime.starts_with("application/") && mime.ends_with("+json"))
 }
 
@@ -43,7 +48,8 @@ pub fn parse_json<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, ApiError> {
     let value: Result<T, _> = serde_path_to_error::deserialize(&mut de);
     match value {
         Ok(v) => {
-            de.end().map_err(|e| ApiError::MalformedJson(format!("invalid JSON: {e}")))?;
+            de.end()
+                .map_err(|e| ApiError::MalformedJson(format!("invalid JSON: {e}")))?;
             Ok(v)
         }
         Err(err) => {
@@ -64,7 +70,11 @@ pub fn parse_json<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, ApiError> {
                         .map(|(m, _)| m.to_string())
                         .unwrap_or(msg);
                     Err(ApiError::invalid(
-                        if field.is_empty() { "body".to_string() } else { field },
+                        if field.is_empty() {
+                            "body".to_string()
+                        } else {
+                            field
+                        },
                         msg,
                     ))
                 }
@@ -142,7 +152,10 @@ pub fn parse_idempotency_key(raw: &str) -> Result<String, String> {
         if raw.is_empty() {
             return Err("is empty".into());
         }
-        if !raw.chars().all(|c| c.is_ascii_graphic() && c != '"' && c != '\\') {
+        if !raw
+            .chars()
+            .all(|c| c.is_ascii_graphic() && c != '"' && c != '\\')
+        {
             return Err("a bare key must be printable ASCII without spaces, quotes or backslashes (or quote it)".into());
         }
         raw.to_string()
@@ -170,7 +183,9 @@ impl<S: Send + Sync> FromRequestParts<S> for IdempotencyKey {
         let s = v
             .to_str()
             .map_err(|_| invalid("only printable ASCII is allowed".into()))?;
-        parse_idempotency_key(s).map(|k| IdempotencyKey(Some(k))).map_err(invalid)
+        parse_idempotency_key(s)
+            .map(|k| IdempotencyKey(Some(k)))
+            .map_err(invalid)
     }
 }
 
@@ -180,7 +195,10 @@ mod tests {
 
     #[test]
     fn idempotency_keys() {
-        assert_eq!(parse_idempotency_key("\"batch-0001\"").unwrap(), "batch-0001");
+        assert_eq!(
+            parse_idempotency_key("\"batch-0001\"").unwrap(),
+            "batch-0001"
+        );
         assert_eq!(parse_idempotency_key("batch-0001").unwrap(), "batch-0001");
         assert_eq!(parse_idempotency_key("\"a \\\"b\\\"\"").unwrap(), "a \"b\"");
         assert!(parse_idempotency_key("\"open").is_err());

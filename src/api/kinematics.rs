@@ -21,7 +21,10 @@ pub async fn forward(
 ) -> Result<Json<ForwardResponse>, ApiError> {
     let robot = robots::resolve(&state, &req.robot, "robot").await?;
     if req.joints.is_empty() {
-        return Err(ApiError::invalid("joints", "give at least one joint vector"));
+        return Err(ApiError::invalid(
+            "joints",
+            "give at least one joint vector",
+        ));
     }
     if req.joints.len() > MAX_FORWARD {
         return Err(ApiError::invalid(

@@ -123,7 +123,9 @@ async fn problem_safety_net(req: axum::extract::Request, next: axum::middleware:
     if is_problem {
         return resp;
     }
-    let body = axum::body::to_bytes(resp.into_body(), 16 * 1024).await.unwrap_or_default();
+    let body = axum::body::to_bytes(resp.into_body(), 16 * 1024)
+        .await
+        .unwrap_or_default();
     error::problem_for_status(status, String::from_utf8_lossy(&body).trim().to_string())
 }
 
@@ -145,10 +147,16 @@ pub fn router(state: AppState) -> Router {
         .route("/v1/trajectories/cartesian", post(motion::cartesian_path))
         .route("/v1/sessions", get(sessions::list).post(sessions::create))
         .route("/v1/sessions/{id}", get(sessions::get_one))
-        .route("/v1/sessions/{id}/measurements", post(sessions::measurements))
+        .route(
+            "/v1/sessions/{id}/measurements",
+            post(sessions::measurements),
+        )
         .route("/v1/sessions/{id}/estimate", post(sessions::estimate))
         .route("/v1/sessions/{id}/replan", post(motion::replan_session))
-        .route("/v1/sessions/{id}/replans/{replan_id}", get(motion::get_replan))
+        .route(
+            "/v1/sessions/{id}/replans/{replan_id}",
+            get(motion::get_replan),
+        )
         .fallback(no_route)
         .method_not_allowed_fallback(method_not_allowed)
         .layer(DefaultBodyLimit::max(limit))

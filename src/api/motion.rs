@@ -275,14 +275,24 @@ pub async fn cartesian_path(
     ApiJson(req): ApiJson<CartesianRequest>,
 ) -> Result<Json<CartesianResponse>, ApiError> {
     if req.poses.len() != 2 {
-        return Err(ApiError::invalid("poses", "give exactly two poses: start and end"));
+        return Err(ApiError::invalid(
+            "poses",
+            "give exactly two poses: start and end",
+        ));
     }
     let start = req.poses[0].to_pose("poses[0]")?;
     let end = req.poses[1].to_pose("poses[1]")?;
     let via = match (req.kind, req.via) {
-        (PathKindDto::Arc, None) => return Err(ApiError::invalid("via", "an arc needs a point to pass through")),
+        (PathKindDto::Arc, None) => {
+            return Err(ApiError::invalid(
+                "via",
+                "an arc needs a point to pass through",
+            ))
+        }
         (PathKindDto::Arc, Some(v)) => Some(Vector3::from(v)),
-        (PathKindDto::Line, Some(_)) => return Err(ApiError::invalid("via", "a line takes no via point")),
+        (PathKindDto::Line, Some(_)) => {
+            return Err(ApiError::invalid("via", "a line takes no via point"))
+        }
         (PathKindDto::Line, None) => None,
     };
     let (duration, dt) = (req.duration, req.dt);
@@ -345,13 +355,19 @@ pub async fn replan_session(
     let mut opts = replan::ReplanOptions::default();
     if let Some(g) = req.gain {
         if !(g.is_finite() && g >= 0.0) {
-            return Err(ApiError::invalid("gain", "must be a finite number >= 0 (1/s)"));
+            return Err(ApiError::invalid(
+                "gain",
+                "must be a finite number >= 0 (1/s)",
+            ));
         }
         opts.gain = g;
     }
     let dt = req.trajectory.dt;
     if !(dt.is_finite() && dt > 0.0) {
-        return Err(ApiError::invalid("trajectory.dt", "must be a finite number > 0 (s)"));
+        return Err(ApiError::invalid(
+            "trajectory.dt",
+            "must be a finite number > 0 (s)",
+        ));
     }
     if let Some(seed) = &req.seed {
         chain.check_joints("seed", seed)?;
@@ -362,12 +378,18 @@ pub async fn replan_session(
     }
     let (planned, member) = match (&req.trajectory.joints, &req.trajectory.poses) {
         (Some(_), Some(_)) => {
-            return Err(ApiError::invalid("trajectory", "give either `joints` or `poses`, not both"))
+            return Err(ApiError::invalid(
+                "trajectory",
+                "give either `joints` or `poses`, not both",
+            ))
         }
         (None, None) => return Err(ApiError::invalid("trajectory", "give `joints` or `poses`")),
         (Some(j), None) => {
             if j.is_empty() {
-                return Err(ApiError::invalid("trajectory.joints", "must hold at least one sample"));
+                return Err(ApiError::invalid(
+                    "trajectory.joints",
+                    "must hold at least one sample",
+                ));
             }
             if j.len() > plan::MAX_SAMPLES {
                 return Err(ApiError::invalid(
@@ -382,7 +404,10 @@ pub async fn replan_session(
         }
         (None, Some(p)) => {
             if p.is_empty() {
-                return Err(ApiError::invalid("trajectory.poses", "must hold at least one sample"));
+                return Err(ApiError::invalid(
+                    "trajectory.poses",
+                    "must hold at least one sample",
+                ));
             }
             if p.len() > plan::MAX_SAMPLES {
                 return Err(ApiError::invalid(
@@ -391,7 +416,10 @@ pub async fn replan_session(
                 ));
             }
             if req.seed.is_none() {
-                return Err(ApiError::invalid("seed", "is required to replan a path given as poses"));
+                return Err(ApiError::invalid(
+                    "seed",
+                    "is required to replan a path given as poses",
+                ));
             }
             let poses = p
                 .iter()
@@ -406,7 +434,9 @@ pub async fn replan_session(
         .compute(move || {
             let r = match &planned {
                 Planned::Joints(j) => match &seed {
-                    Some(s) => replan::replan_joints_from(&chain, &base_from_current, j, dt, s, &opts),
+                    Some(s) => {
+                        replan::replan_joints_from(&chain, &base_from_current, j, dt, s, &opts)
+                    }
                     None => replan::replan_joints(&chain, &base_from_current, j, dt, &opts),
                 },
                 Planned::Poses(p) => {
@@ -415,7 +445,9 @@ pub async fn replan_session(
                 }
             };
             r.map_err(|e| match e {
-                crate::core::Error::Unreachable { sample: Some(k), .. } => ApiError::Unreachable {
+                crate::core::Error::Unreachable {
+                    sample: Some(k), ..
+                } => ApiError::Unreachable {
                     detail: e.to_string(),
                     field: Some(format!("{member}[{k}]")),
                 },
@@ -474,7 +506,7 @@ pub async fn get_replan(
             what: "replan",
             id: replan_id,
         })?;
-    let out: ReplanResponse =
-        serde_json::from_str(&r.result).map_err(|e| ApiError::Internal(format!("stored replan: {e}")))?;
+    let out: ReplanResponse = serde_json::from_str(&r.result)
+        .map_err(|e| ApiError::Internal(format!("stored replan: {e}")))?;
     Ok(Json(out))
 }

@@ -52,11 +52,16 @@ pub struct Loaded {
 
 /// Loads a session or 404.
 pub async fn load(state: &AppState, id: &str) -> Result<Loaded, ApiError> {
-    let record = state.db.get_session(id).await?.ok_or_else(|| ApiError::NotFound {
-        what: "session",
-        id: id.to_string(),
-    })?;
-    let robot: RobotModel = serde_json::from_str(&record.robot).map_err(internal("stored robot"))?;
+    let record = state
+        .db
+        .get_session(id)
+        .await?
+        .ok_or_else(|| ApiError::NotFound {
+            what: "session",
+            id: id.to_string(),
+        })?;
+    let robot: RobotModel =
+        serde_json::from_str(&record.robot).map_err(internal("stored robot"))?;
     let grid: Option<Vec<[f64; 3]>> = match &record.grid {
         Some(g) => Some(serde_json::from_str(g).map_err(internal("stored grid"))?),
         None => None,
@@ -70,7 +75,9 @@ pub async fn load(state: &AppState, id: &str) -> Result<Loaded, ApiError> {
     let spec = SessionSpec {
         method,
         chain: robot.to_chain("robot")?,
-        grid: grid.as_ref().map(|g| g.iter().map(|p| Vector3::from(*p)).collect()),
+        grid: grid
+            .as_ref()
+            .map(|g| g.iter().map(|p| Vector3::from(*p)).collect()),
         camera: match &camera {
             Some(c) => Some(camera_of(c, "camera")?),
             None => None,
@@ -97,7 +104,10 @@ pub async fn create(
     let robot = robots::resolve(&state, &req.robot, "robot").await?;
     if let Some(label) = &req.label {
         if label.chars().count() > MAX_NAME {
-            return Err(ApiError::invalid("label", format!("at most {MAX_NAME} characters")));
+            return Err(ApiError::invalid(
+                "label",
+                format!("at most {MAX_NAME} characters"),
+            ));
         }
     }
     if let Some(grid) = &req.grid {
@@ -112,7 +122,10 @@ pub async fn create(
     let method: Method = req.method.into();
     match (&req.camera, method) {
         (None, Method::Camera) => {
-            return Err(ApiError::invalid("camera", "is required for sessions of method `camera`"))
+            return Err(ApiError::invalid(
+                "camera",
+                "is required for sessions of method `camera`",
+            ))
         }
         (Some(c), _) => {
             camera_of(c, "camera")?;
@@ -246,7 +259,10 @@ pub async fn measurements(
 ) -> Result<Response, ApiError> {
     let loaded = load(&state, &id).await?;
     if batch.samples.is_empty() {
-        return Err(ApiError::invalid("samples", "must hold at least one sample"));
+        return Err(ApiError::invalid(
+            "samples",
+            "must hold at least one sample",
+        ));
     }
     if batch.samples.len() > MAX_BATCH_SAMPLES {
         return Err(ApiError::invalid(
@@ -277,14 +293,21 @@ pub async fn measurements(
     let accepted = samples.len();
     let outcome = state
         .db
-        .store_batch(&id, key.as_deref(), &fingerprint, frame, &samples, |batch_id, all| {
-            serde_json::to_string(&BatchResponse {
-                batch: batch_id.to_string(),
-                accepted,
-                pairs: spec.count_pairs(all),
-            })
-            .unwrap_or_default()
-        })
+        .store_batch(
+            &id,
+            key.as_deref(),
+            &fingerprint,
+            frame,
+            &samples,
+            |batch_id, all| {
+                serde_json::to_string(&BatchResponse {
+                    batch: batch_id.to_string(),
+                    accepted,
+                    pairs: spec.count_pairs(all),
+                })
+                .unwrap_or_default()
+            },
+        )
         .await?;
     let (body, replayed) = match outcome {
         BatchOutcome::Stored(b) => (b, false),
@@ -333,7 +356,10 @@ fn options_of(req: &EstimateRequest, spec: &SessionSpec) -> Result<EstimateOptio
         SolverDto::LevenbergMarquardt => Solver::LevenbergMarquardt,
         SolverDto::ClosedForm => Solver::ClosedForm,
     };
-    let parameterization = match req.parameterization.unwrap_or(ParameterizationDto::Quaternion) {
+    let parameterization = match req
+        .parameterization
+        .unwrap_or(ParameterizationDto::Quaternion)
+    {
         ParameterizationDto::EulerZyz => Parameterization::EulerZyz,
         ParameterizationDto::Quaternion => Parameterization::Quaternion,
     };
@@ -351,18 +377,29 @@ fn options_of(req: &EstimateRequest, spec: &SessionSpec) -> Result<EstimateOptio
         None => 1e-12,
         Some(t) => positive("tolerance", t)?,
     };
-    let initial = req.initial.as_ref().map(|p| p.to_pose("initial")).transpose()?;
+    let initial = req
+        .initial
+        .as_ref()
+        .map(|p| p.to_pose("initial"))
+        .transpose()?;
     let noise = match &req.noise {
         None => None,
         Some(n) => {
             let joints_sigma = match &n.joints_sigma {
                 None => None,
-                Some(Sigmas::All(s)) => Some(vec![non_negative("noise.joints_sigma", *s)?; spec.chain.dof()]),
+                Some(Sigmas::All(s)) => Some(vec![
+                    non_negative("noise.joints_sigma", *s)?;
+                    spec.chain.dof()
+                ]),
                 Some(Sigmas::PerJoint(v)) => {
                     if v.len() != spec.chain.dof() {
                         return Err(ApiError::invalid(
                             "noise.joints_sigma",
-                            format!("has {} values, the robot has {} joints", v.len(), spec.chain.dof()),
+                            format!(
+                                "has {} values, the robot has {} joints",
+                                v.len(),
+                                spec.chain.dof()
+                            ),
                         ));
                     }
                     for (i, s) in v.iter().enumerate() {
@@ -373,15 +410,24 @@ fn options_of(req: &EstimateRequest, spec: &SessionSpec) -> Result<EstimateOptio
             };
             Some(NoiseModel {
                 joints_sigma,
-                position_sigma: n.position_sigma.map(|s| positive("noise.position_sigma", s)).transpose()?,
-                image_sigma: n.image_sigma.map(|s| positive("noise.image_sigma", s)).transpose()?,
+                position_sigma: n
+                    .position_sigma
+                    .map(|s| positive("noise.position_sigma", s))
+                    .transpose()?,
+                image_sigma: n
+                    .image_sigma
+                    .map(|s| positive("noise.image_sigma", s))
+                    .transpose()?,
             })
         }
     };
     let estimator = match req.estimator {
         Some(EstimatorDto::Weighted) => {
             if noise.is_none() {
-                return Err(ApiError::invalid("noise", "the weighted estimator needs a noise model"));
+                return Err(ApiError::invalid(
+                    "noise",
+                    "the weighted estimator needs a noise model",
+                ));
             }
             Estimator::Weighted
         }
@@ -394,12 +440,18 @@ fn options_of(req: &EstimateRequest, spec: &SessionSpec) -> Result<EstimateOptio
         Some(CameraEstimatorDto::Depth) => CameraVariant::Depth,
     };
     if req.camera_estimator.is_some() && spec.method != Method::Camera {
-        return Err(ApiError::invalid("camera_estimator", "only camera sessions take it"));
+        return Err(ApiError::invalid(
+            "camera_estimator",
+            "only camera sessions take it",
+        ));
     }
     let mut velocity = VelocityOptions::default();
     if let Some(v) = &req.velocity {
         if spec.method != Method::Velocity {
-            return Err(ApiError::invalid("velocity", "only velocity sessions take it"));
+            return Err(ApiError::invalid(
+                "velocity",
+                "only velocity sessions take it",
+            ));
         }
         velocity.horizon = v.horizon.unwrap_or(velocity.horizon);
         velocity.steps = v.steps.unwrap_or(velocity.steps);
@@ -407,10 +459,15 @@ fn options_of(req: &EstimateRequest, spec: &SessionSpec) -> Result<EstimateOptio
         velocity.backtracking = v.backtracking.unwrap_or(velocity.backtracking);
         velocity.tolerance = v.tolerance.unwrap_or(velocity.tolerance);
         velocity.max_iterations = v.max_iterations.unwrap_or(velocity.max_iterations);
-        velocity.validate().map_err(|e| ApiError::from(e).within("velocity"))?;
+        velocity
+            .validate()
+            .map_err(|e| ApiError::from(e).within("velocity"))?;
     }
     if spec.method == Method::Velocity && estimator == Estimator::Weighted {
-        return Err(ApiError::invalid("estimator", "velocity sessions have no weighted estimator"));
+        return Err(ApiError::invalid(
+            "estimator",
+            "velocity sessions have no weighted estimator",
+        ));
     }
     Ok(EstimateOptions {
         points: points::Options {
@@ -439,7 +496,12 @@ fn solver_name(s: Solver) -> &'static str {
     }
 }
 
-fn estimate_out(id: String, created_at: i64, opts: &EstimateOptions, r: &EstimateResult) -> EstimateResponse {
+fn estimate_out(
+    id: String,
+    created_at: i64,
+    opts: &EstimateOptions,
+    r: &EstimateResult,
+) -> EstimateResponse {
     let (solver, parameterization) = match (r.method, &r.camera) {
         (Method::Velocity, _) => ("newton".to_string(), "velocity-space".to_string()),
         (Method::Camera, Some(c)) if c.variant == CameraVariant::Reprojection => {
@@ -475,8 +537,12 @@ fn estimate_out(id: String, created_at: i64, opts: &EstimateOptions, r: &Estimat
         residuals: q.map(|q| q.residuals.clone()).unwrap_or_default(),
         covariance: q.and_then(|q| matrix6_rows(&q.covariance)),
         std: q.and_then(|q| {
-            let ok = q.std_position.iter().chain(&q.std_rotation).all(|v| v.is_finite());
-            ok.then(|| StdDto {
+            let ok = q
+                .std_position
+                .iter()
+                .chain(&q.std_rotation)
+                .all(|v| v.is_finite());
+            ok.then_some(StdDto {
                 position: q.std_position,
                 rotation: q.std_rotation,
             })

@@ -106,12 +106,7 @@ pub struct Chain {
 impl Chain {
     /// Builds and validates a chain: 1..=[`MAX_JOINTS`] joints, finite
     /// parameters, limits with lower < upper.
-    pub fn new(
-        convention: Convention,
-        joints: Vec<Joint>,
-        base: Pose,
-        tool: Pose,
-    ) -> Result<Self> {
+    pub fn new(convention: Convention, joints: Vec<Joint>, base: Pose, tool: Pose) -> Result<Self> {
         if joints.is_empty() {
             return Err(Error::invalid("joints", "a chain needs at least one joint"));
         }
@@ -161,7 +156,11 @@ impl Chain {
         if q.len() != self.dof() {
             return Err(Error::invalid(
                 field,
-                format!("has {} values, the robot has {} joints", q.len(), self.dof()),
+                format!(
+                    "has {} values, the robot has {} joints",
+                    q.len(),
+                    self.dof()
+                ),
             ));
         }
         ensure_finite(field, q)
@@ -261,9 +260,8 @@ impl Chain {
         }
         let end = t.compose(&self.tool);
         let mut jac = Matrix6xX::zeros(n);
-        for i in 0..n {
-            let (z, o) = axes[i];
-            match self.joints[i].kind {
+        for (i, (&(z, o), joint)) in axes.iter().zip(&self.joints).enumerate() {
+            match joint.kind {
                 JointKind::Revolute => {
                     let v = z.cross(&(end.translation - o));
                     jac.fixed_view_mut::<3, 1>(0, i).copy_from(&v);
@@ -301,8 +299,13 @@ pub fn zebra_zero() -> Chain {
         Joint::revolute(0.0, -FRAC_PI_2, 0.0),
         Joint::revolute(0.0, 0.0, 0.0),
     ];
-    Chain::new(Convention::Standard, joints, Pose::identity(), Pose::identity())
-        .expect("the built-in model is valid")
+    Chain::new(
+        Convention::Standard,
+        joints,
+        Pose::identity(),
+        Pose::identity(),
+    )
+    .expect("the built-in model is valid")
 }
 
 #[cfg(test)]
@@ -321,10 +324,16 @@ mod tests {
     #[test]
     fn wrong_joint_count_is_an_error() {
         assert!(zebra_zero().forward(&[0.0; 5]).is_err());
-        assert!(zebra_zero().forward(&[0.0, 0.0, 0.0, 0.0, 0.0, f64::NAN]).is_err());
+        assert!(zebra_zero()
+            .forward(&[0.0, 0.0, 0.0, 0.0, 0.0, f64::NAN])
+            .is_err());
     }
 
-    fn random_chain(conv: Convention, kinds: Vec<bool>, params: Vec<(f64, f64, f64, f64)>) -> Chain {
+    fn random_chain(
+        conv: Convention,
+        kinds: Vec<bool>,
+        params: Vec<(f64, f64, f64, f64)>,
+    ) -> Chain {
         let joints = kinds
             .iter()
             .zip(params)
@@ -338,8 +347,14 @@ mod tests {
                 j
             })
             .collect();
-        let base = Pose::new(rotation::exp_so3(&Vector3::new(0.1, -0.2, 0.3)), Vector3::new(10.0, -5.0, 30.0));
-        let tool = Pose::new(rotation::exp_so3(&Vector3::new(-0.3, 0.1, 0.2)), Vector3::new(0.0, 5.0, 80.0));
+        let base = Pose::new(
+            rotation::exp_so3(&Vector3::new(0.1, -0.2, 0.3)),
+            Vector3::new(10.0, -5.0, 30.0),
+        );
+        let tool = Pose::new(
+            rotation::exp_so3(&Vector3::new(-0.3, 0.1, 0.2)),
+            Vector3::new(0.0, 5.0, 80.0),
+        );
         Chain::new(conv, joints, base, tool).unwrap()
     }
 

@@ -160,10 +160,16 @@ fn small_step<const N: usize>(delta: &SVector<f64, N>, scale: f64, tol: f64) -> 
     delta.amax() <= tol * (1.0 + scale)
 }
 
-fn check_x0<P: Clone, const N: usize>(problem: &impl Problem<N, Params = P>, x0: &P) -> Result<f64> {
+fn check_x0<P: Clone, const N: usize>(
+    problem: &impl Problem<N, Params = P>,
+    x0: &P,
+) -> Result<f64> {
     let c = problem.cost(x0)?;
     if !c.is_finite() {
-        return Err(Error::invalid("initial", "the cost at the start is not finite"));
+        return Err(Error::invalid(
+            "initial",
+            "the cost at the start is not finite",
+        ));
     }
     Ok(c)
 }
@@ -191,7 +197,7 @@ pub fn gauss_newton<const N: usize, P: Clone>(
             // directional derivative of F = ‖f‖² along δ: 2 Jᵀf·δ (< 0)
             let slope = 2.0 * ne.jtf.dot(&delta);
             let mut halvings = 0;
-            while !(c_new.is_finite() && c_new <= cost + 1e-4 * alpha * slope)
+            while (!c_new.is_finite() || c_new > cost + 1e-4 * alpha * slope)
                 && !below_rounding(alpha * slope, cost)
                 && halvings < 40
             {
@@ -253,7 +259,11 @@ pub fn levenberg_marquardt<const N: usize, P: Clone>(
         if small_step(&gn, problem.scale(&x), stop.tolerance) || ne.cost == 0.0 {
             let x_gn = problem.retract(&x, &gn);
             let c_gn = problem.cost(&x_gn)?;
-            let (x, cost) = if c_gn <= ne.cost { (x_gn, c_gn) } else { (x, ne.cost) };
+            let (x, cost) = if c_gn <= ne.cost {
+                (x_gn, c_gn)
+            } else {
+                (x, ne.cost)
+            };
             return Ok(Solution {
                 x,
                 cost,

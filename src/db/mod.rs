@@ -97,7 +97,8 @@ pub struct Db {
 }
 
 fn json_vec(v: &Option<Vec<f64>>) -> Option<String> {
-    v.as_ref().map(|v| serde_json::to_string(v).unwrap_or_default())
+    v.as_ref()
+        .map(|v| serde_json::to_string(v).unwrap_or_default())
 }
 
 fn decode<T: serde::de::DeserializeOwned>(col: &str, s: Option<String>) -> Result<Option<T>> {
@@ -131,7 +132,10 @@ impl Db {
 
     /// Whether the database answers.
     pub async fn ping(&self) -> Result<()> {
-        sqlx::query("SELECT 1").execute(&self.pool).await.map(|_| ())
+        sqlx::query("SELECT 1")
+            .execute(&self.pool)
+            .await
+            .map(|_| ())
     }
 
     /// Closes the pool (checkpointing the WAL).
@@ -167,9 +171,10 @@ impl Db {
     }
 
     pub async fn list_robots(&self) -> Result<Vec<RobotRecord>> {
-        let rows = sqlx::query("SELECT id, name, model, created_at FROM robots ORDER BY created_at, id")
-            .fetch_all(&self.pool)
-            .await?;
+        let rows =
+            sqlx::query("SELECT id, name, model, created_at FROM robots ORDER BY created_at, id")
+                .fetch_all(&self.pool)
+                .await?;
         Ok(rows
             .into_iter()
             .map(|r| RobotRecord {
@@ -439,7 +444,10 @@ impl Db {
         .bind(session_id)
         .fetch_all(&self.pool)
         .await?;
-        Ok(rows.into_iter().map(|r| Self::replan_row(r, false)).collect())
+        Ok(rows
+            .into_iter()
+            .map(|r| Self::replan_row(r, false))
+            .collect())
     }
 
     /// One replan with its joints.

@@ -138,7 +138,12 @@ impl EstimateResult {
         self.labels.len()
     }
 
-    fn from_points(method: Method, estimator: Estimator, labels: Vec<i64>, e: points::Estimate) -> Self {
+    fn from_points(
+        method: Method,
+        estimator: Estimator,
+        labels: Vec<i64>,
+        e: points::Estimate,
+    ) -> Self {
         EstimateResult {
             method,
             estimator,
@@ -164,14 +169,23 @@ fn pairs_for(spec: &SessionSpec, samples: &[Sample]) -> Result<Pairs> {
 }
 
 /// Runs the session's estimator on its samples.
-pub fn estimate(spec: &SessionSpec, samples: &[Sample], opts: &EstimateOptions) -> Result<EstimateResult> {
+pub fn estimate(
+    spec: &SessionSpec,
+    samples: &[Sample],
+    opts: &EstimateOptions,
+) -> Result<EstimateResult> {
     match spec.method {
         Method::Internal => {
             let pairs = pairs_for(spec, samples)?;
             match opts.estimator {
                 Estimator::LeastSquares => {
                     let e = points::estimate(&pairs.original, &pairs.current, &opts.points)?;
-                    Ok(EstimateResult::from_points(spec.method, opts.estimator, pairs.labels, e))
+                    Ok(EstimateResult::from_points(
+                        spec.method,
+                        opts.estimator,
+                        pairs.labels,
+                        e,
+                    ))
                 }
                 Estimator::Weighted => {
                     let noise = opts.noise.as_ref().ok_or_else(|| {
@@ -185,7 +199,12 @@ pub fn estimate(spec: &SessionSpec, samples: &[Sample], opts: &EstimateOptions) 
                             initial: opts.points.initial,
                         },
                     )?;
-                    Ok(EstimateResult::from_points(spec.method, opts.estimator, pairs.labels, e))
+                    Ok(EstimateResult::from_points(
+                        spec.method,
+                        opts.estimator,
+                        pairs.labels,
+                        e,
+                    ))
                 }
             }
         }
@@ -213,7 +232,11 @@ pub fn estimate(spec: &SessionSpec, samples: &[Sample], opts: &EstimateOptions) 
     }
 }
 
-fn estimate_camera(spec: &SessionSpec, samples: &[Sample], opts: &EstimateOptions) -> Result<EstimateResult> {
+fn estimate_camera(
+    spec: &SessionSpec,
+    samples: &[Sample],
+    opts: &EstimateOptions,
+) -> Result<EstimateResult> {
     let cam: &Camera = spec
         .camera
         .as_ref()
@@ -246,7 +269,10 @@ fn estimate_camera(spec: &SessionSpec, samples: &[Sample], opts: &EstimateOption
                         .as_ref()
                         .and_then(|n| n.image_sigma)
                         .ok_or_else(|| {
-                            Error::invalid("noise.image_sigma", "the weighted camera estimator needs the image noise (px)")
+                            Error::invalid(
+                                "noise.image_sigma",
+                                "the weighted camera estimator needs the image noise (px)",
+                            )
                         })?,
                 ),
                 Estimator::LeastSquares => None,
@@ -261,7 +287,8 @@ fn estimate_camera(spec: &SessionSpec, samples: &[Sample], opts: &EstimateOption
                     image_sigma,
                 },
             )?;
-            let mut r = EstimateResult::from_points(spec.method, opts.estimator, labels, e.estimate);
+            let mut r =
+                EstimateResult::from_points(spec.method, opts.estimator, labels, e.estimate);
             r.camera = Some(CameraReport {
                 variant: CameraVariant::Reprojection,
                 coplanar: e.coplanar,
@@ -285,7 +312,8 @@ fn estimate_camera(spec: &SessionSpec, samples: &[Sample], opts: &EstimateOption
                 })
                 .collect::<Result<Vec<f64>>>()?;
             let e = camera::estimate_lifted(cam, &points_in_current, &image, &depth, &opts.points)?;
-            let mut r = EstimateResult::from_points(spec.method, Estimator::LeastSquares, labels, e);
+            let mut r =
+                EstimateResult::from_points(spec.method, Estimator::LeastSquares, labels, e);
             r.camera = Some(CameraReport {
                 variant: CameraVariant::Depth,
                 coplanar: false,
@@ -298,7 +326,9 @@ fn estimate_camera(spec: &SessionSpec, samples: &[Sample], opts: &EstimateOption
     };
     // Method 1 alongside, when the session's samples also give pairs.
     if let Ok(pairs) = spec.pairs(samples) {
-        if let Ok(e) = points::estimate(&pairs.original, &pairs.current, &points::Options::default()) {
+        if let Ok(e) =
+            points::estimate(&pairs.original, &pairs.current, &points::Options::default())
+        {
             let (dp, dr) = result.base_from_current.distance(&e.base_from_current);
             if let Some(c) = result.camera.as_mut() {
                 c.internal = Some(InternalCheck {
@@ -322,21 +352,34 @@ fn sample_covariance(
     match (&s.joints, &s.position) {
         (Some(q), _) => {
             let sig = noise.joints_sigma.as_ref().ok_or_else(|| {
-                Error::invalid("noise.joints_sigma", "joint samples need the joint noise for the weighted estimator")
+                Error::invalid(
+                    "noise.joints_sigma",
+                    "joint samples need the joint noise for the weighted estimator",
+                )
             })?;
             Ok(weighted::point_covariance(&spec.chain, q, sig)?)
         }
         (None, Some(p)) => {
             let sig = noise.position_sigma.ok_or_else(|| {
-                Error::invalid("noise.position_sigma", "position samples need the position noise (mm) for the weighted estimator")
+                Error::invalid(
+                    "noise.position_sigma",
+                    "position samples need the position noise (mm) for the weighted estimator",
+                )
             })?;
             Ok((Vector3::from(*p), Matrix3::identity() * (sig * sig)))
         }
-        (None, None) => Err(Error::invalid("samples", "a sample has neither joints nor position")),
+        (None, None) => Err(Error::invalid(
+            "samples",
+            "a sample has neither joints nor position",
+        )),
     }
 }
 
-fn weighted_pairs(spec: &SessionSpec, pairs: &Pairs, noise: &NoiseModel) -> Result<Vec<WeightedPair>> {
+fn weighted_pairs(
+    spec: &SessionSpec,
+    pairs: &Pairs,
+    noise: &NoiseModel,
+) -> Result<Vec<WeightedPair>> {
     (0..pairs.labels.len())
         .map(|i| {
             let (original, original_cov) = match &pairs.original_sample[i] {

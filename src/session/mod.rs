@@ -157,7 +157,9 @@ impl SessionSpec {
             self.chain
                 .check_joints(&f("joints"), q)
                 .map_err(|e| match e {
-                    numcore::Error::InvalidInput { field, reason } => Error::Invalid { field, reason },
+                    numcore::Error::InvalidInput { field, reason } => {
+                        Error::Invalid { field, reason }
+                    }
                     other => Error::Core(other),
                 })?;
         }
@@ -166,7 +168,11 @@ impl SessionSpec {
         }
         let p = self.point_of(s)?;
         if !within_reach(p.as_slice()) {
-            let which = if s.joints.is_some() { "joints" } else { "position" };
+            let which = if s.joints.is_some() {
+                "joints"
+            } else {
+                "position"
+            };
             return Err(Error::invalid(
                 f(which),
                 format!(
@@ -186,10 +192,16 @@ impl SessionSpec {
         }
         if let Some(d) = s.depth {
             if !(d.is_finite() && d > 0.0) {
-                return Err(Error::invalid(f("depth"), "must be a positive number of mm"));
+                return Err(Error::invalid(
+                    f("depth"),
+                    "must be a positive number of mm",
+                ));
             }
             if s.image.is_none() {
-                return Err(Error::invalid(f("depth"), "is only meaningful with an `image` point"));
+                return Err(Error::invalid(
+                    f("depth"),
+                    "is only meaningful with an `image` point",
+                ));
             }
         }
         Ok(())
@@ -200,7 +212,10 @@ impl SessionSpec {
         match (&s.joints, &s.position) {
             (Some(q), _) => Ok(self.chain.forward(q)?.translation),
             (None, Some(p)) => Ok(Vector3::from(*p)),
-            (None, None) => Err(Error::invalid("samples", "a sample has neither joints nor position")),
+            (None, None) => Err(Error::invalid(
+                "samples",
+                "a sample has neither joints nor position",
+            )),
         }
     }
 
@@ -314,7 +329,9 @@ mod tests {
     #[test]
     fn coordinates_beyond_reach_are_refused_naming_the_field() {
         let s = spec();
-        assert!(s.check_sample("samples[0]", &position([1e9, -1e9, 0.0])).is_ok());
+        assert!(s
+            .check_sample("samples[0]", &position([1e9, -1e9, 0.0]))
+            .is_ok());
         for bad in [[1e300, 0.0, 0.0], [0.0, -2e9, 0.0]] {
             match s.check_sample("samples[4]", &position(bad)) {
                 Err(Error::Invalid { field, .. }) => assert_eq!(field, "samples[4].position"),

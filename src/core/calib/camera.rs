@@ -1111,8 +1111,11 @@ pub fn estimate_pnp(
     let mut solutions: Vec<lsq::Solution<Pose>> = Vec::with_capacity(4);
     let mut last_error = None;
     for (start_cost, start) in &order {
-        let best_so_far = solutions.iter().map(|s| s.cost).fold(f64::INFINITY, f64::min);
-        if !solutions.is_empty() && !(*start_cost < best_so_far) {
+        let best_so_far = solutions
+            .iter()
+            .map(|s| s.cost)
+            .fold(f64::INFINITY, f64::min);
+        if !solutions.is_empty() && (start_cost.is_nan() || *start_cost >= best_so_far) {
             continue;
         }
         match refine(&problem, *start, opts.stopping) {

@@ -137,7 +137,11 @@ pub fn geometry(points: &[Vector3<f64>]) -> Geometry {
         scatter += d * d.transpose();
     }
     let l = symmetric3_eigenvalues(&scatter);
-    let s = [l[0].max(0.0).sqrt(), l[1].max(0.0).sqrt(), l[2].max(0.0).sqrt()];
+    let s = [
+        l[0].max(0.0).sqrt(),
+        l[1].max(0.0).sqrt(),
+        l[2].max(0.0).sqrt(),
+    ];
     Geometry {
         centroid,
         singular_values: s,
@@ -238,14 +242,12 @@ struct PointsProblem<'a> {
 /// Normal equations of `f_i = λ_i − P − R c_i` given per-point blocks
 /// `B_i = ∂f_i/∂(rotation parameters)` (so `J_i = [−I, B_i]`).
 #[inline]
-fn accumulate(
-    ne: &mut Normal<6>,
-    f: &Vector3<f64>,
-    b: &Matrix3<f64>,
-) {
+fn accumulate(ne: &mut Normal<6>, f: &Vector3<f64>, b: &Matrix3<f64>) {
     let bt = b.transpose();
     let mut block = Matrix6::zeros();
-    block.fixed_view_mut::<3, 3>(0, 0).copy_from(&Matrix3::identity());
+    block
+        .fixed_view_mut::<3, 3>(0, 0)
+        .copy_from(&Matrix3::identity());
     block.fixed_view_mut::<3, 3>(0, 3).copy_from(&(-b));
     block.fixed_view_mut::<3, 3>(3, 0).copy_from(&(-bt));
     block.fixed_view_mut::<3, 3>(3, 3).copy_from(&(bt * b));
@@ -368,10 +370,14 @@ pub fn quality_from_normal(
     let eig = nalgebra::linalg::SymmetricEigen::try_new(a, f64::EPSILON, 1000)
         .ok_or_else(|| Error::singular("eigendecomposition of JᵀJ did not converge"))?;
     let (lmax, lmin) = (eig.eigenvalues.max(), eig.eigenvalues.min());
-    if !(lmin > 1e-15 * lmax) {
+    if lmin.is_nan() || lmin <= 1e-15 * lmax {
         return Err(Error::singular(format!(
             "JᵀJ is singular (condition number {:.3e})",
-            if lmin > 0.0 { lmax / lmin } else { f64::INFINITY }
+            if lmin > 0.0 {
+                lmax / lmin
+            } else {
+                f64::INFINITY
+            }
         )));
     }
     let condition_number = (lmax / lmin).sqrt();
@@ -453,7 +459,13 @@ pub fn estimate(
         .zip(current)
         .map(|(l, c)| (l - pose.transform_point(c)).norm())
         .collect();
-    let quality = quality_from_normal(&ne, residuals, 3 * original.len(), current_geometry.rms_radius, false)?;
+    let quality = quality_from_normal(
+        &ne,
+        residuals,
+        3 * original.len(),
+        current_geometry.rms_radius,
+        false,
+    )?;
     Ok(Estimate {
         base_from_current: pose,
         points_used: original.len(),
@@ -482,15 +494,29 @@ mod tests {
 
     #[test]
     fn collinear_and_coincident_are_rejected() {
-        let line: Vec<_> = (0..5).map(|i| Vector3::new(i as f64, 2.0 * i as f64, 0.0)).collect();
-        assert!(matches!(check_pairs(&line, &line), Err(Error::Degenerate { .. })));
+        let line: Vec<_> = (0..5)
+            .map(|i| Vector3::new(i as f64, 2.0 * i as f64, 0.0))
+            .collect();
+        assert!(matches!(
+            check_pairs(&line, &line),
+            Err(Error::Degenerate { .. })
+        ));
         let same = vec![Vector3::new(1.0, 2.0, 3.0); 4];
-        assert!(matches!(check_pairs(&same, &same), Err(Error::Degenerate { .. })));
+        assert!(matches!(
+            check_pairs(&same, &same),
+            Err(Error::Degenerate { .. })
+        ));
         let two = vec![Vector3::new(1.0, 2.0, 3.0), Vector3::new(0.0, 2.0, 3.0)];
-        assert!(matches!(check_pairs(&two, &two), Err(Error::Degenerate { .. })));
+        assert!(matches!(
+            check_pairs(&two, &two),
+            Err(Error::Degenerate { .. })
+        ));
         let mut bad = cube_points();
         bad[2].x = f64::NAN;
-        assert!(matches!(check_pairs(&bad, &bad), Err(Error::InvalidInput { .. })));
+        assert!(matches!(
+            check_pairs(&bad, &bad),
+            Err(Error::InvalidInput { .. })
+        ));
     }
 
     #[test]
@@ -503,12 +529,22 @@ mod tests {
         m[(0, 1)] += 3.0;
         m[(1, 0)] += 3.0;
         let ours = symmetric3_eigenvalues(&m);
-        let mut theirs: Vec<f64> = nalgebra::linalg::SymmetricEigen::new(m).eigenvalues.iter().copied().collect();
+        let mut theirs: Vec<f64> = nalgebra::linalg::SymmetricEigen::new(m)
+            .eigenvalues
+            .iter()
+            .copied()
+            .collect();
         theirs.sort_by(|a, b| b.total_cmp(a));
         for k in 0..3 {
-            assert!((ours[k] - theirs[k]).abs() < 1e-9 * theirs[0], "{ours:?} {theirs:?}");
+            assert!(
+                (ours[k] - theirs[k]).abs() < 1e-9 * theirs[0],
+                "{ours:?} {theirs:?}"
+            );
         }
-        assert_eq!(symmetric3_eigenvalues(&Matrix3::identity()), [1.0, 1.0, 1.0]);
+        assert_eq!(
+            symmetric3_eigenvalues(&Matrix3::identity()),
+            [1.0, 1.0, 1.0]
+        );
         let d = symmetric3_eigenvalues(&Matrix3::from_diagonal(&Vector3::new(2.0, 5.0, 0.0)));
         assert!((d[0] - 5.0).abs() < 1e-14 && (d[1] - 2.0).abs() < 1e-14 && d[2].abs() < 1e-14);
     }

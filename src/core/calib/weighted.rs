@@ -797,11 +797,11 @@ mod tests {
             d.set_column(k, &col);
         }
         let mut sinv = nalgebra::DMatrix::zeros(6 * n, 6 * n);
-        for i in 0..n {
+        for (i, (ca, cb)) in covs.iter().enumerate().take(n) {
             sinv.view_mut((6 * i, 6 * i), (3, 3))
-                .copy_from(&covs[i].0.try_inverse().unwrap());
+                .copy_from(&ca.try_inverse().unwrap());
             sinv.view_mut((6 * i + 3, 6 * i + 3), (3, 3))
-                .copy_from(&covs[i].1.try_inverse().unwrap());
+                .copy_from(&cb.try_inverse().unwrap());
         }
         let fisher = d.transpose() * sinv * d;
         let full = fisher.try_inverse().unwrap();
