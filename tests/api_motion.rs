@@ -389,6 +389,74 @@ async fn replan_a_joint_trajectory_and_store_it() {
         srv.session(&id).await["replans"].as_array().unwrap().len(),
         2
     );
+
+    // A joint path that is fine at E_b but leaves the workspace of the
+    // robot at E_b1: its end is 580 mm from the E_b1 shoulder (reach
+    // 508 mm). Refused naming a sample out of reach; nothing stored.
+    let qa = &q[0];
+    let qf = [-2.678, -0.1, -1.0, 0.3, 0.7, -0.2];
+    let end_b = fk(&srv, &json!("zebra-zero"), &[qf.to_vec()]).await[0];
+    let end_b1 = th.truth.inverse().compose(&end_b);
+    assert!(
+        dist(&end_b1.t, &[0.0; 3]) > 560.0,
+        "the end is out of reach at E_b1"
+    );
+    let leaving: Vec<Vec<f64>> = (0..200)
+        .map(|k| {
+            let s = k as f64 / 199.0;
+            (0..6).map(|j| qa[j] + (qf[j] - qa[j]) * s).collect()
+        })
+        .collect();
+    let p = expect_problem(
+        &srv.post(
+            &format!("/v1/sessions/{id}/replan"),
+            &json!({"trajectory": {"dt": 0.01, "joints": leaving}}),
+        )
+        .await,
+        422,
+        "unreachable",
+    );
+    let field = p["field"].as_str().expect("field").to_string();
+    let k: usize = field
+        .strip_prefix("trajectory.joints[")
+        .and_then(|f| f.strip_suffix(']'))
+        .and_then(|f| f.parse().ok())
+        .unwrap_or_else(|| panic!("field {field:?} does not name a sample"));
+    assert!((1..199).contains(&k), "sample {k} of the path");
+    // The named sample is at the edge of the reach at E_b1, not well
+    // inside it.
+    let at_k = th
+        .truth
+        .inverse()
+        .compose(&fk(&srv, &json!("zebra-zero"), &[leaving[k].clone()]).await[0]);
+    assert!(
+        dist(&at_k.t, &[0.0; 3]) > 450.0,
+        "sample {k} is well inside the reach"
+    );
+    assert_eq!(
+        srv.session(&id).await["replans"].as_array().unwrap().len(),
+        2,
+        "a refused replan stores nothing"
+    );
+
+    // Bad seed length; a replan id is scoped to its session.
+    expect_invalid(
+        &srv.post(
+            &format!("/v1/sessions/{id}/replan"),
+            &json!({"trajectory": {"dt": 0.01, "joints": q}, "seed": [0.0, 0.0]}),
+        )
+        .await,
+        "seed",
+    );
+    let other = srv
+        .create_session(&json!({"robot": "zebra-zero", "method": "internal"}))
+        .await;
+    expect_problem(
+        &srv.get(&format!("/v1/sessions/{other}/replans/{rid}"))
+            .await,
+        404,
+        "not_found",
+    );
 }
 
 /// The thesis §3.5 circle in the x–z plane (radius 50 mm) with the tool
@@ -960,6 +1028,61 @@ async fn joint_trajectories_meet_their_boundary_conditions() {
             }
         }
     }
+}
+
+#[tokio::test]
+async fn sampling_ends_at_the_end_time_and_trapezoids_rest_at_vias() {
+    let srv = Server::start();
+    // A duration that is not a multiple of dt: the end time is the last
+    // sample.
+    let tr = plan(
+        &srv,
+        &json!({"kind": "cubic", "waypoints": [[0.0, 0.0], [1.0, -1.0]], "times": [0.0, 1.0], "dt": 0.3}),
+    )
+    .await;
+    check_times("dt 0.3 over 1 s", &tr, 0.0, 1.0, 0.3);
+    assert_eq!(tr.t.len(), 5);
+    assert_close("end", &tr.q[4], &[1.0, -1.0], 1e-12);
+    // dt longer than the duration: just the two ends.
+    let tr = plan(
+        &srv,
+        &json!({"kind": "quintic", "waypoints": [[0.0], [2.0]], "times": [1.0, 2.0], "dt": 5.0}),
+    )
+    .await;
+    assert_eq!(tr.t, vec![1.0, 2.0]);
+    assert_close("ends", &[tr.q[0][0], tr.q[1][0]], &[0.0, 2.0], 1e-12);
+
+    // Trapezoidal through a via: at rest there, each segment takes the
+    // least time of its slowest joint.
+    let wp = [[0.0, 0.0], [1.0, 0.5], [1.0, -0.5]];
+    let tr = plan(
+        &srv,
+        &json!({"kind": "trapezoidal", "waypoints": wp, "dt": 0.01,
+                "max_velocity": [1.0, 1.0], "max_acceleration": [1.0, 1.0]}),
+    )
+    .await;
+    // segment 1: D = 1 = V²/A: T = 2 s; segment 2: D = 1 (joint 2): 2 s
+    check_times("trapezoidal via", &tr, 0.0, 4.0, 0.01);
+    let k = at(&tr, 2.0);
+    assert_close("at the via", &tr.q[k], &wp[1], 1e-9);
+    assert_close("at rest at the via", &tr.v[k], &[0.0, 0.0], 1e-9);
+    assert_close("the end", &tr.q[tr.q.len() - 1], &wp[2], 1e-9);
+    // joint 1 does not move in segment 2
+    for row in &tr.q[k..] {
+        assert!((row[0] - 1.0).abs() < 1e-9, "joint 1 moves after the via");
+    }
+    let vmax = tr.v.iter().flatten().fold(0.0f64, |m, v| m.max(v.abs()));
+    assert!(vmax <= 1.0 + 1e-9 && vmax > 0.99, "peak velocity {vmax}");
+
+    // No motion at all: one sample.
+    let tr = plan(
+        &srv,
+        &json!({"kind": "trapezoidal", "waypoints": [[0.3, 0.3], [0.3, 0.3]], "dt": 0.01,
+                "max_velocity": [1.0, 1.0], "max_acceleration": [1.0, 1.0]}),
+    )
+    .await;
+    assert_eq!(tr.t, vec![0.0]);
+    assert_eq!(tr.q, vec![vec![0.3, 0.3]]);
 }
 
 #[tokio::test]
