@@ -17,6 +17,9 @@ use crate::core::motion::{cartesian, ik, plan, replan};
 use crate::core::pose::Pose;
 use crate::db::{self, ResultRecord};
 
+/// Longest sample step of a replanned trajectory (s).
+pub const MAX_DT: f64 = 3600.0;
+
 // ---------------------------------------------------------------- DTOs
 
 /// `POST /v1/kinematics/inverse`.
@@ -363,10 +366,10 @@ pub async fn replan_session(
         opts.gain = g;
     }
     let dt = req.trajectory.dt;
-    if !(dt.is_finite() && dt > 0.0) {
+    if !(dt.is_finite() && dt > 0.0 && dt <= MAX_DT) {
         return Err(ApiError::invalid(
             "trajectory.dt",
-            "must be a finite number > 0 (s)",
+            format!("must be a number of seconds in (0, {MAX_DT}]"),
         ));
     }
     if let Some(seed) = &req.seed {

@@ -463,6 +463,15 @@ fn options_of(req: &EstimateRequest, spec: &SessionSpec) -> Result<EstimateOptio
             .validate()
             .map_err(|e| ApiError::from(e).within("velocity"))?;
     }
+    if spec.method == Method::Camera
+        && camera_variant == CameraVariant::Reprojection
+        && solver == Solver::ClosedForm
+    {
+        return Err(ApiError::invalid(
+            "solver",
+            "the camera's reprojection estimator has no closed form; it refines a closed-form start by Levenberg–Marquardt (leave `solver` out, or use camera_estimator `depth`)",
+        ));
+    }
     if spec.method == Method::Velocity && estimator == Estimator::Weighted {
         return Err(ApiError::invalid(
             "estimator",

@@ -151,8 +151,10 @@ pub fn geometry(points: &[Vector3<f64>]) -> Geometry {
 
 /// Eigenvalues of a symmetric 3x3 matrix, descending, in closed form
 /// (the trigonometric solution of the characteristic cubic, O. K. Smith
-/// 1961): exact to rounding relative to the largest, which is what the
-/// thresholds on their ratios need, and free of iteration.
+/// 1961), free of iteration. The largest is exact to rounding; clustered
+/// ones (two near zero for collinear points) only to about √ε·λ_max, ample
+/// for the thresholds on their ratios ([`COLLINEAR_RATIO`] = 1e-2), so an
+/// error message recomputes them by Jacobi iteration.
 pub fn symmetric3_eigenvalues(a: &Matrix3<f64>) -> [f64; 3] {
     let p1 = a[(0, 1)].powi(2) + a[(0, 2)].powi(2) + a[(1, 2)].powi(2);
     let q = a.trace() / 3.0;
@@ -193,6 +195,19 @@ pub fn check_geometry(name: &str, points: &[Vector3<f64>], min_points: usize) ->
         )));
     }
     if s2 < COLLINEAR_RATIO * s1 {
+        // the message reports accurate singular values
+        let mut scatter = Matrix3::zeros();
+        for p in points {
+            let d = p - g.centroid;
+            scatter += d * d.transpose();
+        }
+        let mut l: Vec<f64> = nalgebra::linalg::SymmetricEigen::new(scatter)
+            .eigenvalues
+            .iter()
+            .map(|v| v.max(0.0).sqrt())
+            .collect();
+        l.sort_by(|a, b| b.total_cmp(a));
+        let (s1, s2) = (l[0], l[1]);
         return Err(Error::degenerate(format!(
             "{name}: the points are collinear (singular values {s1:.4e}, {s2:.4e} mm; ratio {:.3e} < {COLLINEAR_RATIO}), so the rotation about their line is not observable",
             s2 / s1
