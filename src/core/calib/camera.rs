@@ -1752,7 +1752,8 @@ mod tests {
         #[test]
         fn project_and_lift_round_trip(
             p in proptest::array::uniform3(-200.0..200.0f64),
-            distance in 300.0..2000.0f64,
+            // beyond the cube's circumradius (346 mm), so p is in front
+            distance in 400.0..2000.0f64,
             azimuth in -std::f64::consts::PI..std::f64::consts::PI,
             elevation in -1.2..1.2f64,
             roll in -std::f64::consts::PI..std::f64::consts::PI,
