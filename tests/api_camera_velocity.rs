@@ -12,29 +12,6 @@ mod common;
 use common::*;
 use serde_json::{json, Value};
 
-type M3 = [[f64; 3]; 3];
-
-// ---------------------------------------------------------------- geometry
-// Written out here, independently of the service.
-
-fn transpose(a: &M3) -> M3 {
-    let mut t = [[0.0; 3]; 3];
-    for i in 0..3 {
-        for j in 0..3 {
-            t[i][j] = a[j][i];
-        }
-    }
-    t
-}
-
-fn apply(r: &M3, p: &[f64]) -> [f64; 3] {
-    let mut out = [0.0; 3];
-    for i in 0..3 {
-        out[i] = (0..3).map(|k| r[i][k] * p[k]).sum();
-    }
-    out
-}
-
 /// Unit quaternion `[w, x, y, z]` (normalised here) to a rotation matrix.
 fn quat_m3(q: &[f64]) -> M3 {
     let n = q.iter().map(|v| v * v).sum::<f64>().sqrt();
@@ -56,39 +33,6 @@ fn quat_m3(q: &[f64]) -> M3 {
             1.0 - 2.0 * (x * x + y * y),
         ],
     ]
-}
-
-/// The rotation block of a 4x4 JSON matrix.
-fn m3_of(matrix: &Value) -> M3 {
-    let m = rows(matrix);
-    let mut r = [[0.0; 3]; 3];
-    for i in 0..3 {
-        for j in 0..3 {
-            r[i][j] = m[i][j];
-        }
-    }
-    r
-}
-
-/// Angle (rad) between two rotations, from the chordal distance
-/// `‖A − B‖_F = 2√2 sin(θ/2)` (accurate for tiny angles, unlike acos).
-fn angle_between(a: &M3, b: &M3) -> f64 {
-    let mut s = 0.0;
-    for i in 0..3 {
-        for j in 0..3 {
-            s += (a[i][j] - b[i][j]).powi(2);
-        }
-    }
-    let x = (s.sqrt() / (2.0 * 2f64.sqrt())).min(1.0);
-    2.0 * x.asin()
-}
-
-fn dist(a: &[f64], b: &[f64]) -> f64 {
-    a.iter()
-        .zip(b)
-        .map(|(x, y)| (x - y).powi(2))
-        .sum::<f64>()
-        .sqrt()
 }
 
 /// `exp([w]×)` by Rodrigues' formula.

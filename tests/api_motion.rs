@@ -14,50 +14,6 @@ use rand::{Rng, SeedableRng};
 use serde_json::{json, Value};
 use std::f64::consts::{FRAC_PI_2, PI};
 
-type M3 = [[f64; 3]; 3];
-
-// ---------------------------------------------------------------- geometry
-// Written out here, independently of the service.
-
-fn transpose(a: &M3) -> M3 {
-    let mut t = [[0.0; 3]; 3];
-    for i in 0..3 {
-        for j in 0..3 {
-            t[i][j] = a[j][i];
-        }
-    }
-    t
-}
-
-fn apply(r: &M3, p: &[f64]) -> [f64; 3] {
-    let mut out = [0.0; 3];
-    for i in 0..3 {
-        out[i] = (0..3).map(|k| r[i][k] * p[k]).sum();
-    }
-    out
-}
-
-/// Angle (rad) between two rotations, from the chordal distance
-/// `‖A − B‖_F = 2√2 sin(θ/2)` (accurate for tiny angles, unlike acos).
-fn angle_between(a: &M3, b: &M3) -> f64 {
-    let mut s = 0.0;
-    for i in 0..3 {
-        for j in 0..3 {
-            s += (a[i][j] - b[i][j]).powi(2);
-        }
-    }
-    let x = (s.sqrt() / (2.0 * 2f64.sqrt())).min(1.0);
-    2.0 * x.asin()
-}
-
-fn dist(a: &[f64], b: &[f64]) -> f64 {
-    a.iter()
-        .zip(b)
-        .map(|(x, y)| (x - y).powi(2))
-        .sum::<f64>()
-        .sqrt()
-}
-
 /// A rigid transform / pose `p_a = t + R p_b`.
 #[derive(Clone, Copy, Debug)]
 struct Rigid {
@@ -69,14 +25,8 @@ impl Rigid {
     /// From a response pose's `matrix`.
     fn of(pose: &Value) -> Rigid {
         let m = rows(&pose["matrix"]);
-        let mut r = [[0.0; 3]; 3];
-        for i in 0..3 {
-            for j in 0..3 {
-                r[i][j] = m[i][j];
-            }
-        }
         Rigid {
-            r,
+            r: m3_of(&pose["matrix"]),
             t: [m[0][3], m[1][3], m[2][3]],
         }
     }

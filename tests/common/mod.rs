@@ -552,3 +552,60 @@ pub fn rotation_of(matrix: &Value) -> Vec<f64> {
 pub fn flat3(m: &[[f64; 3]; 3]) -> Vec<f64> {
     m.iter().flat_map(|r| r.to_vec()).collect()
 }
+
+// ---------------------------------------------------------------- geometry
+// Written out here, independently of the service.
+
+/// A 3x3 matrix, rows.
+pub type M3 = [[f64; 3]; 3];
+
+pub fn transpose(a: &M3) -> M3 {
+    let mut t = [[0.0; 3]; 3];
+    for (i, row) in t.iter_mut().enumerate() {
+        for (j, v) in row.iter_mut().enumerate() {
+            *v = a[j][i];
+        }
+    }
+    t
+}
+
+/// `R p`.
+pub fn apply(r: &M3, p: &[f64]) -> [f64; 3] {
+    let mut out = [0.0; 3];
+    for (o, row) in out.iter_mut().zip(r) {
+        *o = (0..3).map(|k| row[k] * p[k]).sum();
+    }
+    out
+}
+
+/// Angle (rad) between two rotations, from the chordal distance
+/// `‖A − B‖_F = 2√2 sin(θ/2)` (accurate for tiny angles, unlike acos).
+pub fn angle_between(a: &M3, b: &M3) -> f64 {
+    let mut s = 0.0;
+    for i in 0..3 {
+        for j in 0..3 {
+            s += (a[i][j] - b[i][j]).powi(2);
+        }
+    }
+    let x = (s.sqrt() / (2.0 * 2f64.sqrt())).min(1.0);
+    2.0 * x.asin()
+}
+
+/// Euclidean distance.
+pub fn dist(a: &[f64], b: &[f64]) -> f64 {
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).powi(2))
+        .sum::<f64>()
+        .sqrt()
+}
+
+/// The rotation block of a 4x4 JSON matrix.
+pub fn m3_of(matrix: &Value) -> M3 {
+    let m = rows(matrix);
+    let mut r = [[0.0; 3]; 3];
+    for (i, row) in r.iter_mut().enumerate() {
+        row.copy_from_slice(&m[i][..3]);
+    }
+    r
+}
