@@ -15,6 +15,8 @@ pub mod lsq;
 pub mod motion;
 pub mod pose;
 pub mod rotation;
+#[cfg(test)]
+pub(crate) mod test_support;
 
 pub use error::{Error, Result};
 pub use pose::Pose;

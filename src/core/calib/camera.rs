@@ -1282,20 +1282,11 @@ pub fn estimate_lifted(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::core::test_support::{reference, vec3};
     use proptest::prelude::*;
-
-    fn reference(name: &str) -> serde_json::Value {
-        let path = format!("{}/../shared/reference/{name}", env!("CARGO_MANIFEST_DIR"));
-        let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{path}: {e}"));
-        serde_json::from_str(&text).unwrap()
-    }
 
     fn f(v: &serde_json::Value) -> f64 {
         v.as_f64().unwrap()
-    }
-
-    fn vec3(v: &serde_json::Value) -> Vector3<f64> {
-        Vector3::new(f(&v[0]), f(&v[1]), f(&v[2]))
     }
 
     fn vec2(v: &serde_json::Value) -> Vector2<f64> {

@@ -493,19 +493,8 @@ pub fn estimate(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::core::test_support::cube_points;
     use proptest::prelude::*;
-
-    fn cube_points() -> Vec<Vector3<f64>> {
-        (0..8)
-            .map(|i| {
-                Vector3::new(
-                    (i & 1) as f64 * 200.0 + 100.0,
-                    ((i >> 1) & 1) as f64 * 150.0 - 50.0,
-                    ((i >> 2) & 1) as f64 * 120.0 + 30.0,
-                )
-            })
-            .collect()
-    }
 
     #[test]
     fn collinear_and_coincident_are_rejected() {

@@ -714,24 +714,9 @@ pub fn estimate(
 mod tests {
     use super::*;
     use crate::core::rotation;
+    use crate::core::test_support::{cube_points, reference, vec3};
     use proptest::prelude::*;
     use rand::{Rng, SeedableRng};
-
-    fn reference(name: &str) -> serde_json::Value {
-        let path = format!("{}/../shared/reference/{name}", env!("CARGO_MANIFEST_DIR"));
-        let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{path}: {e}"));
-        serde_json::from_str(&text).unwrap()
-    }
-
-    fn vec3(v: &serde_json::Value) -> Vector3<f64> {
-        let a: Vec<f64> = v
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|x| x.as_f64().unwrap())
-            .collect();
-        Vector3::new(a[0], a[1], a[2])
-    }
 
     fn points_of(v: &serde_json::Value) -> Vec<Vector3<f64>> {
         v.as_array().unwrap().iter().map(vec3).collect()
@@ -773,18 +758,6 @@ mod tests {
     fn current_of(original: &[Vector3<f64>], truth: &Pose) -> Vec<Vector3<f64>> {
         let inv = truth.inverse();
         original.iter().map(|l| inv.transform_point(l)).collect()
-    }
-
-    fn cube_points() -> Vec<Vector3<f64>> {
-        (0..8)
-            .map(|i| {
-                Vector3::new(
-                    (i & 1) as f64 * 200.0 + 100.0,
-                    ((i >> 1) & 1) as f64 * 150.0 - 50.0,
-                    ((i >> 2) & 1) as f64 * 120.0 + 30.0,
-                )
-            })
-            .collect()
     }
 
     fn random_profile(seed: u64, steps: usize, horizon: f64) -> VelocityProfile {

@@ -508,15 +508,10 @@ pub(crate) mod tests {
     use super::*;
     use crate::core::chain::{zebra_zero, Joint};
     use crate::core::rotation::exp_so3;
+    use crate::core::test_support::{floats, reference};
     use nalgebra::Vector3;
     use proptest::prelude::*;
     use std::f64::consts::FRAC_PI_2;
-
-    pub(crate) fn reference(name: &str) -> serde_json::Value {
-        let path = format!("{}/../shared/reference/{name}", env!("CARGO_MANIFEST_DIR"));
-        let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{path}: {e}"));
-        serde_json::from_str(&text).unwrap()
-    }
 
     /// The PUMA 560 of fk_puma560.json, written out by hand.
     pub(crate) fn puma560() -> Chain {
@@ -613,24 +608,9 @@ pub(crate) mod tests {
         assert!(!cases.is_empty());
         let mut reached = 0;
         for c in cases {
-            let q: Vec<f64> = c["joints"]
-                .as_array()
-                .unwrap()
-                .iter()
-                .map(|v| v.as_f64().unwrap())
-                .collect();
-            let p: Vec<f64> = c["pose"]["position"]
-                .as_array()
-                .unwrap()
-                .iter()
-                .map(|v| v.as_f64().unwrap())
-                .collect();
-            let w: Vec<f64> = c["pose"]["quaternion"]
-                .as_array()
-                .unwrap()
-                .iter()
-                .map(|v| v.as_f64().unwrap())
-                .collect();
+            let q = floats(&c["joints"]);
+            let p = floats(&c["pose"]["position"]);
+            let w = floats(&c["pose"]["quaternion"]);
             let target =
                 Pose::from_quaternion([p[0], p[1], p[2]], [w[0], w[1], w[2], w[3]]).unwrap();
             // the hand-built model agrees with the reference
@@ -659,24 +639,9 @@ pub(crate) mod tests {
         let chain = zebra_zero();
         let data = reference("fk_zebra_zero.json");
         for c in data["cases"].as_array().unwrap() {
-            let q: Vec<f64> = c["joints"]
-                .as_array()
-                .unwrap()
-                .iter()
-                .map(|v| v.as_f64().unwrap())
-                .collect();
-            let p: Vec<f64> = c["pose"]["position"]
-                .as_array()
-                .unwrap()
-                .iter()
-                .map(|v| v.as_f64().unwrap())
-                .collect();
-            let w: Vec<f64> = c["pose"]["quaternion"]
-                .as_array()
-                .unwrap()
-                .iter()
-                .map(|v| v.as_f64().unwrap())
-                .collect();
+            let q = floats(&c["joints"]);
+            let p = floats(&c["pose"]["position"]);
+            let w = floats(&c["pose"]["quaternion"]);
             let target =
                 Pose::from_quaternion([p[0], p[1], p[2]], [w[0], w[1], w[2], w[3]]).unwrap();
             let seed: Vec<f64> = q.iter().map(|v| v + 0.1).collect();

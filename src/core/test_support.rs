@@ -1,0 +1,39 @@
+//! Helpers shared by the core's unit tests: the reference vectors of
+//! `../shared/reference` and small fixed point sets (mm).
+
+use nalgebra::Vector3;
+
+/// A file of `../shared/reference`, parsed.
+pub fn reference(name: &str) -> serde_json::Value {
+    let path = format!("{}/../shared/reference/{name}", env!("CARGO_MANIFEST_DIR"));
+    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{path}: {e}"));
+    serde_json::from_str(&text).unwrap()
+}
+
+/// A JSON array of numbers.
+pub fn floats(v: &serde_json::Value) -> Vec<f64> {
+    v.as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_f64().unwrap())
+        .collect()
+}
+
+/// A JSON `[x, y, z]`.
+pub fn vec3(v: &serde_json::Value) -> Vector3<f64> {
+    let a = floats(v);
+    Vector3::new(a[0], a[1], a[2])
+}
+
+/// The 8 corners of a 200 x 150 x 120 mm box away from the origin.
+pub fn cube_points() -> Vec<Vector3<f64>> {
+    (0..8)
+        .map(|i| {
+            Vector3::new(
+                (i & 1) as f64 * 200.0 + 100.0,
+                ((i >> 1) & 1) as f64 * 150.0 - 50.0,
+                ((i >> 2) & 1) as f64 * 120.0 + 30.0,
+            )
+        })
+        .collect()
+}
