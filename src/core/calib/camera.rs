@@ -758,6 +758,21 @@ fn refine_betas(
     beta
 }
 
+/// Hartley normalisation of image points: their mean and the scale `k`
+/// that makes their RMS distance from it √2 (`x' = k (x − mean)`); `None`
+/// when the points coincide.
+fn hartley(normalised: &[Vector2<f64>]) -> Option<(Vector2<f64>, f64)> {
+    let n = normalised.len() as f64;
+    let mean = normalised.iter().fold(Vector2::zeros(), |a, m| a + m) / n;
+    let rms = (normalised
+        .iter()
+        .map(|m| (m - mean).norm_squared())
+        .sum::<f64>()
+        / n)
+        .sqrt();
+    (rms > 0.0).then(|| (mean, std::f64::consts::SQRT_2 / rms))
+}
+
 /// Direct linear transform start for sets with depth and at least six
 /// points: `camera_from_current` from the 3x4 projection `P ≈ λ [R | t]`
 /// solved linearly from `x_n (p₃·c + p₃₄) = p₁·c + p₁₄` (and likewise for
@@ -767,17 +782,10 @@ fn refine_betas(
 fn dlt(axes: &Axes, current: &[Vector3<f64>], normalised: &[Vector2<f64>]) -> Option<Pose> {
     let n = current.len() as f64;
     let scale = (axes.eigenvalues.iter().sum::<f64>() / n).sqrt();
-    let mean = normalised.iter().fold(Vector2::zeros(), |a, m| a + m) / n;
-    let img_rms = (normalised
-        .iter()
-        .map(|m| (m - mean).norm_squared())
-        .sum::<f64>()
-        / n)
-        .sqrt();
-    if !(scale > 0.0 && img_rms > 0.0) {
+    if scale.is_nan() || scale <= 0.0 {
         return None;
     }
-    let k = std::f64::consts::SQRT_2 / img_rms;
+    let (mean, k) = hartley(normalised)?;
     // unknowns [p₁ (3), p₁₄, p₂ (3), p₂₄, p₃ (3)]
     let mut ata = SMatrix::<f64, 11, 11>::zeros();
     let mut atb = SVector::<f64, 11>::zeros();
@@ -935,17 +943,10 @@ fn homography(axes: &Axes, current: &[Vector3<f64>], normalised: &[Vector2<f64>]
     let e1 = axes.vectors.column(0).into_owned();
     let e2 = axes.vectors.column(1).into_owned();
     let plane_scale = ((axes.eigenvalues[0] + axes.eigenvalues[1]) / n).sqrt();
-    let mean = normalised.iter().fold(Vector2::zeros(), |a, m| a + m) / n;
-    let img_rms = (normalised
-        .iter()
-        .map(|m| (m - mean).norm_squared())
-        .sum::<f64>()
-        / n)
-        .sqrt();
-    if !(plane_scale > 0.0 && img_rms > 0.0) {
+    if plane_scale.is_nan() || plane_scale <= 0.0 {
         return None;
     }
-    let k = std::f64::consts::SQRT_2 / img_rms;
+    let (mean, k) = hartley(normalised)?;
     let mut ata = SMatrix::<f64, 8, 8>::zeros();
     let mut atb = SVector::<f64, 8>::zeros();
     for (p, m) in current.iter().zip(normalised) {
