@@ -140,18 +140,6 @@ impl From<&Pose> for PoseOut {
     }
 }
 
-impl PoseOut {
-    /// The same pose as a request value.
-    pub fn to_input(&self) -> PoseIn {
-        PoseIn {
-            position: Some(self.position),
-            quaternion: Some(self.quaternion),
-            euler_zyz: None,
-            matrix: None,
-        }
-    }
-}
-
 // ---------------------------------------------------------------- robots
 
 /// DH convention.
