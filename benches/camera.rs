@@ -35,8 +35,13 @@ fn pose(v: &serde_json::Value) -> Pose {
     .expect("pose")
 }
 
+include!(concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/tests/support/reference_path.rs"
+));
+
 fn thesis_grid_case() -> Case {
-    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/reference/pnp.json");
+    let path = reference_path("pnp.json");
     let text = std::fs::read_to_string(path).expect("pnp.json");
     let v: serde_json::Value = serde_json::from_str(&text).expect("json");
     let c = &v["cases"][0];

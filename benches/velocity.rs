@@ -10,12 +10,14 @@ use rand::{Rng, SeedableRng};
 use recal::core::calib::{points, velocity};
 use recal::core::pose::Pose;
 
+include!(concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/tests/support/reference_path.rs"
+));
+
 fn thesis_scenario() -> (Vec<Vector3<f64>>, Pose) {
-    let path = concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../shared/reference/zebra_zero.json"
-    );
-    let text = std::fs::read_to_string(path).expect("shared/reference/zebra_zero.json");
+    let path = reference_path("zebra_zero.json");
+    let text = std::fs::read_to_string(path).expect("zebra_zero.json");
     let z: serde_json::Value = serde_json::from_str(&text).expect("valid JSON");
     let f = |v: &serde_json::Value| -> Vec<f64> {
         v.as_array()

@@ -11,9 +11,14 @@ use recal::core::pose::Pose;
 use recal::core::rotation;
 use recal::core::Error;
 
+include!(concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/tests/support/reference_path.rs"
+));
+
 fn reference(name: &str) -> Value {
-    let path = format!("{}/../shared/reference/{name}", env!("CARGO_MANIFEST_DIR"));
-    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{path}: {e}"));
+    let path = reference_path(name);
+    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     serde_json::from_str(&text).unwrap()
 }
 

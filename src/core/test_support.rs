@@ -3,10 +3,15 @@
 
 use nalgebra::Vector3;
 
-/// A file of `../shared/reference`, parsed.
+include!(concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/tests/support/reference_path.rs"
+));
+
+/// A file of `../shared/reference` (or its copy in tests/data), parsed.
 pub fn reference(name: &str) -> serde_json::Value {
-    let path = format!("{}/../shared/reference/{name}", env!("CARGO_MANIFEST_DIR"));
-    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{path}: {e}"));
+    let path = reference_path(name);
+    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     serde_json::from_str(&text).unwrap()
 }
 

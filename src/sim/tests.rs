@@ -252,12 +252,7 @@ fn golden_registration_with_isotropic_weights() {
     use crate::core::calib::weighted::{estimate_weighted, WeightedOptions, WeightedPair};
     use crate::core::pose::Pose;
     use nalgebra::{Matrix3, Vector3};
-    let text = std::fs::read_to_string(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../shared/reference/registration.json"
-    ))
-    .unwrap();
-    let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let v = crate::core::test_support::reference("registration.json");
     let vec3 = |x: &serde_json::Value| {
         Vector3::new(
             x[0].as_f64().unwrap(),

@@ -10,7 +10,7 @@
 
 use std::fs::OpenOptions;
 use std::io::{BufRead, BufReader, Read};
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
@@ -442,9 +442,14 @@ pub fn expect_invalid(r: &Resp, field: &str) -> Value {
 
 // ---------------------------------------------------------------- data
 
-/// A reference file of `../shared/reference/`.
+include!(concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/tests/support/reference_path.rs"
+));
+
+/// A reference file of `../shared/reference/` (or its copy in tests/data).
 pub fn reference(name: &str) -> Value {
-    let path = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/reference/")).join(name);
+    let path = reference_path(name);
     let s = std::fs::read_to_string(&path)
         .unwrap_or_else(|e| panic!("cannot read {}: {e}", path.display()));
     serde_json::from_str(&s).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
