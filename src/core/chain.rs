@@ -11,7 +11,7 @@
 
 use nalgebra::{Matrix3, Matrix6xX, Vector3};
 
-use super::error::{ensure_finite, Error, Result};
+use super::error::{ensure_finite, ensure_finite_at, Error, Result};
 use super::pose::Pose;
 
 /// Most joints a chain may have.
@@ -117,10 +117,7 @@ impl Chain {
             ));
         }
         for (i, j) in joints.iter().enumerate() {
-            ensure_finite(
-                &format!("joints[{i}]"),
-                &[j.a, j.alpha, j.d, j.theta, j.offset],
-            )?;
+            ensure_finite_at("joints", i, &[j.a, j.alpha, j.d, j.theta, j.offset])?;
             if let Some([lo, hi]) = j.limits {
                 ensure_finite(&format!("joints[{i}].limits"), &[lo, hi])?;
                 if lo >= hi {

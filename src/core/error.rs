@@ -68,3 +68,14 @@ pub fn ensure_finite(field: &str, values: &[f64]) -> Result<()> {
         )),
     }
 }
+
+/// [`ensure_finite`] on item `i` of the list `name` (field `name[i]`); the
+/// field name is only formatted when the check fails, so it can run in
+/// per-point loops.
+pub fn ensure_finite_at(name: &str, i: usize, values: &[f64]) -> Result<()> {
+    if values.iter().all(|v| v.is_finite()) {
+        Ok(())
+    } else {
+        ensure_finite(&format!("{name}[{i}]"), values)
+    }
+}

@@ -85,7 +85,7 @@
 use nalgebra::{DMatrix, Matrix3, Matrix6, SymmetricEigen, Vector3, Vector6};
 
 use super::points::{self, Quality, COINCIDENT_TOLERANCE_MM, COLLINEAR_RATIO};
-use crate::core::error::{ensure_finite, Error, Result};
+use crate::core::error::{ensure_finite_at, Error, Result};
 use crate::core::lsq::Normal;
 use crate::core::pose::Pose;
 use crate::core::rotation::{exp_so3, log_so3, skew};
@@ -605,7 +605,7 @@ pub fn estimate(
     let mut scale: f64 = 1.0;
     for (name, set) in [("original", original), ("current", current)] {
         for (i, p) in set.iter().enumerate() {
-            ensure_finite(&format!("{name}[{i}]"), p.as_slice())?;
+            ensure_finite_at(name, i, p.as_slice())?;
             scale = scale.max(p.amax());
         }
     }

@@ -72,7 +72,7 @@ use crate::core::calib::camera::{self, Camera, CameraOptions};
 
 use crate::core::calib::points::{self, Estimate};
 use crate::core::chain::{Chain, JointKind};
-use crate::core::error::{ensure_finite, Error, Result};
+use crate::core::error::{ensure_finite, ensure_finite_at, Error, Result};
 use crate::core::lsq::{self, Normal, Problem, Stopping};
 use crate::core::pose::Pose;
 use crate::core::rotation;
@@ -152,7 +152,7 @@ pub struct WeightedOptions {
 }
 
 fn check_cov(name: &str, i: usize, c: &Matrix3<f64>) -> Result<Matrix3<f64>> {
-    ensure_finite(&format!("{name}[{i}]"), c.as_slice())?;
+    ensure_finite_at(name, i, c.as_slice())?;
     let scale = c.amax().max(f64::MIN_POSITIVE);
     if (c - c.transpose()).amax() > 1e-9 * scale {
         return Err(Error::invalid(
@@ -391,11 +391,8 @@ pub fn camera_crlb_from_jacobians(
     let r = base_from_current.rotation;
     let mut info = Matrix6::zeros();
     for (i, o) in observations.iter().enumerate() {
-        ensure_finite(
-            &format!("observations[{i}]"),
-            o.projection_jacobian.as_slice(),
-        )?;
-        ensure_finite(&format!("observations[{i}]"), o.current.as_slice())?;
+        ensure_finite_at("observations", i, o.projection_jacobian.as_slice())?;
+        ensure_finite_at("observations", i, o.current.as_slice())?;
         let cc = check_cov("current_cov", i, &o.current_cov)?;
         let h = o.projection_jacobian;
         let mut a = nalgebra::Matrix3x6::zeros();
@@ -542,7 +539,7 @@ pub fn estimate_pnp_weighted(
         ));
     }
     for (i, p) in pts.iter().enumerate() {
-        ensure_finite(&format!("image[{i}]"), p.image.as_slice())?;
+        ensure_finite_at("image", i, p.image.as_slice())?;
         check_cov("current_cov", i, &p.current_cov)?;
     }
     let current: Vec<_> = pts.iter().map(|p| p.current).collect();

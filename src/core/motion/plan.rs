@@ -36,7 +36,7 @@
 //! between pieces the sample takes the derivatives of the piece starting
 //! there (the last sample, of the piece ending there).
 
-use crate::core::error::{ensure_finite, Error, Result};
+use crate::core::error::{ensure_finite, ensure_finite_at, Error, Result};
 
 /// Largest number of samples a planned trajectory may have.
 pub const MAX_SAMPLES: usize = 100_000;
@@ -229,7 +229,7 @@ fn check_rows(
                 format!("has {} values, the waypoints have {n} joints", r.len()),
             ));
         }
-        ensure_finite(&format!("{field}[{i}]"), r)?;
+        ensure_finite_at(field, i, r)?;
     }
     Ok(())
 }
