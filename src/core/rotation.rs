@@ -278,7 +278,7 @@ pub fn project_to_so3(m: &Matrix3<f64>) -> Result<Matrix3<f64>> {
     if scale == 0.0 {
         return Err(Error::invalid("matrix", "is zero, not a rotation"));
     }
-    let svd = nalgebra::linalg::SVD::try_new(m / scale, true, true, f64::EPSILON, 200)
+    let svd = nalgebra::linalg::SVD::try_new_unordered(m / scale, true, true, f64::EPSILON, 200)
         .ok_or_else(|| Error::singular("SVD of the rotation block did not converge"))?;
     let (u, v_t) = match (svd.u, svd.v_t) {
         (Some(u), Some(v_t)) => (u, v_t),

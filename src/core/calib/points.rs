@@ -21,7 +21,7 @@
 
 use nalgebra::{Matrix3, Matrix6, SVector, Vector3, Vector6};
 
-use crate::core::error::{ensure_finite, Error, Result};
+use crate::core::error::{ensure_finite_at, Error, Result};
 use crate::core::lsq::{self, Normal, Problem, Stopping};
 use crate::core::pose::Pose;
 use crate::core::rotation;
@@ -184,7 +184,7 @@ pub fn check_geometry(name: &str, points: &[Vector3<f64>], min_points: usize) ->
         )));
     }
     if let Some(i) = points.iter().position(|p| !p.iter().all(|v| v.is_finite())) {
-        ensure_finite(&format!("{name}[{i}]"), points[i].as_slice())?;
+        ensure_finite_at(name, i, points[i].as_slice())?;
     }
     let g = geometry(points);
     let [s1, s2, _] = g.singular_values;
@@ -373,8 +373,8 @@ pub fn quality_from_normal(
 ) -> Result<Quality> {
     let n = residuals.len().max(1) as f64;
     let residual_rms = (residuals.iter().map(|r| r * r).sum::<f64>() / n).sqrt();
-    // One eigendecomposition of the scaled normal matrix A = S JᵀJ S gives
-    // both the condition number and (JᵀJ)⁻¹ = S A⁻¹ S.
+    // The condition number from the eigenvalues of the scaled normal matrix
+    // A = S JᵀJ S, and (JᵀJ)⁻¹ = S A⁻¹ S through the Cholesky factor of A.
     let rho = rms_radius.max(f64::MIN_POSITIVE);
     let sd = Vector6::new(1.0, 1.0, 1.0, 1.0 / rho, 1.0 / rho, 1.0 / rho);
     let s = Matrix6::from_diagonal(&sd);
@@ -382,23 +382,23 @@ pub fn quality_from_normal(
     if !a.iter().all(|v| v.is_finite()) {
         return Err(Error::singular("JᵀJ is not finite"));
     }
-    let eig = nalgebra::linalg::SymmetricEigen::try_new(a, f64::EPSILON, 1000)
-        .ok_or_else(|| Error::singular("eigendecomposition of JᵀJ did not converge"))?;
-    let (lmax, lmin) = (eig.eigenvalues.max(), eig.eigenvalues.min());
-    if lmin.is_nan() || lmin <= 1e-15 * lmax {
-        return Err(Error::singular(format!(
+    let eigenvalues = a.symmetric_eigenvalues();
+    let (lmax, lmin) = (eigenvalues.max(), eigenvalues.min());
+    let singular = |lmin: f64| {
+        Error::singular(format!(
             "JᵀJ is singular (condition number {:.3e})",
             if lmin > 0.0 {
                 lmax / lmin
             } else {
                 f64::INFINITY
             }
-        )));
+        ))
+    };
+    if lmin.is_nan() || lmin <= 1e-15 * lmax {
+        return Err(singular(lmin));
     }
     let condition_number = (lmax / lmin).sqrt();
-    let inv_a = eig.eigenvectors
-        * Matrix6::from_diagonal(&eig.eigenvalues.map(|l| 1.0 / l))
-        * eig.eigenvectors.transpose();
+    let inv_a = a.cholesky().ok_or_else(|| singular(lmin))?.inverse();
     let inv = s * inv_a * s;
     let sigma2 = if unit_variance {
         1.0
