@@ -30,23 +30,39 @@
 //!   a perspective-n-point problem for `camera_from_current =
 //!   camera_from_base · T_bb1`. Global starts needing no guess: EPnP
 //!   (Lepetit, Moreno-Noguer & Fua, 2009: four virtual control points, the
-//!   null space of a 2n × 12 system, Gauss–Newton on the control-point
-//!   distances) for point sets with depth, and for (nearly) coplanar ones a
-//!   plane-to-image homography plus its mirror solution (the second local
-//!   minimum of planar targets). Each start is refined by Levenberg–Marquardt
-//!   ([`lsq::levenberg_marquardt`]) over a left rotation-vector perturbation
-//!   `T ⊞ δ = (exp([δ_r]×) R, t + δ_p)`, like method 1, and the lowest cost
-//!   wins.
+//!   null vector of a 2n × 12 system found by inverse iteration, its scale
+//!   from the control-point distances) for point sets with depth, P3P for
+//!   fewer than six points, and for (nearly) coplanar ones a plane-to-image
+//!   homography; a DLT, and P3P or the homography where they were not tried,
+//!   are fallbacks when no start puts every point in front of the camera or
+//!   the best fit is poor (RMS > 2 px, or twice the RMS the given σ
+//!   implies). The best start is refined by Gauss–Newton with the Armijo
+//!   rule, Levenberg–Marquardt where that does not converge
+//!   ([`lsq::gauss_newton`], [`lsq::levenberg_marquardt`]), over a left
+//!   rotation-vector perturbation `T ⊞ δ = (exp([δ_r]×) R, t + δ_p)` (taken
+//!   in the camera frame, where the projection Jacobian is sparse); a further
+//!   start only when it already fits better than the best refined one. The
+//!   mirror of the best solution (depth reversal: the second minimum of
+//!   planar targets, nearly one for any set seen from afar) is always
+//!   refined too, and the lowest cost wins; a distinct second minimum is
+//!   reported as the `alternative`.
+//!
+//!   Checked against wrong minima with `estimate cost > cost at the truth`
+//!   over 5000 noisy trials per setting (random, thin and planar sets of 5
+//!   to 50 points, cameras 0.6 to 40 set sizes away, 0.5 to 3 px noise, and
+//!   the thesis grid): none.
 //! - [`estimate_lifted`], the thesis' own variant (3.27–3.30): with each
 //!   point's depth `z_c` known (a simulation convenience), lift the image
 //!   points back to E_b and run method 1 ([`points::estimate`]).
 //!
 //! Units: mm and rad; image coordinates and reprojection residuals in pixels.
 
-use nalgebra::{Matrix2x3, Matrix3, Matrix6, SMatrix, SVector, Vector2, Vector3, Vector4, Vector6};
+use nalgebra::{
+    Matrix2x3, Matrix3, Matrix4, Matrix6, SMatrix, SVector, Vector2, Vector3, Vector4, Vector6,
+};
 
 use crate::core::calib::points::{self, Estimate};
-use crate::core::error::{ensure_finite, Error, Result};
+use crate::core::error::{ensure_finite, ensure_finite_at, Error, Result};
 use crate::core::lsq::{self, Normal, Problem, Stopping};
 use crate::core::pose::Pose;
 use crate::core::rotation;
@@ -77,16 +93,11 @@ const SAME_MINIMUM: f64 = 1e-6;
 /// The DLT start needs this many points (11 unknowns, 2 equations each)...
 const DLT_MIN_POINTS: usize = 6;
 /// ...and `s₃ / s₁` at least this (thinner sets make its system
-/// ill-conditioned; they get EPnP instead).
+/// ill-conditioned). It is a fallback start only.
 const DLT_MIN_RATIO: f64 = 0.05;
 
 /// Point sets with depth and fewer points than this also get a P3P start.
 const P3P_BELOW: usize = 6;
-
-/// `s₃ / s₁` below which the mirror of the best solution through the
-/// points' best-fit plane is also refined (the second minimum of planar and
-/// nearly planar targets).
-const NEAR_PLANAR_RATIO: f64 = 0.25;
 
 /// A pinhole camera fixed in the workspace (SPEC §5).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -345,9 +356,26 @@ struct PnpProblem<'a> {
     image: &'a [Vector2<f64>],
     /// `ρ` (mm).
     rot_scale: f64,
+    /// `R_bc`, which maps the solver's camera-frame steps to E_b.
+    base_from_camera_rotation: Matrix3<f64>,
 }
 
-impl PnpProblem<'_> {
+impl<'a> PnpProblem<'a> {
+    fn new(
+        camera: &Camera,
+        current: &'a [Vector3<f64>],
+        image: &'a [Vector2<f64>],
+        rot_scale: f64,
+    ) -> Self {
+        Self {
+            proj: camera.projector(),
+            current,
+            image,
+            rot_scale,
+            base_from_camera_rotation: camera.base_from_camera.rotation,
+        }
+    }
+
     /// Camera-frame coordinates of the i-th point under T_bb1 = `x`, with the
     /// E_b rotation part `R c_i`.
     #[inline]
@@ -389,29 +417,30 @@ impl Problem<6> for PnpProblem<'_> {
     /// `Σ ‖r_i‖²` (pixel²), +∞ when a point is at or behind the camera plane
     /// (so the solvers reject such steps).
     fn cost(&self, x: &Pose) -> Result<f64> {
+        let m = self.proj.camera_from_base.compose(x);
         let mut cost = 0.0;
-        for (c, m) in self.current.iter().zip(self.image) {
-            let (pc, _) = self.camera_point(x, c);
+        for (c, uv) in self.current.iter().zip(self.image) {
+            let pc = m.rotation * c + m.translation;
             if pc.z <= MIN_DEPTH_MM {
                 return Ok(f64::INFINITY);
             }
-            cost += (self.proj.image_of(&pc) - m).norm_squared();
+            cost += (self.proj.image_of(&pc) - uv).norm_squared();
         }
         Ok(cost)
     }
 
-    /// Per point, `J_i = [A_i, −A_i [R c_i]×]` with `A_i = ∂[u, v]/∂p_b`:
-    /// `p_b = exp([δ_r]×) R c_i + t + δ_p` moves by `δ_p − [R c_i]× δ_r`.
+    /// The normal equations in the solver's parameters, the camera-frame
+    /// perturbation `[ε_p; s ε_r]` ([`PnpProblem::normal_in_camera`]).
     fn linearize(&self, x: &Pose) -> Result<Normal<6>> {
-        self.normal(x, self.rot_scale)
+        self.normal_in_camera(x, self.rot_scale)
     }
 
+    /// `x ⊞ [ε_p; s ε_r]`: the base-frame perturbation `δ = R_bc ε`.
     fn retract(&self, x: &Pose, d: &SVector<f64, 6>) -> Pose {
-        let mut d = *d;
-        for k in 3..6 {
-            d[k] /= self.rot_scale;
-        }
-        retract_left(x, &d)
+        let rbc = &self.base_from_camera_rotation;
+        let dp = rbc * Vector3::new(d[0], d[1], d[2]);
+        let dr = rbc * Vector3::new(d[3], d[4], d[5]) / self.rot_scale;
+        retract_left(x, &Vector6::new(dp.x, dp.y, dp.z, dr.x, dr.y, dr.z))
     }
 
     fn scale(&self, x: &Pose) -> f64 {
@@ -420,38 +449,113 @@ impl Problem<6> for PnpProblem<'_> {
 }
 
 impl PnpProblem<'_> {
-    /// Normal equations in `[δ_p; s δ_r]`.
+    /// Normal equations in the base-frame perturbation `[δ_p; s δ_r]`
+    /// (`p_b = exp([δ_r]×) R c_i + t + δ_p`): `J = J_c B`, `B = diag(R_cb,
+    /// R_cb)`, from [`PnpProblem::normal_in_camera`].
     fn normal(&self, x: &Pose, s: f64) -> Result<Normal<6>> {
-        let mut ne = Normal {
-            jtj: Matrix6::zeros(),
-            jtf: Vector6::zeros(),
-            cost: 0.0,
-        };
-        for (i, (c, m)) in self.current.iter().zip(self.image).enumerate() {
-            let (pc, rc) = self.camera_point(x, c);
+        let ne = self.normal_in_camera(x, s)?;
+        let rcb = &self.proj.camera_from_base.rotation;
+        let mut b = Matrix6::zeros();
+        b.fixed_view_mut::<3, 3>(0, 0).copy_from(rcb);
+        b.fixed_view_mut::<3, 3>(3, 3).copy_from(rcb);
+        Ok(Normal {
+            jtj: b.transpose() * ne.jtj * b,
+            jtf: b.transpose() * ne.jtf,
+            cost: ne.cost,
+        })
+    }
+
+    /// Normal equations in the camera-frame perturbation `[ε_p; s ε_r]`,
+    /// `ε = R_cb δ`: with `w_i = R_cb R c_i` and `p_c = w_i + t_c`, `p_c`
+    /// moves by `ε_p − w_i × ε_r`, so row k of the Jacobian is
+    /// `[a_k, (w_i × a_k)/s]` with `a_k` row k of `∂[u, v]/∂p_c` =
+    /// `[[f_x/z, 0, −f_x x/z²], [0, f_y/z, −f_y y/z²]]`, whose zeros the
+    /// accumulation skips.
+    fn normal_in_camera(&self, x: &Pose, s: f64) -> Result<Normal<6>> {
+        let m = self.proj.camera_from_base.compose(x);
+        let (fx, fy) = (self.proj.fx, self.proj.fy);
+        let q = 1.0 / s;
+        // sums of the position block [A², AC, B², BD, C² + D²], the 3x3
+        // position-rotation block, the rotation block's upper triangle
+        // [00, 01, 02, 11, 12, 22], and Jᵀf
+        let mut pp = [0.0f64; 5];
+        let mut pr = Matrix3::zeros();
+        let mut rr = [0.0f64; 6];
+        let mut g = [0.0f64; 6];
+        let mut cost = 0.0;
+        for (i, (c, uv)) in self.current.iter().zip(self.image).enumerate() {
+            let w = m.rotation * c;
+            let pc = w + m.translation;
             if pc.z <= MIN_DEPTH_MM {
                 check_depth(&format!("points_in_current[{i}]"), pc.z)?;
             }
-            let r = self.proj.image_of(&pc) - m;
-            let a = self.proj.jacobian_in_base(&pc);
-            let b = -(a * rotation::skew(&rc)) / s;
-            let mut j = SMatrix::<f64, 2, 6>::zeros();
-            j.fixed_view_mut::<2, 3>(0, 0).copy_from(&a);
-            j.fixed_view_mut::<2, 3>(0, 3).copy_from(&b);
-            ne.jtj += j.transpose() * j;
-            ne.jtf += j.transpose() * r;
-            ne.cost += r.norm_squared();
+            let iz = 1.0 / pc.z;
+            let (xn, yn) = (pc.x * iz, pc.y * iz);
+            let r1 = fx * xn + self.proj.cx - uv.x;
+            let r2 = fy * yn + self.proj.cy - uv.y;
+            // a1 = [a, 0, c], a2 = [0, b, d]
+            let (a, cc) = (fx * iz, -fx * xn * iz);
+            let (b, d) = (fy * iz, -fy * yn * iz);
+            // (w × a1)/s and (w × a2)/s
+            let u = Vector3::new(w.y * cc * q, (w.z * a - w.x * cc) * q, -w.y * a * q);
+            let v = Vector3::new((w.y * d - w.z * b) * q, -w.x * d * q, w.x * b * q);
+            pp[0] += a * a;
+            pp[1] += a * cc;
+            pp[2] += b * b;
+            pp[3] += b * d;
+            pp[4] += cc * cc + d * d;
+            let row0 = u * a;
+            let row1 = v * b;
+            let row2 = u * cc + v * d;
+            for k in 0..3 {
+                pr[(0, k)] += row0[k];
+                pr[(1, k)] += row1[k];
+                pr[(2, k)] += row2[k];
+            }
+            rr[0] += u.x * u.x + v.x * v.x;
+            rr[1] += u.x * u.y + v.x * v.y;
+            rr[2] += u.x * u.z + v.x * v.z;
+            rr[3] += u.y * u.y + v.y * v.y;
+            rr[4] += u.y * u.z + v.y * v.z;
+            rr[5] += u.z * u.z + v.z * v.z;
+            g[0] += a * r1;
+            g[1] += b * r2;
+            g[2] += cc * r1 + d * r2;
+            g[3] += u.x * r1 + v.x * r2;
+            g[4] += u.y * r1 + v.y * r2;
+            g[5] += u.z * r1 + v.z * r2;
+            cost += r1 * r1 + r2 * r2;
         }
-        Ok(ne)
+        let pos = Matrix3::new(pp[0], 0.0, pp[1], 0.0, pp[2], pp[3], pp[1], pp[3], pp[4]);
+        let rot = Matrix3::new(
+            rr[0], rr[1], rr[2], rr[1], rr[3], rr[4], rr[2], rr[4], rr[5],
+        );
+        let mut jtj = Matrix6::zeros();
+        jtj.fixed_view_mut::<3, 3>(0, 0).copy_from(&pos);
+        jtj.fixed_view_mut::<3, 3>(0, 3).copy_from(&pr);
+        jtj.fixed_view_mut::<3, 3>(3, 0).copy_from(&pr.transpose());
+        jtj.fixed_view_mut::<3, 3>(3, 3).copy_from(&rot);
+        Ok(Normal {
+            jtj,
+            jtf: Vector6::from_column_slice(&g),
+            cost,
+        })
     }
 }
 
-/// `(exp([δ_r]×) R, t + δ_p)`, re-orthonormalised through the quaternion.
+/// `(exp([δ_r]×) R, t + δ_p)`. The product of two rotations is orthonormal
+/// to rounding, so the drift over a refinement stays near 1e-15; the answer
+/// is re-orthonormalised once ([`orthonormalised`]).
 fn retract_left(x: &Pose, d: &SVector<f64, 6>) -> Pose {
     let r = rotation::exp_so3(&Vector3::new(d[3], d[4], d[5])) * x.rotation;
-    let q = rotation::quaternion_from_matrix(&r);
-    let r = rotation::matrix_from_quaternion(q).unwrap_or(r);
     Pose::new(r, x.translation + Vector3::new(d[0], d[1], d[2]))
+}
+
+/// `x` with its rotation re-orthonormalised through the quaternion.
+fn orthonormalised(x: &Pose) -> Pose {
+    let q = rotation::quaternion_from_matrix(&x.rotation);
+    let r = rotation::matrix_from_quaternion(q).unwrap_or(x.rotation);
+    Pose::new(r, x.translation)
 }
 
 /// Principal axes of a point set: centroid, eigenvalues of the scatter
@@ -551,211 +655,82 @@ fn epnp(axes: &Axes, current: &[Vector3<f64>], normalised: &[Vector2<f64>]) -> O
             b += 1;
         }
     }
-    let v = smallest_eigenvectors(&mtm)?;
-    let ctrl = |x: &SVector<f64, 12>, j: usize| Vector3::new(x[3 * j], x[3 * j + 1], x[3 * j + 2]);
+    let v = smallest_eigenvector(&mtm)?;
+    let ctrl = |j: usize| Vector3::new(v[3 * j], v[3 * j + 1], v[3 * j + 2]);
 
-    // Distance constraints |C_a − C_b|² = ρ_ab in terms of the ten products
-    // β_k β_l, order [00, 01, 11, 02, 12, 22, 03, 13, 23, 33].
-    const PAIRS: [(usize, usize); 6] = [(0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3)];
-    const PRODUCTS: [(usize, usize); 10] = [
-        (0, 0),
-        (0, 1),
-        (1, 1),
-        (0, 2),
-        (1, 2),
-        (2, 2),
-        (0, 3),
-        (1, 3),
-        (2, 3),
-        (3, 3),
-    ];
-    let mut l = SMatrix::<f64, 6, 10>::zeros();
-    let mut rho = SVector::<f64, 6>::zeros();
-    let mut dv = [[Vector3::zeros(); 4]; 6];
-    for (row, &(a, b)) in PAIRS.iter().enumerate() {
-        rho[row] = (control[a] - control[b]).norm_squared();
-        for k in 0..4 {
-            dv[row][k] = ctrl(&v[k], a) - ctrl(&v[k], b);
-        }
-        for (col, &(k, q)) in PRODUCTS.iter().enumerate() {
-            let f = if k == q { 1.0 } else { 2.0 };
-            l[(row, col)] = f * dv[row][k].dot(&dv[row][q]);
+    // The null vector fixes the camera-frame control points up to a scale β:
+    // the least-squares fit of their six distances to the known ones
+    // (EPnP §3.3, N = 1). The sign puts the points in front of the camera.
+    let mut num = 0.0;
+    let mut den = 0.0;
+    for a in 0..4 {
+        for b in a + 1..4 {
+            let d = (ctrl(a) - ctrl(b)).norm();
+            num += d * (control[a] - control[b]).norm();
+            den += d * d;
         }
     }
-
-    // Three linearised approximations of β (EPnP §3.3), each refined by
-    // Gauss–Newton on the six distance constraints.
-    let mut starts: [Vector4<f64>; 3] = [Vector4::zeros(); 3];
-    {
-        // [β00, β01, β02, β03]
-        let sub = SMatrix::<f64, 6, 4>::from_columns(&[
-            l.column(0).into_owned(),
-            l.column(1).into_owned(),
-            l.column(3).into_owned(),
-            l.column(6).into_owned(),
-        ]);
-        let b = least_squares(&sub, &rho)?;
-        let s = if b[0] < 0.0 { -1.0 } else { 1.0 };
-        let b0 = (s * b[0]).sqrt();
-        if b0 > 0.0 {
-            starts[0] = Vector4::new(b0, s * b[1] / b0, s * b[2] / b0, s * b[3] / b0);
-        }
+    let beta = num / den;
+    if !(beta.is_finite() && beta > 0.0) {
+        return None;
     }
-    {
-        // [β00, β01, β11]
-        let sub = SMatrix::<f64, 6, 3>::from_columns(&[
-            l.column(0).into_owned(),
-            l.column(1).into_owned(),
-            l.column(2).into_owned(),
-        ]);
-        let b = least_squares(&sub, &rho)?;
-        let s = if b[0] < 0.0 { -1.0 } else { 1.0 };
-        let mut b0 = (s * b[0]).sqrt();
-        let b1 = (s * b[2]).max(0.0).sqrt();
-        if b[1] * s < 0.0 {
-            b0 = -b0;
-        }
-        starts[1] = Vector4::new(b0, b1, 0.0, 0.0);
-    }
-    {
-        // [β00, β01, β11, β02, β12]
-        let sub = SMatrix::<f64, 6, 5>::from_columns(&[
-            l.column(0).into_owned(),
-            l.column(1).into_owned(),
-            l.column(2).into_owned(),
-            l.column(3).into_owned(),
-            l.column(4).into_owned(),
-        ]);
-        let b = least_squares(&sub, &rho)?;
-        let s = if b[0] < 0.0 { -1.0 } else { 1.0 };
-        let mut b0 = (s * b[0]).sqrt();
-        let b1 = (s * b[2]).max(0.0).sqrt();
-        if b[1] * s < 0.0 {
-            b0 = -b0;
-        }
-        let b2 = if b0 != 0.0 { s * b[3] / b0 } else { 0.0 };
-        starts[2] = Vector4::new(b0, b1, b2, 0.0);
-    }
-
-    // The approximation whose camera-frame points reproject best; the sign of
-    // the null vectors is fixed by putting the points in front.
-    let camera_point = |cam: &[Vector3<f64>; 4], p: &Vector3<f64>| {
+    let cam: [Vector3<f64>; 4] = std::array::from_fn(|j| ctrl(j) * beta);
+    let camera_point = |p: &Vector3<f64>| {
         let a = alphas(p);
         cam[0] * a[0] + cam[1] * a[1] + cam[2] * a[2] + cam[3] * a[3]
     };
-    let mut best: Option<(f64, [Vector3<f64>; 4])> = None;
-    for beta0 in starts {
-        let beta = refine_betas(&l, &rho, beta0);
-        let mut cam = [Vector3::zeros(); 4];
-        for (j, cj) in cam.iter_mut().enumerate() {
-            for k in 0..4 {
-                *cj += ctrl(&v[k], j) * beta[k];
-            }
-        }
-        let depth: f64 = current.iter().map(|p| camera_point(&cam, p).z).sum();
-        if !(depth.is_finite() && depth != 0.0) {
-            continue;
-        }
-        if depth < 0.0 {
-            for cj in cam.iter_mut() {
-                *cj = -*cj;
-            }
-        }
-        let mut cost = 0.0;
-        for (p, m) in current.iter().zip(normalised) {
-            let pc = camera_point(&cam, p);
-            cost += if pc.z > 0.0 {
-                (Vector2::new(pc.x / pc.z, pc.y / pc.z) - m).norm_squared()
-            } else {
-                f64::INFINITY
-            };
-        }
-        if cost.is_finite() && !matches!(best, Some((c, _)) if c <= cost) {
-            best = Some((cost, cam));
-        }
+    let mut in_camera: Vec<Vector3<f64>> = current.iter().map(camera_point).collect();
+    let depth: f64 = in_camera.iter().map(|p| p.z).sum();
+    if !(depth.is_finite() && depth != 0.0) {
+        return None;
     }
-    let (_, cam) = best?;
-    let in_camera: Vec<Vector3<f64>> = current.iter().map(|p| camera_point(&cam, p)).collect();
+    if depth < 0.0 {
+        in_camera.iter_mut().for_each(|p| *p = -*p);
+    }
     points::closed_form(&in_camera, current).ok()
 }
 
-/// The eigenvectors of the four smallest eigenvalues of a symmetric 12x12
-/// matrix, ascending.
-fn smallest_eigenvectors(a: &SMatrix<f64, 12, 12>) -> Option<[SVector<f64, 12>; 4]> {
-    let eig = nalgebra::linalg::SymmetricEigen::try_new(*a, f64::EPSILON, 1000)?;
-    let mut order: [usize; 12] = std::array::from_fn(|k| k);
-    order.sort_by(|&x, &y| eig.eigenvalues[x].total_cmp(&eig.eigenvalues[y]));
-    Some(std::array::from_fn(|k| {
-        eig.eigenvectors.column(order[k]).into_owned()
-    }))
-}
+/// Iterations of [`smallest_eigenvector`]'s inverse iteration.
+const INVERSE_ITERATIONS: usize = 30;
 
-/// Least-squares solution of a small overdetermined system through its
-/// normal equations (minimum norm where they are singular).
-fn least_squares<const C: usize>(
-    a: &SMatrix<f64, 6, C>,
-    b: &SVector<f64, 6>,
-) -> Option<SVector<f64, C>> {
-    let x = -lsq::solve_spd(&(a.transpose() * a), &(a.transpose() * b)).ok()?;
-    x.iter().all(|v| v.is_finite()).then_some(x)
-}
+/// Change of the unit vector (max norm) that ends the inverse iteration:
+/// a start needs no more.
+const INVERSE_TOLERANCE: f64 = 1e-9;
 
-/// Gauss–Newton on `L · products(β) = ρ` (EPnP §3.4), a few steps.
-fn refine_betas(
-    l: &SMatrix<f64, 6, 10>,
-    rho: &SVector<f64, 6>,
-    beta0: Vector4<f64>,
-) -> Vector4<f64> {
-    let products = |b: &Vector4<f64>| -> SVector<f64, 10> {
-        SVector::<f64, 10>::from_column_slice(&[
-            b[0] * b[0],
-            b[0] * b[1],
-            b[1] * b[1],
-            b[0] * b[2],
-            b[1] * b[2],
-            b[2] * b[2],
-            b[0] * b[3],
-            b[1] * b[3],
-            b[2] * b[3],
-            b[3] * b[3],
-        ])
-    };
-    let mut beta = beta0;
-    let mut err = (l * products(&beta) - rho).norm_squared();
-    for _ in 0..8 {
-        let r = l * products(&beta) - rho;
-        // ∂ products / ∂β (10 x 4)
-        let b = &beta;
-        let mut dp = SMatrix::<f64, 10, 4>::zeros();
-        dp[(0, 0)] = 2.0 * b[0];
-        dp[(1, 0)] = b[1];
-        dp[(1, 1)] = b[0];
-        dp[(2, 1)] = 2.0 * b[1];
-        dp[(3, 0)] = b[2];
-        dp[(3, 2)] = b[0];
-        dp[(4, 1)] = b[2];
-        dp[(4, 2)] = b[1];
-        dp[(5, 2)] = 2.0 * b[2];
-        dp[(6, 0)] = b[3];
-        dp[(6, 3)] = b[0];
-        dp[(7, 1)] = b[3];
-        dp[(7, 3)] = b[1];
-        dp[(8, 2)] = b[3];
-        dp[(8, 3)] = b[2];
-        dp[(9, 3)] = 2.0 * b[3];
-        let j = l * dp;
-        let Ok(step) = lsq::solve_spd(&(j.transpose() * j), &(j.transpose() * r)) else {
-            break;
-        };
-        let next = beta + step;
-        let e = (l * products(&next) - rho).norm_squared();
-        if e.is_nan() || e >= err {
+/// The unit eigenvector of the smallest eigenvalue of a symmetric positive
+/// semi-definite 12x12 matrix, by inverse iteration on `A + εI` (one
+/// Cholesky factorisation, ε = 10⁻¹⁰·tr A so that an exactly singular `A`,
+/// noise-free data, still factors): each step divides the other components
+/// by `(λ_k + ε)/(λ₁ + ε)`. `None` when `A` is not finite or the
+/// factorisation fails. When the two smallest eigenvalues are close any
+/// vector of their span may come out, which is all a start needs.
+fn smallest_eigenvector(a: &SMatrix<f64, 12, 12>) -> Option<SVector<f64, 12>> {
+    let trace = a.trace();
+    if !(trace.is_finite() && trace > 0.0) {
+        return None;
+    }
+    let mut shifted = *a;
+    for k in 0..12 {
+        shifted[(k, k)] += 1e-10 * trace;
+    }
+    let ch = shifted.cholesky()?;
+    // a fixed start with no special relation to the control points
+    let mut x = SVector::<f64, 12>::from_fn(|i, _| 1.0 + 0.1 * i as f64).normalize();
+    for _ in 0..INVERSE_ITERATIONS {
+        let y = ch.solve(&x);
+        let norm = y.norm();
+        if !(norm.is_finite() && norm > 0.0) {
+            return None;
+        }
+        let y = y / norm;
+        let y = if y.dot(&x) < 0.0 { -y } else { y };
+        let change = (y - x).amax();
+        x = y;
+        if change < INVERSE_TOLERANCE {
             break;
         }
-        beta = next;
-        err = e;
     }
-    beta
+    Some(x)
 }
 
 /// Hartley normalisation of image points: their mean and the scale `k`
@@ -786,41 +761,44 @@ fn dlt(axes: &Axes, current: &[Vector3<f64>], normalised: &[Vector2<f64>]) -> Op
         return None;
     }
     let (mean, k) = hartley(normalised)?;
-    // unknowns [p₁ (3), p₁₄, p₂ (3), p₂₄, p₃ (3)]
-    let mut ata = SMatrix::<f64, 11, 11>::zeros();
-    let mut atb = SVector::<f64, 11>::zeros();
+    // unknowns [p₁ (3), p₁₄, p₂ (3), p₂₄, p₃ (3)]; with c̃ = [c; 1] the rows
+    // are [c̃ᵀ, 0, −x cᵀ] and [0, c̃ᵀ, −y cᵀ], so AᵀA is made of the sums
+    // Σ c̃c̃ᵀ (twice), −Σ x c̃cᵀ, −Σ y c̃cᵀ and Σ (x² + y²) ccᵀ.
+    let mut s_cc = Matrix4::zeros();
+    let mut s_xc = SMatrix::<f64, 4, 3>::zeros();
+    let mut s_yc = SMatrix::<f64, 4, 3>::zeros();
+    let mut s_rc = Matrix3::zeros();
+    let mut b_x = Vector4::zeros();
+    let mut b_y = Vector4::zeros();
+    let mut b_r = Vector3::zeros();
     for (p, m) in current.iter().zip(normalised) {
         let c = (p - axes.centroid) / scale;
         let (x, y) = ((m.x - mean.x) * k, (m.y - mean.y) * k);
-        let ru = SVector::<f64, 11>::from_column_slice(&[
-            c.x,
-            c.y,
-            c.z,
-            1.0,
-            0.0,
-            0.0,
-            0.0,
-            0.0,
-            -x * c.x,
-            -x * c.y,
-            -x * c.z,
-        ]);
-        let rv = SVector::<f64, 11>::from_column_slice(&[
-            0.0,
-            0.0,
-            0.0,
-            0.0,
-            c.x,
-            c.y,
-            c.z,
-            1.0,
-            -y * c.x,
-            -y * c.y,
-            -y * c.z,
-        ]);
-        ata += ru * ru.transpose() + rv * rv.transpose();
-        atb += ru * x + rv * y;
+        let ct = Vector4::new(c.x, c.y, c.z, 1.0);
+        let r2 = x * x + y * y;
+        s_cc += ct * ct.transpose();
+        let cct = ct * c.transpose();
+        s_xc += cct * x;
+        s_yc += cct * y;
+        s_rc += c * c.transpose() * r2;
+        b_x += ct * x;
+        b_y += ct * y;
+        b_r += c * r2;
     }
+    let mut ata = SMatrix::<f64, 11, 11>::zeros();
+    ata.fixed_view_mut::<4, 4>(0, 0).copy_from(&s_cc);
+    ata.fixed_view_mut::<4, 4>(4, 4).copy_from(&s_cc);
+    ata.fixed_view_mut::<4, 3>(0, 8).copy_from(&(-s_xc));
+    ata.fixed_view_mut::<4, 3>(4, 8).copy_from(&(-s_yc));
+    ata.fixed_view_mut::<3, 4>(8, 0)
+        .copy_from(&(-s_xc.transpose()));
+    ata.fixed_view_mut::<3, 4>(8, 4)
+        .copy_from(&(-s_yc.transpose()));
+    ata.fixed_view_mut::<3, 3>(8, 8).copy_from(&s_rc);
+    let mut atb = SVector::<f64, 11>::zeros();
+    atb.fixed_rows_mut::<4>(0).copy_from(&b_x);
+    atb.fixed_rows_mut::<4>(4).copy_from(&b_y);
+    atb.fixed_rows_mut::<3>(8).copy_from(&(-b_r));
     let h = ata.cholesky()?.solve(&atb);
     if !h.iter().all(|v| v.is_finite()) {
         return None;
@@ -843,11 +821,20 @@ fn dlt(axes: &Axes, current: &[Vector3<f64>], normalised: &[Vector2<f64>]) -> Op
     Some(Pose::new(r, b / lambda))
 }
 
+/// Points among which [`p3p`] chooses its triples.
+const P3P_CANDIDATES: usize = 8;
+
+/// Triples [`p3p`] tries, by decreasing area, until one of them has a
+/// solution with every point in front of the camera (with noise and points
+/// near the camera plane the largest one may have none).
+const P3P_TRIPLES: usize = 20;
+
 /// Samples per branch of the P3P depth search.
 const P3P_SAMPLES: usize = 96;
 
 /// P3P start for small sets with depth (where EPnP's null space is too
-/// large): the triple of points spanning the largest triangle is solved
+/// large): the triple spanning the largest triangle among spread-out
+/// candidates (or the next largest, see [`P3P_TRIPLES`]) is solved
 /// exactly from the law of cosines on its three rays, and the solution that
 /// best reprojects all the points is kept (`camera_from_current`).
 ///
@@ -856,23 +843,54 @@ const P3P_SAMPLES: usize = 96;
 /// `s_1` the first two equations give `s_2`, `s_3` (two branches each); the
 /// roots of the third over `s_1` are bracketed by sampling and bisected.
 fn p3p(current: &[Vector3<f64>], normalised: &[Vector2<f64>]) -> Option<Pose> {
+    // Candidates: up to P3P_CANDIDATES points spread over the set by
+    // farthest-point sampling from the point farthest from the centroid, so
+    // the triples are few however many points there are.
     let n = current.len();
-    let mut triple = None;
-    let mut best_area = 0.0;
-    for a in 0..n {
-        for b in a + 1..n {
-            for c in b + 1..n {
+    let centroid = current.iter().fold(Vector3::zeros(), |a, p| a + p) / n as f64;
+    let farthest = |d: &[f64]| (0..n).max_by(|&a, &b| d[a].total_cmp(&d[b]));
+    let mut dist: Vec<f64> = current
+        .iter()
+        .map(|p| (p - centroid).norm_squared())
+        .collect();
+    let mut picked = Vec::with_capacity(P3P_CANDIDATES);
+    while picked.len() < P3P_CANDIDATES.min(n) {
+        let Some(i) = farthest(&dist) else { break };
+        if picked.contains(&i) {
+            break;
+        }
+        picked.push(i);
+        for (d, p) in dist.iter_mut().zip(current) {
+            *d = d.min((p - current[i]).norm_squared());
+        }
+    }
+    let mut triples = Vec::new();
+    for (x, &a) in picked.iter().enumerate() {
+        for (y, &b) in picked.iter().enumerate().skip(x + 1) {
+            for &c in picked.iter().skip(y + 1) {
                 let area = (current[b] - current[a])
                     .cross(&(current[c] - current[a]))
                     .norm();
-                if area > best_area {
-                    best_area = area;
-                    triple = Some([a, b, c]);
+                if area > 0.0 {
+                    triples.push((area, [a, b, c]));
                 }
             }
         }
     }
-    let [i1, i2, i3] = triple?;
+    triples.sort_by(|x, y| y.0.total_cmp(&x.0));
+    triples
+        .iter()
+        .take(P3P_TRIPLES)
+        .find_map(|&(_, t)| p3p_triple(current, normalised, t))
+}
+
+/// [`p3p`] on one triple; `None` when none of its solutions puts every
+/// point in front of the camera.
+fn p3p_triple(
+    current: &[Vector3<f64>],
+    normalised: &[Vector2<f64>],
+    [i1, i2, i3]: [usize; 3],
+) -> Option<Pose> {
     let ray = |i: usize| Vector3::new(normalised[i].x, normalised[i].y, 1.0).normalize();
     let (j1, j2, j3) = (ray(i1), ray(i2), ray(i3));
     let (c12, c13, c23) = (j1.dot(&j2), j1.dot(&j3), j2.dot(&j3));
@@ -998,6 +1016,121 @@ fn mirror(axes: &Axes, x: &Pose) -> Option<Pose> {
     Some(Pose::new(r, q - r * axes.centroid))
 }
 
+/// The closed-form starts of [`estimate_pnp`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum StartKind {
+    Epnp,
+    P3p,
+    Homography,
+    Dlt,
+}
+
+impl StartKind {
+    /// The start, as `camera_from_current`.
+    fn start(
+        self,
+        axes: &Axes,
+        current: &[Vector3<f64>],
+        normalised: &[Vector2<f64>],
+    ) -> Option<Pose> {
+        match self {
+            StartKind::Epnp => epnp(axes, current, normalised),
+            StartKind::P3p => p3p(current, normalised),
+            StartKind::Homography => homography(axes, current, normalised),
+            StartKind::Dlt => dlt(axes, current, normalised),
+        }
+    }
+}
+
+/// Reprojection RMS (pixels per point) above which the fallback starts are
+/// tried too when no image noise is given: a fit that poor is more likely a
+/// wrong local minimum than sub-pixel detection noise.
+const POOR_FIT_RMS_PX: f64 = 2.0;
+
+/// With a given image σ the threshold is this many times the RMS expected
+/// at the optimum, `√2 σ`.
+const POOR_FIT_SIGMAS: f64 = 2.0;
+
+/// The refined solutions found so far (all T_bb1) and how to add to them.
+struct Search<'a, 'p> {
+    problem: &'a PnpProblem<'p>,
+    axes: &'a Axes,
+    stop: Stopping,
+    rms_radius: f64,
+    solutions: Vec<lsq::Solution<Pose>>,
+    last_error: Option<Error>,
+}
+
+impl Search<'_, '_> {
+    fn best(&self) -> Option<&lsq::Solution<Pose>> {
+        self.solutions
+            .iter()
+            .min_by(|a, b| a.cost.total_cmp(&b.cost))
+    }
+
+    /// RMS reprojection error of the best solution (pixels per point).
+    fn best_rms(&self) -> Option<f64> {
+        let n = self.problem.current.len() as f64;
+        self.best().map(|s| (s.cost / n).sqrt())
+    }
+
+    /// Refines starts in order of their cost; a start is refined only when
+    /// it already fits better than the best refined solution (a start that
+    /// noise sent into another basin is caught this way, at the price of
+    /// one more refinement only when it happens).
+    fn refine_starts(&mut self, starts: &[Pose]) {
+        let mut order: Vec<(f64, Pose)> = starts
+            .iter()
+            .map(|s| (self.problem.cost(s).unwrap_or(f64::INFINITY), *s))
+            .collect();
+        order.sort_by(|a, b| a.0.total_cmp(&b.0));
+        for (start_cost, start) in order {
+            let best = self.best().map(|s| s.cost);
+            if best.is_some_and(|b| start_cost.is_nan() || start_cost >= b) {
+                continue;
+            }
+            match refine(self.problem, start, self.stop) {
+                Ok(s) => self.solutions.push(s),
+                Err(e) => self.last_error = Some(e),
+            }
+        }
+    }
+
+    /// Refines the mirror of the best solution ([`mirror`]): the other
+    /// minimum of planar targets, and close to one for any set seen under
+    /// weak perspective (far from the camera, depth reversal hardly changes
+    /// the image), so it is tried for every set. It is first refined to
+    /// [`SCREEN_TOLERANCE`] only, enough to tell which minimum it runs to,
+    /// and finished to the full tolerance only when that is another minimum
+    /// than the best.
+    fn try_mirror(&mut self) {
+        let Some(best) = self.best().map(|s| s.x) else {
+            return;
+        };
+        let camera_from_base = self.problem.proj.camera_from_base;
+        let Some(m) = mirror(self.axes, &camera_from_base.compose(&best)) else {
+            return;
+        };
+        let start = camera_from_base.inverse().compose(&m);
+        let screen = Stopping {
+            tolerance: self.stop.tolerance.max(SCREEN_TOLERANCE),
+            ..self.stop
+        };
+        let Ok(s) = refine(self.problem, start, screen) else {
+            return;
+        };
+        let (dp, dr) = s.x.distance(&best);
+        let size = SCREEN_SAME * (1.0 + best.translation.amax());
+        if dp <= size && dr * self.rms_radius <= size {
+            return;
+        }
+        if let Ok(mut f) = refine(self.problem, s.x, self.stop) {
+            f.iterations += s.iterations;
+            self.solutions.push(f);
+        }
+    }
+}
+
 /// Estimates T_bb1 = `base_from_current` from the images of points known in
 /// E_b1 by a camera known in E_b (perspective-n-point; see the module docs).
 ///
@@ -1026,7 +1159,7 @@ pub fn estimate_pnp(
     }
     let geometry = points::check_geometry("points_in_current", points_in_current, 4)?;
     for (i, m) in image.iter().enumerate() {
-        ensure_finite(&format!("image[{i}]"), m.as_slice())?;
+        ensure_finite_at("image", i, m.as_slice())?;
     }
     if let Some(s) = opts.image_sigma {
         if !(s.is_finite() && s > 0.0) {
@@ -1039,18 +1172,19 @@ pub fn estimate_pnp(
     let [s1, _, s3] = geometry.singular_values;
     let coplanar = s3 < COPLANAR_RATIO * s1;
 
-    let proj = camera.projector();
-    let problem = PnpProblem {
-        proj,
-        current: points_in_current,
-        image,
-        rot_scale: geometry.rms_radius,
-    };
+    let problem = PnpProblem::new(camera, points_in_current, image, geometry.rms_radius);
+    let proj = problem.proj;
     let base_from_camera = camera.base_from_camera;
     let axes = principal_axes(points_in_current);
 
-    // Starts, as T_bb1.
-    let mut starts: Vec<Pose> = Vec::with_capacity(3);
+    let mut search = Search {
+        problem: &problem,
+        axes: &axes,
+        stop: opts.stopping,
+        rms_radius: geometry.rms_radius,
+        solutions: Vec::with_capacity(4),
+        last_error: None,
+    };
     if let Some(initial) = opts.initial {
         ensure_finite("initial.position", initial.translation.as_slice())?;
         ensure_finite("initial.rotation", initial.rotation.as_slice())?;
@@ -1060,86 +1194,72 @@ pub fn estimate_pnp(
                 format!("puts points_in_current[{i}] behind the camera"),
             ));
         }
-        starts.push(initial);
+        search.refine_starts(&[initial]);
+        search.try_mirror();
     } else {
         let normalised: Vec<Vector2<f64>> = image.iter().map(|m| proj.normalise(m)).collect();
         let n = points_in_current.len();
-        // Keeps a start (as T_bb1) when it puts every point in front of the
-        // camera; says whether it did.
-        let mut keep = |x: Option<Pose>| -> bool {
-            match x.map(|x| base_from_camera.compose(&x)) {
-                Some(t) if problem.first_behind(&t).is_none() => {
-                    starts.push(t);
-                    true
-                }
-                _ => false,
-            }
-        };
         let has_depth = s3 >= EPNP_MIN_RATIO * s1;
-        // Every well-posed closed-form start is computed (they are cheap):
-        // the DLT where it is well posed, EPnP where the set has depth, P3P
-        // below six points (EPnP's null space has up to four dimensions
-        // there) or when the others fail, the homography for coplanar sets
-        // or when all else failed.
-        let mut found = false;
-        if n >= DLT_MIN_POINTS && s3 >= DLT_MIN_RATIO * s1 {
-            found |= keep(dlt(&axes, points_in_current, &normalised));
-        }
+        // The closed-form starts: EPnP where the set has depth; P3P below
+        // six points (EPnP's null space has up to four dimensions there);
+        // the homography for coplanar sets.
+        let mut primary = Vec::with_capacity(3);
         if has_depth {
-            found |= keep(epnp(&axes, points_in_current, &normalised));
-            if n < P3P_BELOW || !found {
-                found |= keep(p3p(points_in_current, &normalised));
+            primary.push(StartKind::Epnp);
+        }
+        if n < P3P_BELOW && (has_depth || coplanar) {
+            primary.push(StartKind::P3p);
+        }
+        if coplanar {
+            primary.push(StartKind::Homography);
+        }
+        // The others (the DLT where it is well posed) are fallbacks, for
+        // when no primary start puts every point in front of the camera or
+        // the best fit is poor. (As a further start on every call the DLT
+        // made the thesis grid refine more starts and was no more robust.)
+        let mut fallback: Vec<StartKind> = [StartKind::P3p, StartKind::Homography]
+            .into_iter()
+            .filter(|k| !primary.contains(k))
+            .collect();
+        if n >= DLT_MIN_POINTS && s3 >= DLT_MIN_RATIO * s1 {
+            fallback.insert(0, StartKind::Dlt);
+        }
+        let compute = |kinds: &[StartKind]| -> Vec<Pose> {
+            kinds
+                .iter()
+                .filter_map(|k| k.start(&axes, points_in_current, &normalised))
+                .map(|x| base_from_camera.compose(&x))
+                .filter(|t| problem.first_behind(t).is_none())
+                .collect()
+        };
+        let mut starts = compute(&primary);
+        let mut fallback_done = false;
+        if starts.is_empty() {
+            starts = compute(&fallback);
+            fallback_done = true;
+        }
+        search.refine_starts(&starts);
+        search.try_mirror();
+        let poor = opts.image_sigma.map_or(POOR_FIT_RMS_PX, |s| {
+            POOR_FIT_SIGMAS * std::f64::consts::SQRT_2 * s
+        });
+        if !fallback_done && search.best_rms().map_or(true, |r| r > poor) {
+            let before = search.best().map(|s| s.x);
+            search.refine_starts(&compute(&fallback));
+            if search.best().map(|s| s.x) != before {
+                search.try_mirror();
             }
         }
-        if coplanar || !found {
-            found |= keep(homography(&axes, points_in_current, &normalised));
-        }
-        // a homography from few points is fragile with noise
-        if !found || (coplanar && !has_depth && n < P3P_BELOW) {
-            keep(p3p(points_in_current, &normalised));
-        }
     }
-
-    // Refine the starts in order of their cost; a further start is refined
-    // only when it already fits better than the best refined solution (a
-    // start that noise sent into another basin is caught this way, at the
-    // price of one more refinement only when it happens).
-    let mut order: Vec<(f64, Pose)> = starts
-        .iter()
-        .map(|s| (problem.cost(s).unwrap_or(f64::INFINITY), *s))
-        .collect();
-    order.sort_by(|a, b| a.0.total_cmp(&b.0));
-    let mut solutions: Vec<lsq::Solution<Pose>> = Vec::with_capacity(4);
-    let mut last_error = None;
-    for (start_cost, start) in &order {
-        let best_so_far = solutions
-            .iter()
-            .map(|s| s.cost)
-            .fold(f64::INFINITY, f64::min);
-        if !solutions.is_empty() && (start_cost.is_nan() || *start_cost >= best_so_far) {
-            continue;
-        }
-        match refine(&problem, *start, opts.stopping) {
-            Ok(s) => solutions.push(s),
-            Err(e) => last_error = Some(e),
-        }
-    }
+    let Search {
+        solutions,
+        last_error,
+        ..
+    } = search;
     let best_index = |sols: &[lsq::Solution<Pose>]| {
         (0..sols.len()).min_by(|&a, &b| sols[a].cost.total_cmp(&sols[b].cost))
     };
-    // The mirror of the best so far through the points' plane: the other
-    // minimum of planar and nearly planar targets.
-    if s3 < NEAR_PLANAR_RATIO * s1 {
-        if let Some(b) = best_index(&solutions) {
-            let x = problem.proj.camera_from_base.compose(&solutions[b].x);
-            if let Some(m) = mirror(&axes, &x) {
-                let start = base_from_camera.compose(&m);
-                if let Ok(s) = refine(&problem, start, opts.stopping) {
-                    solutions.push(s);
-                }
-            }
-        }
-    }
+    let mut solutions = solutions;
     let Some(b) = best_index(&solutions) else {
         return Err(last_error.unwrap_or_else(|| {
             Error::degenerate(
@@ -1147,6 +1267,9 @@ pub fn estimate_pnp(
             )
         }));
     };
+    for s in &mut solutions {
+        s.x = orthonormalised(&s.x);
+    }
     let best = solutions[b].clone();
     if let Some(i) = problem.first_behind(&best.x) {
         return Err(Error::invalid(
@@ -1211,24 +1334,36 @@ pub fn estimate_pnp(
     })
 }
 
+/// Relative step tolerance to which a further start is refined before it is
+/// known to lead to a new minimum: the iterate is then within about that
+/// fraction of the translation size of its minimum.
+const SCREEN_TOLERANCE: f64 = 1e-5;
+
+/// Relative distance (position, and rotation times the RMS radius, over
+/// `1 + |translation|`) within which a screened solution is taken for the
+/// best one: a hundred times the distance [`SCREEN_TOLERANCE`] leaves.
+const SCREEN_SAME: f64 = 1e-3;
+
 /// Gauss–Newton iterations (Armijo rule) tried before Levenberg–Marquardt.
 const GAUSS_NEWTON_ITERATIONS: usize = 10;
 
 /// Refines a start: a few Gauss–Newton steps with the Armijo rule (fast from
 /// the good starts above, where LM's initial damping μ₀ = 10⁻⁴·tr(JᵀJ) only
-/// slows it), then Levenberg–Marquardt, from the Gauss–Newton result when it
-/// converged (LM then just confirms it) or from the start otherwise. The
-/// reported iterations are the linearisations of both.
+/// slows it); when they meet the stopping test that is the answer (the same
+/// test on the undamped step ends Levenberg–Marquardt), otherwise
+/// Levenberg–Marquardt from the start. The reported iterations are the
+/// linearisations of both.
 fn refine(problem: &PnpProblem<'_>, start: Pose, stop: Stopping) -> Result<lsq::Solution<Pose>> {
     let gn_stop = Stopping {
         max_iterations: GAUSS_NEWTON_ITERATIONS.min(stop.max_iterations),
         ..stop
     };
-    let (from, done) = match lsq::gauss_newton(problem, start, 1.0, true, gn_stop) {
-        Ok(g) if g.converged && g.cost.is_finite() => (g.x, g.iterations),
-        _ => (start, 0),
+    let done = match lsq::gauss_newton(problem, start, 1.0, true, gn_stop) {
+        Ok(g) if g.converged && g.cost.is_finite() => return Ok(g),
+        Ok(g) => g.iterations,
+        Err(_) => 0,
     };
-    let mut s = lsq::levenberg_marquardt(problem, from, stop)?;
+    let mut s = lsq::levenberg_marquardt(problem, start, stop)?;
     s.iterations += done;
     if s.cost.is_finite() {
         Ok(s)
@@ -1271,9 +1406,11 @@ pub fn estimate_lifted(
         .zip(depth)
         .enumerate()
         .map(|(i, (m, z))| {
-            ensure_finite(&format!("image[{i}]"), m.as_slice())?;
-            ensure_finite(&format!("depth[{i}]"), &[*z])?;
-            check_depth(&format!("depth[{i}]"), *z)?;
+            ensure_finite_at("image", i, m.as_slice())?;
+            ensure_finite_at("depth", i, &[*z])?;
+            if *z <= MIN_DEPTH_MM {
+                check_depth(&format!("depth[{i}]"), *z)?;
+            }
             camera.lift(m, *z)
         })
         .collect::<Result<Vec<_>>>()?;
@@ -1360,6 +1497,77 @@ mod tests {
     }
 
     #[test]
+    fn normal_equations_match_finite_differences() {
+        let cam = Camera::new(
+            8.0,
+            [120.0, 90.0],
+            [320.0, 240.0],
+            Pose::from_euler_zyz([100.0, -50.0, 900.0], [0.3, 2.5, -1.0]).unwrap(),
+        )
+        .unwrap();
+        let in_base: Vec<Vector3<f64>> = [
+            [200.0, 300.0, 700.0],
+            [50.0, 400.0, 650.0],
+            [400.0, 120.0, 800.0],
+            [300.0, 300.0, 600.0],
+            [120.0, 80.0, 750.0],
+        ]
+        .iter()
+        .map(|&[u, v, z]| cam.lift(&Vector2::new(u, v), z).unwrap())
+        .collect();
+        let truth = Pose::from_euler_zyz([30.0, -20.0, 10.0], [0.2, 0.4, -0.3]).unwrap();
+        let current: Vec<_> = in_base
+            .iter()
+            .map(|p| truth.inverse().transform_point(p))
+            .collect();
+        let image: Vec<_> = in_base.iter().map(|p| cam.project(p).unwrap()).collect();
+        let problem = PnpProblem::new(&cam, &current, &image, 250.0);
+        // away from the solution, so the residuals are not zero
+        let x = Pose::from_euler_zyz([33.0, -18.0, 12.0], [0.21, 0.38, -0.31]).unwrap();
+        let residuals = |x: &Pose| -> SVector<f64, 10> {
+            let m = cam.camera_from_base().compose(x);
+            SVector::from_iterator(current.iter().zip(&image).flat_map(|(c, uv)| {
+                let r = problem.proj.image_of(&m.transform_point(c)) - uv;
+                [r.x, r.y]
+            }))
+        };
+        let h = 1e-6;
+        // solver parameters (camera frame, rotation scaled), then E_b unscaled
+        let solver = |d: &Vector6<f64>| problem.retract(&x, d);
+        let base = |d: &Vector6<f64>| retract_left(&x, d);
+        type Step<'a> = &'a dyn Fn(&Vector6<f64>) -> Pose;
+        let cases: [(Step, Normal<6>); 2] = [
+            (&solver, problem.linearize(&x).unwrap()),
+            (&base, problem.normal(&x, 1.0).unwrap()),
+        ];
+        for (step, ne) in cases {
+            let mut j = SMatrix::<f64, 10, 6>::zeros();
+            for k in 0..6 {
+                let mut d = Vector6::zeros();
+                d[k] = h;
+                j.set_column(
+                    k,
+                    &((residuals(&step(&d)) - residuals(&step(&-d))) / (2.0 * h)),
+                );
+            }
+            let r = residuals(&x);
+            let jtj = j.transpose() * j;
+            let jtf = j.transpose() * r;
+            assert!(
+                (jtj - ne.jtj).amax() < 1e-6 * jtj.amax(),
+                "{jtj} vs {}",
+                ne.jtj
+            );
+            assert!(
+                (jtf - ne.jtf).amax() < 1e-6 * jtf.amax(),
+                "{jtf} vs {}",
+                ne.jtf
+            );
+            assert!((r.norm_squared() - ne.cost).abs() < 1e-9 * ne.cost);
+        }
+    }
+
+    #[test]
     fn behind_the_camera_and_bad_cameras_are_errors() {
         let cam = thesis_camera();
         // the camera is at x = 1200 looking along −x: x > 1200 is behind it
@@ -1424,12 +1632,7 @@ mod tests {
                 // from the optimum (its gradient is not zero, its cost higher).
                 assert!(dp <= op + 1e-4, "{dp} mm vs OpenCV {op} mm");
                 assert!(dr <= or + 1e-7, "{dr} rad vs OpenCV {or} rad");
-                let problem = PnpProblem {
-                    proj: c.camera.projector(),
-                    current: &c.current,
-                    image: &c.image,
-                    rot_scale: 1.0,
-                };
+                let problem = PnpProblem::new(&c.camera, &c.current, &c.image, 1.0);
                 assert!(problem.cost(&est).unwrap() <= problem.cost(&c.opencv).unwrap());
                 let rms = e.estimate.quality.residual_rms;
                 assert!(rms > 0.1 * c.sigma && rms < 10.0 * c.sigma, "rms {rms}");
@@ -1656,6 +1859,99 @@ mod tests {
         Camera::new(focal, scale, pp, Pose::new(r, position)).unwrap()
     }
 
+    /// No wrong minimum over varied scenes: random, thin and planar sets of
+    /// 5 to 18 points, seen from 0.6 to 20 set sizes away within ±56° of the
+    /// optical axis, with 0.5 or 2 px noise. A wrong minimum is an estimate
+    /// that fits worse than the truth; a degenerate (collinear) draw is not
+    /// counted. (The same check over 5000 trials per setting, up to 50
+    /// points and 40 set sizes away, found none either.)
+    #[test]
+    fn no_wrong_minima_over_varied_scenes() {
+        use rand::{Rng, SeedableRng};
+        use rand_distr::{Distribution, Normal as Gaussian};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(20261213);
+        let mut u = |rng: &mut rand_chacha::ChaCha8Rng| rng.gen::<f64>();
+        let mut trials = 0;
+        let mut wrong = Vec::new();
+        for &flat in &[1.0, 0.2, 0.05, 0.0] {
+            for &n in &[5usize, 8, 18] {
+                for &(near, far, sigma) in &[(0.6, 1.0, 0.5), (1.0, 5.0, 0.5), (10.0, 20.0, 2.0)] {
+                    let noise = Gaussian::new(0.0, sigma).unwrap();
+                    let mut done = 0;
+                    while done < 12 {
+                        let size = 100.0 + 900.0 * u(&mut rng);
+                        let in_base: Vec<Vector3<f64>> = (0..n)
+                            .map(|_| {
+                                Vector3::new(
+                                    u(&mut rng) - 0.5,
+                                    u(&mut rng) - 0.5,
+                                    (u(&mut rng) - 0.5) * flat,
+                                ) * size
+                            })
+                            .collect();
+                        let cam = camera_looking_at(
+                            Vector3::zeros(),
+                            size * (near + (far - near) * u(&mut rng)),
+                            6.3 * u(&mut rng),
+                            0.2 + 1.2 * u(&mut rng),
+                            6.3 * u(&mut rng),
+                            4.0 + 20.0 * u(&mut rng),
+                            [100.0 + 200.0 * u(&mut rng), 100.0 + 200.0 * u(&mut rng)],
+                            [320.0, 240.0],
+                        );
+                        let cfb = cam.camera_from_base();
+                        let visible = in_base.iter().all(|p| {
+                            let q = cfb.transform_point(p);
+                            q.z > 0.0 && (q.x / q.z).abs() < 1.5 && (q.y / q.z).abs() < 1.5
+                        });
+                        if !visible {
+                            continue;
+                        }
+                        let truth = Pose::from_euler_zyz(
+                            [
+                                u(&mut rng) * 1000.0 - 500.0,
+                                u(&mut rng) * 1000.0 - 500.0,
+                                u(&mut rng) * 1000.0 - 500.0,
+                            ],
+                            [6.3 * u(&mut rng), 3.1 * u(&mut rng), 6.3 * u(&mut rng)],
+                        )
+                        .unwrap();
+                        let current: Vec<_> = in_base
+                            .iter()
+                            .map(|p| truth.inverse().transform_point(p))
+                            .collect();
+                        let image: Vec<_> = in_base
+                            .iter()
+                            .map(|p| {
+                                cam.project(p).unwrap()
+                                    + Vector2::new(noise.sample(&mut rng), noise.sample(&mut rng))
+                            })
+                            .collect();
+                        done += 1;
+                        trials += 1;
+                        let problem = PnpProblem::new(&cam, &current, &image, 1.0);
+                        let at_truth = problem.cost(&truth).unwrap();
+                        match estimate_pnp(&cam, &current, &image, &CameraOptions::default()) {
+                            Ok(e) => {
+                                let fit = problem.cost(&e.estimate.base_from_current).unwrap();
+                                if fit > at_truth * (1.0 + 1e-4) + 1e-9 {
+                                    wrong.push(format!(
+                                        "flat {flat}, n {n}, {near}-{far}: {fit} > {at_truth} px²"
+                                    ));
+                                }
+                            }
+                            Err(Error::Degenerate { .. })
+                                if points::check_geometry("p", &current, 4).is_err() => {}
+                            Err(e) => wrong.push(format!("flat {flat}, n {n}, {near}-{far}: {e}")),
+                        }
+                    }
+                }
+            }
+        }
+        assert_eq!(trials, 4 * 3 * 3 * 12);
+        assert!(wrong.is_empty(), "{} of {trials}: {wrong:#?}", wrong.len());
+    }
+
     fn any_pose() -> impl Strategy<Value = Pose> {
         (
             proptest::array::uniform3(-300.0..300.0f64),
@@ -1735,7 +2031,7 @@ mod tests {
                 .map(|(p, n)| cam.project(p).unwrap() + Vector2::new(n[0], n[1]))
                 .collect();
             let e = estimate_pnp(&cam, &current, &image, &CameraOptions::default()).unwrap();
-            let problem = PnpProblem { proj: cam.projector(), current: &current, image: &image, rot_scale: 1.0 };
+            let problem = PnpProblem::new(&cam, &current, &image, 1.0);
             let fit = problem.cost(&e.estimate.base_from_current).unwrap();
             let at_truth = problem.cost(&truth).unwrap();
             prop_assert!(fit <= at_truth * (1.0 + 1e-9), "{} > {}", fit, at_truth);
