@@ -3,6 +3,9 @@
 //! images perturbed by the thesis' image noise U[0, 1) px from a fixed seed),
 //! the thesis' lifted variant, and the projection of one point.
 //!
+//! Also two seeded synthetic scenes of 18 points, one with depth and one
+//! planar (where both minima are refined).
+//!
 //! Run: `cargo bench --bench camera -- --warm-up-time 1 --measurement-time 3`.
 //! Target: the whole `estimate_pnp` on 18 points within ~18 µs (OpenCV
 //! SQPnP's time on this machine).
@@ -74,6 +77,43 @@ fn thesis_grid_case() -> Case {
     }
 }
 
+/// 18 points in a 600 mm box (`flat` its relative height: 0 is a planar
+/// target), seen from 2 m by a 640x480 camera at 20° off the box's normal,
+/// 0.5 px Gaussian image noise, all from a fixed seed.
+fn random_scene(flat: f64) -> Case {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+    let mut u = || rng.gen::<f64>() - 0.5;
+    let in_base: Vec<Vector3<f64>> = (0..18)
+        .map(|_| Vector3::new(u(), u(), u() * flat) * 600.0)
+        .collect();
+    let (a, d) = (20f64.to_radians(), 2000.0);
+    let eye = Vector3::new(d * a.sin(), 0.0, d * a.cos());
+    let z = -eye.normalize();
+    let x = Vector3::y().cross(&z).normalize();
+    let base_from_camera = Pose::new(nalgebra::Matrix3::from_columns(&[x, z.cross(&x), z]), eye);
+    let camera =
+        Camera::new(8.0, [100.0, 100.0], [320.0, 240.0], base_from_camera).expect("camera");
+    let truth = Pose::from_euler_zyz([120.0, -80.0, 40.0], [0.4, 0.3, -0.2]).expect("pose");
+    let current = in_base
+        .iter()
+        .map(|p| truth.inverse().transform_point(p))
+        .collect();
+    let noise = rand_distr::Normal::new(0.0, 0.5).expect("sigma");
+    let image = in_base
+        .iter()
+        .map(|p| {
+            camera.project(p).expect("in front")
+                + Vector2::new(rng.sample(noise), rng.sample(noise))
+        })
+        .collect();
+    Case {
+        camera,
+        current,
+        image,
+        truth,
+    }
+}
+
 fn bench_camera(c: &mut Criterion) {
     let case = thesis_grid_case();
     let opts = CameraOptions::default();
@@ -108,6 +148,20 @@ fn bench_camera(c: &mut Criterion) {
             )
         })
     });
+
+    for (name, flat) in [("random_18_noisy", 1.0), ("planar_18_noisy", 0.0)] {
+        let scene = random_scene(flat);
+        c.bench_function(&format!("estimate_pnp/{name}"), |b| {
+            b.iter(|| {
+                estimate_pnp(
+                    black_box(&scene.camera),
+                    black_box(&scene.current),
+                    black_box(&scene.image),
+                    &opts,
+                )
+            })
+        });
+    }
 
     let in_base: Vec<Vector3<f64>> = case
         .current

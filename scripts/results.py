@@ -305,9 +305,10 @@ def main():
       "PnP (the estimator a real camera allows) is much less accurate on this set-up: the "
       "camera is 1 m away, so depth is poorly observed (CRLB 3.6 mm at N = 18 for 0.5 px), and "
       "the U[0,1) image noise adds a 0.5 px bias. At N = 10 (nine coplanar points and one "
-      "off the plane) the PnP estimator refines every closed-form start that fits better than "
-      "its best refined solution, and the mirror pose through the points' plane; an earlier "
-      "version that refined one start ended a few trials in 50 mm-wide wrong minima. Failed "
+      "off the plane) a start from a single closed form can end in a wrong minimum "
+      "(an earlier version that refined one start did so in a few trials, 50 mm wide); the "
+      "PnP estimator now refines the mirror (depth-reversed) pose of its best solution on "
+      "every call and tries its fallback starts when the fit is poor. Failed "
       "trials (the estimator returned an error) are counted, never turned into numbers.")
     w("")
     w("Commands (each with `--format json --trials 1000 --seed 1 --samples`):\n")

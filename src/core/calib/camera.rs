@@ -1870,7 +1870,7 @@ mod tests {
         use rand::{Rng, SeedableRng};
         use rand_distr::{Distribution, Normal as Gaussian};
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(20261213);
-        let mut u = |rng: &mut rand_chacha::ChaCha8Rng| rng.gen::<f64>();
+        let u = |rng: &mut rand_chacha::ChaCha8Rng| rng.gen::<f64>();
         let mut trials = 0;
         let mut wrong = Vec::new();
         for &flat in &[1.0, 0.2, 0.05, 0.0] {
