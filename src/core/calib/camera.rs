@@ -356,8 +356,6 @@ struct PnpProblem<'a> {
     image: &'a [Vector2<f64>],
     /// `ρ` (mm).
     rot_scale: f64,
-    /// `R_bc`, which maps the solver's camera-frame steps to E_b.
-    base_from_camera_rotation: Matrix3<f64>,
 }
 
 impl<'a> PnpProblem<'a> {
@@ -372,17 +370,15 @@ impl<'a> PnpProblem<'a> {
             current,
             image,
             rot_scale,
-            base_from_camera_rotation: camera.base_from_camera.rotation,
         }
     }
 
-    /// Camera-frame coordinates of the i-th point under T_bb1 = `x`, with the
-    /// E_b rotation part `R c_i`.
+    /// Camera-frame coordinates of a point `c` of E_b1 under T_bb1 = `x`.
     #[inline]
-    fn camera_point(&self, x: &Pose, c: &Vector3<f64>) -> (Vector3<f64>, Vector3<f64>) {
-        let rc = x.rotation * c;
-        let pb = rc + x.translation;
-        (self.proj.camera_from_base.transform_point(&pb), rc)
+    fn camera_point(&self, x: &Pose, c: &Vector3<f64>) -> Vector3<f64> {
+        self.proj
+            .camera_from_base
+            .transform_point(&x.transform_point(c))
     }
 
     /// Reprojection residual norms (pixels); `None` when a point is behind
@@ -393,7 +389,7 @@ impl<'a> PnpProblem<'a> {
             .zip(self.image)
             .enumerate()
             .map(|(i, (c, m))| {
-                let (pc, _) = self.camera_point(x, c);
+                let pc = self.camera_point(x, c);
                 if pc.z > MIN_DEPTH_MM {
                     Ok((self.proj.image_of(&pc) - m).norm())
                 } else {
@@ -407,7 +403,7 @@ impl<'a> PnpProblem<'a> {
     fn first_behind(&self, x: &Pose) -> Option<usize> {
         self.current
             .iter()
-            .position(|c| self.camera_point(x, c).0.z <= MIN_DEPTH_MM)
+            .position(|c| self.camera_point(x, c).z <= MIN_DEPTH_MM)
     }
 }
 
@@ -437,9 +433,9 @@ impl Problem<6> for PnpProblem<'_> {
 
     /// `x ⊞ [ε_p; s ε_r]`: the base-frame perturbation `δ = R_bc ε`.
     fn retract(&self, x: &Pose, d: &SVector<f64, 6>) -> Pose {
-        let rbc = &self.base_from_camera_rotation;
-        let dp = rbc * Vector3::new(d[0], d[1], d[2]);
-        let dr = rbc * Vector3::new(d[3], d[4], d[5]) / self.rot_scale;
+        let rcb = &self.proj.camera_from_base.rotation;
+        let dp = rcb.tr_mul(&Vector3::new(d[0], d[1], d[2]));
+        let dr = rcb.tr_mul(&Vector3::new(d[3], d[4], d[5])) / self.rot_scale;
         retract_left(x, &Vector6::new(dp.x, dp.y, dp.z, dr.x, dr.y, dr.z))
     }
 
@@ -1061,11 +1057,14 @@ struct Search<'a, 'p> {
     last_error: Option<Error>,
 }
 
+/// Index of the lowest-cost solution.
+fn best_index(solutions: &[lsq::Solution<Pose>]) -> Option<usize> {
+    (0..solutions.len()).min_by(|&a, &b| solutions[a].cost.total_cmp(&solutions[b].cost))
+}
+
 impl Search<'_, '_> {
     fn best(&self) -> Option<&lsq::Solution<Pose>> {
-        self.solutions
-            .iter()
-            .min_by(|a, b| a.cost.total_cmp(&b.cost))
+        best_index(&self.solutions).map(|b| &self.solutions[b])
     }
 
     /// RMS reprojection error of the best solution (pixels per point).
@@ -1252,14 +1251,10 @@ pub fn estimate_pnp(
         }
     }
     let Search {
-        solutions,
+        mut solutions,
         last_error,
         ..
     } = search;
-    let best_index = |sols: &[lsq::Solution<Pose>]| {
-        (0..sols.len()).min_by(|&a, &b| sols[a].cost.total_cmp(&sols[b].cost))
-    };
-    let mut solutions = solutions;
     let Some(b) = best_index(&solutions) else {
         return Err(last_error.unwrap_or_else(|| {
             Error::degenerate(
