@@ -43,14 +43,13 @@ impl Server {
     fn cpu_seconds(&self) -> f64 {
         let stat =
             std::fs::read_to_string(format!("/proc/{}/stat", self.child.id())).unwrap_or_default();
-        // Fields after the command name (in parentheses): utime and stime
-        // are the 12th and 13th, in clock ticks of 1/100 s.
+        // Fields after the command name (in parentheses), from the state
+        // on: utime and stime are the 12th and 13th (fields 14 and 15 of
+        // proc(5)), in clock ticks of 1/100 s, summed over all threads.
         let rest = stat.rsplit_once(')').map_or("", |(_, r)| r);
-        let f: Vec<f64> = rest
-            .split_whitespace()
-            .filter_map(|x| x.parse().ok())
-            .collect();
-        (f.get(11).copied().unwrap_or(0.0) + f.get(12).copied().unwrap_or(0.0)) / 100.0
+        let f: Vec<&str> = rest.split_whitespace().collect();
+        let ticks = |i: usize| f.get(i).and_then(|x| x.parse::<f64>().ok()).unwrap_or(0.0);
+        (ticks(11) + ticks(12)) / 100.0
     }
 }
 

@@ -1,25 +1,16 @@
-//! Storing a measurement batch: one write job that checks the idempotency
-//! key, inserts the batch and its samples with multi-row statements, and
-//! updates the session's counters and per-point state, all in the writer's
-//! transaction, in two round trips to the connection (one query reads,
-//! one query string writes). The answer's counts come from the counters;
+//! Storing a measurement batch: one bulk write job that checks the
+//! idempotency key, inserts the batch and its samples, and updates the
+//! session's counters and per-point state, all in the writer's
+//! transaction, on the writer's thread with prepared statements (no round
+//! trip to another thread). The answer's counts come from the counters;
 //! no sample is read back. The idempotency key is checked only there, in
 //! the writer's transaction: a retry in the same group as the first try
 //! finds it, and a committed key costs no extra read on every upload.
 
 use std::collections::BTreeMap;
 
-use sqlx::sqlite::SqliteConnection;
-use sqlx::Row;
-
 use super::{json_vec, new_id, now_ms, BatchOutcome, Counts, Db, Result};
 use crate::session::{Frame, Sample};
-
-/// Rows per multi-row `INSERT` of samples (9 values each, far below
-/// SQLite's limit of 32766 bound values).
-const SAMPLE_ROWS: usize = 256;
-/// Points per `IN (…)` list or multi-row upsert of point state.
-const POINT_ROWS: usize = 512;
 
 /// What makes a point of a session count as a pair; the rule of
 /// [`crate::session::SessionSpec::count_pairs`], fixed for a session.
@@ -87,11 +78,6 @@ fn encode(s: &Sample) -> Row9 {
     }
 }
 
-fn placeholders(rows: usize, per_row: usize) -> String {
-    let one = format!("({})", vec!["?"; per_row].join(", "));
-    vec![one; rows].join(", ")
-}
-
 struct BatchJob {
     session_id: String,
     key: Option<String>,
@@ -106,82 +92,75 @@ struct BatchJob {
 }
 
 impl BatchJob {
-    /// Two round trips to the connection: one query reads what the batch
-    /// depends on (a batch stored under the key, the state of the batch's
-    /// points, the session's counters, the last batch number), one query
-    /// string writes everything (counters, batch, samples, point state).
-    async fn run(
+    /// Runs on the write connection itself, on the writer's thread (a bulk
+    /// job): reads what the batch depends on (a batch stored under the key,
+    /// the session's counters, the last batch number, the state of the
+    /// batch's points), then writes the counters, the batch, its samples
+    /// and the points' state, each with a prepared statement kept for the
+    /// group.
+    fn run(
         self,
-        c: &mut SqliteConnection,
+        c: &rusqlite::Connection,
         respond: impl FnOnce(&str, Counts) -> String,
-    ) -> Result<BatchOutcome> {
-        // Read: rows tagged 0 (an earlier batch with the key), 1 (a point's
-        // state), 2 (the counters), 3 (the last batch number).
-        let labels: Vec<i64> = self.points.keys().copied().collect();
-        let mut sql = String::from(
-            "SELECT 0, fingerprint, response, NULL, NULL FROM batches
-             WHERE session_id = ? AND idempotency_key = ?;
-             SELECT 2, batches, original, current, pairs FROM session_counters
-             WHERE session_id = ?;
-             SELECT 3, seq, NULL, NULL, NULL FROM sqlite_sequence WHERE name = 'batches'",
-        );
-        for chunk in labels.chunks(POINT_ROWS) {
-            sql.push_str(&format!(
-                ";\nSELECT 1, point, original, current, current_image FROM session_points
-                 WHERE session_id = ? AND point IN ({})",
-                vec!["?"; chunk.len()].join(", ")
-            ));
-        }
-        let mut q = sqlx::query(&sql)
-            .bind(&self.session_id)
-            .bind(&self.key)
-            .bind(&self.session_id);
-        for chunk in labels.chunks(POINT_ROWS) {
-            q = q.bind(&self.session_id);
-            for p in chunk {
-                q = q.bind(p);
+    ) -> rusqlite::Result<BatchOutcome> {
+        use rusqlite::OptionalExtension;
+        if let Some(key) = &self.key {
+            let earlier: Option<(String, String)> = c
+                .prepare_cached(
+                    "SELECT fingerprint, response FROM batches
+                     WHERE session_id = ?1 AND idempotency_key = ?2",
+                )?
+                .query_row((&self.session_id, key), |r| Ok((r.get(0)?, r.get(1)?)))
+                .optional()?;
+            if let Some((fp, response)) = earlier {
+                return Ok(if fp == self.fingerprint {
+                    BatchOutcome::Replayed(response)
+                } else {
+                    BatchOutcome::Conflict
+                });
             }
         }
-        let mut old: BTreeMap<i64, PointState> = BTreeMap::new();
-        let mut before = Counts::default();
-        let mut last_seq = 0i64;
-        for r in q.fetch_all(&mut *c).await? {
-            match r.get::<i64, _>(0) {
-                0 => {
-                    let fp: String = r.get(1);
-                    return Ok(if fp == self.fingerprint {
-                        BatchOutcome::Replayed(r.get(2))
-                    } else {
-                        BatchOutcome::Conflict
-                    });
-                }
-                1 => {
-                    old.insert(
-                        r.get(1),
-                        PointState {
-                            original: r.get(2),
-                            current: r.get(3),
-                            current_image: r.get(4),
-                        },
-                    );
-                }
-                2 => {
-                    before = Counts {
-                        batches: r.get(1),
-                        original: r.get(2),
-                        current: r.get(3),
-                        pairs: r.get(4),
-                    }
-                }
-                _ => last_seq = r.get(1),
-            }
-        }
+        let before = c
+            .prepare_cached(
+                "SELECT batches, original, current, pairs FROM session_counters
+                 WHERE session_id = ?1",
+            )?
+            .query_row([&self.session_id], |r| {
+                Ok(Counts {
+                    batches: r.get(0)?,
+                    original: r.get(1)?,
+                    current: r.get(2)?,
+                    pairs: r.get(3)?,
+                })
+            })
+            .optional()?
+            .unwrap_or_default();
+        let last_seq: i64 = c
+            .prepare_cached("SELECT seq FROM sqlite_sequence WHERE name = 'batches'")?
+            .query_row([], |r| r.get(0))
+            .optional()?
+            .unwrap_or(0);
+
         // The new state of the batch's points and the change of pairs.
+        let mut point_state = c.prepare_cached(
+            "SELECT original, current, current_image FROM session_points
+             WHERE session_id = ?1 AND point = ?2",
+        )?;
         let mut pairs_delta = 0i64;
-        let mut after_batch: Vec<(i64, PointState, BatchPoint)> = Vec::new();
+        let mut after_batch: Vec<(i64, PointState, BatchPoint)> =
+            Vec::with_capacity(self.points.len());
         for (&point, bp) in &self.points {
             let from_batch = &bp.state;
-            let was = old.get(&point).copied().unwrap_or_default();
+            let was = point_state
+                .query_row((&self.session_id, point), |r| {
+                    Ok(PointState {
+                        original: r.get(0)?,
+                        current: r.get(1)?,
+                        current_image: r.get(2)?,
+                    })
+                })
+                .optional()?
+                .unwrap_or_default();
             let after = PointState {
                 original: was.original || from_batch.original,
                 current: was.current || from_batch.current,
@@ -209,82 +188,81 @@ impl BatchJob {
         let batch_id = new_id("bat");
         let response = respond(&batch_id, counts);
 
-        // Write, in one query string.
-        let mut sql = String::from(
+        c.prepare_cached(
             "INSERT INTO session_counters (session_id, batches, original, current, pairs)
-             VALUES (?, ?, ?, ?, ?)
+             VALUES (?1, ?2, ?3, ?4, ?5)
              ON CONFLICT (session_id) DO UPDATE SET
                  batches = excluded.batches,
                  original = excluded.original,
                  current = excluded.current,
-                 pairs = excluded.pairs;
-             INSERT INTO batches (seq, id, session_id, frame, idempotency_key, fingerprint, response,
+                 pairs = excluded.pairs",
+        )?
+        .execute((
+            &self.session_id,
+            counts.batches,
+            counts.original,
+            counts.current,
+            counts.pairs,
+        ))?;
+        c.prepare_cached(
+            "INSERT INTO batches (seq, id, session_id, frame, idempotency_key, fingerprint, response,
                                   created_at, created_by)
-             VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
-        );
-        for chunk in self.rows.chunks(SAMPLE_ROWS) {
-            sql.push_str(&format!(
-                ";\nINSERT INTO samples (batch_seq, idx, session_id, frame, point, joints, position, image, depth)
-                 VALUES {}",
-                placeholders(chunk.len(), 9)
-            ));
-        }
-        for chunk in after_batch.chunks(POINT_ROWS) {
-            sql.push_str(&format!(
-                ";\nINSERT INTO session_points (session_id, point, original, current, current_image,
-                                             original_seq, original_idx, current_seq, current_idx)
-                 VALUES {}
-                 ON CONFLICT (session_id, point) DO UPDATE SET
-                     original = excluded.original,
-                     current = excluded.current,
-                     current_image = excluded.current_image,
-                     original_seq = coalesce(excluded.original_seq, original_seq),
-                     original_idx = coalesce(excluded.original_idx, original_idx),
-                     current_seq = coalesce(excluded.current_seq, current_seq),
-                     current_idx = coalesce(excluded.current_idx, current_idx)",
-                placeholders(chunk.len(), 9)
-            ));
-        }
-        let mut q = sqlx::query(&sql)
-            .bind(&self.session_id)
-            .bind(counts.batches)
-            .bind(counts.original)
-            .bind(counts.current)
-            .bind(counts.pairs)
-            .bind(seq)
-            .bind(&batch_id)
-            .bind(&self.session_id)
-            .bind(self.frame.as_str())
-            .bind(&self.key)
-            .bind(&self.fingerprint)
-            .bind(&response)
-            .bind(now_ms())
-            .bind(&self.created_by);
+             VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9)",
+        )?
+        .execute((
+            seq,
+            &batch_id,
+            &self.session_id,
+            self.frame.as_str(),
+            &self.key,
+            &self.fingerprint,
+            &response,
+            now_ms(),
+            &self.created_by,
+        ))?;
+        let mut sample = c.prepare_cached(
+            "INSERT INTO samples (batch_seq, idx, session_id, frame, point, joints, position, image, depth)
+             VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9)",
+        )?;
         for (i, s) in self.rows.iter().enumerate() {
-            q = q
-                .bind(seq)
-                .bind(i as i64)
-                .bind(&self.session_id)
-                .bind(s.frame)
-                .bind(s.point)
-                .bind(&s.joints)
-                .bind(&s.position)
-                .bind(&s.image)
-                .bind(s.depth);
+            sample.execute((
+                seq,
+                i as i64,
+                &self.session_id,
+                s.frame,
+                s.point,
+                &s.joints,
+                &s.position,
+                &s.image,
+                s.depth,
+            ))?;
         }
-        for (point, st, bp) in &after_batch {
-            q = q
-                .bind(&self.session_id)
-                .bind(point)
-                .bind(st.original)
-                .bind(st.current)
-                .bind(st.current_image)
-                .bind(bp.original_idx.map(|_| seq))
-                .bind(bp.original_idx)
-                .bind(bp.current_idx.map(|_| seq))
-                .bind(bp.current_idx);
+        let mut point = c.prepare_cached(
+            "INSERT INTO session_points (session_id, point, original, current, current_image,
+                                         original_seq, original_idx, current_seq, current_idx)
+             VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9)
+             ON CONFLICT (session_id, point) DO UPDATE SET
+                 original = excluded.original,
+                 current = excluded.current,
+                 current_image = excluded.current_image,
+                 original_seq = coalesce(excluded.original_seq, original_seq),
+                 original_idx = coalesce(excluded.original_idx, original_idx),
+                 current_seq = coalesce(excluded.current_seq, current_seq),
+                 current_idx = coalesce(excluded.current_idx, current_idx)",
+        )?;
+        for (p, st, bp) in &after_batch {
+            point.execute((
+                &self.session_id,
+                p,
+                st.original,
+                st.current,
+                st.current_image,
+                bp.original_idx.map(|_| seq),
+                bp.original_idx,
+                bp.current_idx.map(|_| seq),
+                bp.current_idx,
+            ))?;
         }
-        q.execute(&mut *c).await?;
         Ok(BatchOutcome::Stored(response))
     }
 }
@@ -334,7 +312,7 @@ impl Db {
             created_by,
         };
         self.writer
-            .write_bulk(move |c| Box::pin(job.run(c, respond)))
+            .write_bulk(move |c| job.run(c, respond).map_err(super::writer::sqlite_error))
             .await
     }
 }

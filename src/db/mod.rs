@@ -198,9 +198,16 @@ impl Db {
         let mut conn = opts.connect().await?;
         sqlx::migrate!("./migrations").run(&mut conn).await?;
         // Checkpoints run on their own connection (see [`checkpoint`]).
-        sqlx::query("PRAGMA wal_autocheckpoint = 0")
-            .execute(&mut conn)
-            .await?;
+        // The writer keeps the savepoints' sub-journals in memory (each
+        // job of a group has one; on disk, every page a job first touches
+        // is written to a temporary file) and a page cache large enough
+        // for a whole group (64 MiB), so a group's pages do not spill into
+        // the WAL before its commit.
+        sqlx::query(
+            "PRAGMA wal_autocheckpoint = 0; PRAGMA temp_store = MEMORY; PRAGMA cache_size = -65536",
+        )
+        .execute(&mut conn)
+        .await?;
         let writer = Writer::start(conn)?;
         let checkpointer = std::sync::Arc::new(checkpoint::Checkpointer::start(
             opts.connect().await?,

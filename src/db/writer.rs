@@ -21,6 +21,14 @@
 //! only [`BULK_WITH_SHORT`] batches, so a short write (an estimate, a
 //! replan, a token) never waits for a group of hundreds of uploads.
 //!
+//! A bulk job is synchronous and runs on the writer's own thread, on the
+//! write connection's SQLite handle itself (through `rusqlite`, while
+//! sqlx's connection thread is held off with
+//! [`SqliteConnection::lock_handle`]): its statements are function calls,
+//! not round trips to the connection's thread. All bulk jobs of a group
+//! run under one such lock, each in its own savepoint; the lock costs one
+//! round trip per group, where each statement of an async job costs one.
+//!
 //! The writer is a thread of its own (a single-threaded runtime), so the
 //! statements of a group do not wait behind request handlers for a turn
 //! on the server's runtime.
@@ -93,10 +101,18 @@ pub type WriteFuture<'c, T> = Pin<Box<dyn Future<Output = Result<T>> + Send + 'c
 
 type Output = Box<dyn Any + Send>;
 type RunFn = Box<dyn for<'c> FnOnce(&'c mut SqliteConnection) -> WriteFuture<'c, Output> + Send>;
+/// A bulk job: synchronous, on the write connection's handle.
+type BulkFn = Box<dyn FnOnce(&rusqlite::Connection) -> Result<Output> + Send>;
+type Reply = oneshot::Sender<Result<Output>>;
 
 struct Job {
     run: RunFn,
-    reply: oneshot::Sender<Result<Output>>,
+    reply: Reply,
+}
+
+struct BulkJob {
+    run: BulkFn,
+    reply: Reply,
 }
 
 enum Msg {
@@ -109,7 +125,7 @@ enum Msg {
 #[derive(Debug, Clone)]
 pub struct Writer {
     tx: mpsc::Sender<Msg>,
-    bulk: mpsc::Sender<Msg>,
+    bulk: mpsc::Sender<BulkJob>,
     stats: Arc<Counters>,
     committed: Arc<tokio::sync::Notify>,
 }
@@ -192,13 +208,22 @@ impl Writer {
     /// up the load (measurement batches): they wait in a lane of their
     /// own, and a group that holds other writes takes at most
     /// [`BULK_WITH_SHORT`] of them, so an estimate stored among hundreds of
-    /// uploads waits for one short group, not for a long one.
+    /// uploads waits for one short group, not for a long one. The job is
+    /// synchronous: it runs on the writer's thread, directly on the write
+    /// connection (same transaction, same rules as [`Writer::write`]).
     pub async fn write_bulk<T, F>(&self, job: F) -> Result<T>
     where
         T: Send + 'static,
-        F: for<'c> FnOnce(&'c mut SqliteConnection) -> WriteFuture<'c, T> + Send + 'static,
+        F: FnOnce(&rusqlite::Connection) -> Result<T> + Send + 'static,
     {
-        send(&self.bulk, job).await
+        let run: BulkFn =
+            Box::new(move |c: &rusqlite::Connection| job(c).map(|v| Box::new(v) as Output));
+        let (reply, answer) = oneshot::channel();
+        self.bulk
+            .send(BulkJob { run, reply })
+            .await
+            .map_err(|_| closed())?;
+        downcast(answer.await.map_err(|_| closed())??)
     }
 
     /// Lets the jobs already sent finish, then closes the write connection.
@@ -223,13 +248,29 @@ where
     tx.send(Msg::Job(Job { run, reply }))
         .await
         .map_err(|_| closed())?;
-    let out = answer.await.map_err(|_| closed())??;
+    downcast(answer.await.map_err(|_| closed())??)
+}
+
+fn downcast<T: 'static>(out: Output) -> Result<T> {
     out.downcast::<T>()
         .map(|b| *b)
         .map_err(|_| sqlx::Error::Protocol("writer: answer of another type".into()))
 }
 
-fn take_waiting(rx: &mut mpsc::Receiver<Msg>, into: &mut Vec<Msg>, most: usize) {
+/// A `rusqlite` error as the storage layer's error: I/O, a full disk or a
+/// busy database as [`sqlx::Error::Io`] (the service answers 503), the
+/// rest as a protocol error (500).
+pub fn sqlite_error(e: rusqlite::Error) -> sqlx::Error {
+    use rusqlite::ErrorCode::*;
+    match e.sqlite_error_code() {
+        Some(SystemIoFailure | DiskFull | DatabaseBusy | DatabaseLocked | CannotOpen) => {
+            sqlx::Error::Io(std::io::Error::other(e.to_string()))
+        }
+        _ => sqlx::Error::Protocol(format!("sqlite: {e}")),
+    }
+}
+
+fn take_waiting<M>(rx: &mut mpsc::Receiver<M>, into: &mut Vec<M>, most: usize) {
     while into.len() < most {
         match rx.try_recv() {
             Ok(m) => into.push(m),
@@ -241,7 +282,7 @@ fn take_waiting(rx: &mut mpsc::Receiver<Msg>, into: &mut Vec<Msg>, most: usize) 
 async fn run(
     mut conn: SqliteConnection,
     mut rx: mpsc::Receiver<Msg>,
-    mut bulk_rx: mpsc::Receiver<Msg>,
+    mut bulk_rx: mpsc::Receiver<BulkJob>,
     stats: Arc<Counters>,
 ) {
     let mut msgs = Vec::with_capacity(MAX_GROUP);
@@ -274,7 +315,7 @@ async fn run(
             take_waiting(&mut bulk_rx, &mut bulk, usize::MAX);
         }
         let mut close = None;
-        for m in bulk.drain(..).chain(msgs.drain(..)) {
+        for m in msgs.drain(..) {
             match m {
                 Msg::Job(j) if close.is_none() => group.push(j),
                 Msg::Job(j) => {
@@ -283,16 +324,19 @@ async fn run(
                 Msg::Close(tx) => close = Some(tx),
             }
         }
-        if !group.is_empty() {
-            commit_group(&mut conn, &mut group, &stats).await;
+        if !group.is_empty() || !bulk.is_empty() {
+            commit_group(&mut conn, &mut bulk, &mut group, &stats).await;
         }
         if let Some(tx) = close {
             rx.close();
             bulk_rx.close();
-            while let Ok(m) = rx.try_recv().or_else(|_| bulk_rx.try_recv()) {
+            while let Ok(m) = rx.try_recv() {
                 if let Msg::Job(j) = m {
                     let _ = j.reply.send(Err(closed()));
                 }
+            }
+            while let Ok(j) = bulk_rx.try_recv() {
+                let _ = j.reply.send(Err(closed()));
             }
             if let Err(e) = conn.close().await {
                 tracing::warn!(error = %e, "closing the write connection");
@@ -311,37 +355,55 @@ fn failed(what: &str, e: &sqlx::Error) -> sqlx::Error {
     sqlx::Error::Protocol(format!("group commit: {what}: {e}"))
 }
 
-/// Runs `group` in one transaction and answers every job; whether it
-/// committed.
+/// Runs the group (`bulk` jobs first, then `group`) in one transaction and
+/// answers every job; whether it committed.
 ///
-/// Each job runs in a savepoint of its own; the release of the previous
-/// job's savepoint and the opening of the next one go to the connection as
-/// one round trip (`COMMIT` ends the last). A job that fails is rolled back
-/// to its savepoint, which undoes only what it did.
-async fn commit_group(conn: &mut SqliteConnection, group: &mut Vec<Job>, stats: &Counters) -> bool {
-    let n = group.len() as u64;
+/// Each job runs in a savepoint of its own. For the async jobs the release
+/// of the previous job's savepoint and the opening of the next one go to
+/// the connection as one round trip (`COMMIT` ends the last); the bulk jobs
+/// run under one lock of the handle (see the module doc). A job that fails
+/// is rolled back to its savepoint, which undoes only what it did.
+async fn commit_group(
+    conn: &mut SqliteConnection,
+    bulk: &mut Vec<BulkJob>,
+    group: &mut Vec<Job>,
+    stats: &Counters,
+) -> bool {
+    let n = (bulk.len() + group.len()) as u64;
+    let abort_all = |bulk: &mut Vec<BulkJob>, group: &mut Vec<Job>, e: &sqlx::Error, what: &str| {
+        for j in bulk.drain(..) {
+            let _ = j.reply.send(Err(failed(what, e)));
+        }
+        for j in group.drain(..) {
+            let _ = j.reply.send(Err(failed(what, e)));
+        }
+    };
     if let Err(e) = exec(conn, "BEGIN IMMEDIATE").await {
         tracing::error!(error = %e, "group commit: BEGIN failed");
-        for j in group.drain(..) {
-            let _ = j.reply.send(Err(failed("begin", &e)));
-        }
+        abort_all(bulk, group, &e, "begin");
         return false;
     }
-    let mut done: Vec<(oneshot::Sender<Result<Output>>, Result<Output>)> =
-        Vec::with_capacity(group.len());
-    let mut broken = None;
-    let mut jobs = group.drain(..);
+    let mut done: Vec<(Reply, Result<Output>)> = Vec::with_capacity(n as usize);
+    let mut broken = if bulk.is_empty() {
+        None
+    } else {
+        run_bulk(conn, bulk, &mut done).await.err()
+    };
     // Whether the savepoint of the job before is still open.
     let mut open = false;
-    for job in jobs.by_ref() {
+    let mut jobs = std::mem::take(group).into_iter();
+    while broken.is_none() {
+        let Some(job) = jobs.next() else {
+            break;
+        };
         let begin = if open {
             "RELEASE job; SAVEPOINT job"
         } else {
             "SAVEPOINT job"
         };
         if let Err(e) = exec(conn, begin).await {
-            broken = Some(failed("savepoint", &e));
             let _ = job.reply.send(Err(failed("savepoint", &e)));
+            broken = Some(failed("savepoint", &e));
             break;
         }
         let res = match AssertUnwindSafe((job.run)(conn)).catch_unwind().await {
@@ -356,9 +418,9 @@ async fn commit_group(conn: &mut SqliteConnection, group: &mut Vec<Job>, stats: 
         done.push((job.reply, res));
         if let Err(e) = step {
             broken = Some(failed("savepoint", &e));
-            break;
         }
     }
+    group.extend(jobs);
     if let Some(e) = broken {
         // The transaction is in an unknown state: undo all of it and
         // acknowledge nothing.
@@ -367,12 +429,9 @@ async fn commit_group(conn: &mut SqliteConnection, group: &mut Vec<Job>, stats: 
         for (reply, _) in done {
             let _ = reply.send(Err(failed("aborted", &e)));
         }
-        for j in jobs {
-            let _ = j.reply.send(Err(failed("aborted", &e)));
-        }
+        abort_all(bulk, group, &e, "aborted");
         return false;
     }
-    drop(jobs);
     match exec(conn, "COMMIT").await {
         Ok(()) => {
             // Counted before anyone is answered.
@@ -396,4 +455,50 @@ async fn commit_group(conn: &mut SqliteConnection, group: &mut Vec<Job>, stats: 
             false
         }
     }
+}
+
+/// Runs the bulk jobs, each in its own savepoint, on the write connection's
+/// handle while sqlx's connection thread is held off; their answers go to
+/// `done`. On an error that leaves the transaction in doubt (a savepoint
+/// that cannot be opened or undone) the jobs not run stay in `bulk`.
+async fn run_bulk(
+    conn: &mut SqliteConnection,
+    bulk: &mut Vec<BulkJob>,
+    done: &mut Vec<(Reply, Result<Output>)>,
+) -> Result<()> {
+    let mut handle = conn.lock_handle().await?;
+    // SAFETY: `handle` keeps sqlx's connection thread from touching the
+    // database handle or its statements until it is dropped, and `direct`
+    // (which does not close the handle) is dropped before it, finalizing
+    // its own statements while the lock is still held. Nothing else uses
+    // the handle meanwhile: this is the writer's only thread.
+    let direct = unsafe { rusqlite::Connection::from_handle(handle.as_raw_handle().as_ptr()) }
+        .map_err(sqlite_error)?;
+    let mut jobs = std::mem::take(bulk).into_iter();
+    let mut broken = None;
+    for job in jobs.by_ref() {
+        if let Err(e) = direct.execute_batch("SAVEPOINT job") {
+            let e = sqlite_error(e);
+            let _ = job.reply.send(Err(failed("savepoint", &e)));
+            broken = Some(e);
+            break;
+        }
+        let res = std::panic::catch_unwind(AssertUnwindSafe(|| (job.run)(&direct)))
+            .unwrap_or_else(|_| Err(sqlx::Error::Protocol("a write job panicked".into())));
+        let end = if res.is_ok() {
+            "RELEASE job"
+        } else {
+            "ROLLBACK TO job; RELEASE job"
+        };
+        let step = direct.execute_batch(end);
+        done.push((job.reply, res));
+        if let Err(e) = step {
+            broken = Some(sqlite_error(e));
+            break;
+        }
+    }
+    bulk.extend(jobs);
+    drop(direct);
+    drop(handle);
+    broken.map_or(Ok(()), |e| Err(failed("savepoint", &e)))
 }
