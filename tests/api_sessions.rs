@@ -689,3 +689,35 @@ async fn get_session_is_the_typed_answer_with_stored_json_spliced_in() {
         assert_eq!(got[k], created[k], "{k}");
     }
 }
+
+/// The same for a camera session on an inline model with every optional
+/// member and its poses in each form: the stored model and camera go into
+/// `GET`'s answer as they are, and it is the creation's answer (written
+/// through the typed `SessionOut`) byte for byte.
+#[tokio::test]
+async fn get_session_splices_an_inline_model_and_camera_as_typed() {
+    let srv = Server::start();
+    let robot = json!({"name": "two-link \"t\"", "convention": "modified", "joints": [
+        {"type": "revolute", "a": 0.0, "alpha": 0.5, "d": 12.5, "limits": [-1.0, 1.0]},
+        {"type": "prismatic", "a": 300.25, "alpha": -std::f64::consts::FRAC_PI_2,
+         "theta": 0.1, "offset": 2.0}],
+        "base": {"position": [1.0, 2.0, 3.0], "euler_zyz": [0.1, 0.2, 0.3]},
+        "tool": {"matrix": [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 100], [0, 0, 0, 1]]}});
+    let camera = json!({"focal_length": 6.0, "scale": [100.0, 100.5],
+        "pose": {"position": [1200.0, 0.0, 280.0], "quaternion": [0.5, -0.5, -0.5, 0.5]}});
+    let created = srv
+        .post(
+            "/v1/sessions",
+            &json!({"robot": robot, "method": "camera", "camera": camera, "label": "c"}),
+        )
+        .await;
+    let id = expect_json(&created, 201)["id"]
+        .as_str()
+        .unwrap()
+        .to_string();
+    let got = srv.get(&format!("/v1/sessions/{id}")).await;
+    expect_json(&got, 200);
+    assert_eq!(got.text, created.text);
+    let typed: recal::api::dto::SessionOut = serde_json::from_str(&got.text).unwrap();
+    assert_eq!(serde_json::to_string(&typed).unwrap(), got.text);
+}

@@ -13,7 +13,10 @@ use crate::core::calib::velocity::VelocityOptions;
 use crate::core::chain::Chain;
 use crate::core::lsq::Stopping;
 use crate::core::motion::{plan, replan};
-use crate::db::{EstimateRecord, ReplanRecord, ReplanSummaryRecord};
+use crate::db::records::{StoredJoint, StoredPose};
+use crate::db::{
+    Counts, EstimateRecord, ReplanRecord, ReplanSummaryRecord, StoredCamera, StoredRobot,
+};
 use crate::session::replan::Planned;
 use crate::session::{
     self, Acceptance, CameraVariant, EstimateOptions, EstimateResult, Estimator, Method,
@@ -465,5 +468,117 @@ impl TryFrom<(&ReplanRequest, &Chain)> for ReplanInput {
             seed: req.seed.clone(),
             options: opts,
         })
+    }
+}
+
+// ------------------------------------------------- stored models and cameras
+
+impl From<&RobotModel> for StoredRobot {
+    fn from(m: &RobotModel) -> Self {
+        StoredRobot {
+            name: m.name.clone(),
+            convention: m.convention.into(),
+            joints: m.joints.iter().map(|j| StoredJoint(j.into())).collect(),
+            base: m.base.as_ref().map(|p| StoredPose(p.parts())),
+            tool: m.tool.as_ref().map(|p| StoredPose(p.parts())),
+        }
+    }
+}
+
+impl From<&StoredRobot> for RobotModel {
+    fn from(r: &StoredRobot) -> Self {
+        RobotModel {
+            name: r.name.clone(),
+            convention: r.convention.into(),
+            joints: r.joints.iter().map(|j| JointDto::from(&j.0)).collect(),
+            base: r.base.map(|p| p.0.into()),
+            tool: r.tool.map(|p| p.0.into()),
+        }
+    }
+}
+
+impl From<&CameraDto> for StoredCamera {
+    fn from(c: &CameraDto) -> Self {
+        StoredCamera {
+            focal_length: c.focal_length,
+            scale: c.scale,
+            principal_point: c.principal_point,
+            pose: StoredPose(c.pose.parts()),
+        }
+    }
+}
+
+impl From<&StoredCamera> for CameraDto {
+    fn from(c: &StoredCamera) -> Self {
+        CameraDto {
+            focal_length: c.focal_length,
+            scale: c.scale,
+            principal_point: c.principal_point,
+            pose: c.pose.0.into(),
+        }
+    }
+}
+
+impl From<Counts> for MeasurementCounts {
+    fn from(c: Counts) -> Self {
+        MeasurementCounts {
+            batches: c.batches,
+            original: c.original,
+            current: c.current,
+            pairs: c.pairs as usize,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use serde_json::json;
+
+    use super::*;
+    use crate::db::Stored;
+
+    /// A stored model or camera is the JSON of its wire type byte for byte
+    /// (`GET /v1/sessions/{id}` passes it on as it is), reads back into
+    /// the same wire value and into the same domain value.
+    #[test]
+    fn stored_models_and_cameras_are_written_as_their_wire_types() {
+        let model: RobotModel = serde_json::from_value(json!({
+            "name": "two-link \"t\"", "convention": "modified",
+            "joints": [
+                {"type": "revolute", "a": 0.0, "alpha": 0.5, "d": 12.5, "limits": [-1.0, 1.0]},
+                {"type": "prismatic", "a": 300.25, "alpha": -std::f64::consts::FRAC_PI_2,
+                 "theta": 0.1, "offset": 2.0}],
+            "base": {"position": [1.0, 2.0, 3.0], "euler_zyz": [0.1, 0.2, 0.3]},
+            "tool": {"matrix": [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 100], [0, 0, 0, 1]]}
+        }))
+        .unwrap();
+        for model in [model, RobotModel::zebra_zero()] {
+            let wire = serde_json::to_string(&model).unwrap();
+            let stored = Stored::new(&StoredRobot::from(&model)).unwrap();
+            assert_eq!(stored.json(), wire);
+            let back = stored.get("robot").unwrap();
+            assert_eq!(
+                serde_json::to_string(&RobotModel::from(&back)).unwrap(),
+                wire
+            );
+            assert_eq!(back.chain().unwrap(), model.to_chain("").unwrap());
+        }
+        let camera: CameraDto = serde_json::from_value(json!({
+            "focal_length": 6.0, "scale": [100.0, 100.5],
+            "pose": {"position": [1200.0, 0.0, 280.0], "quaternion": [0.5, -0.5, -0.5, 0.5]}
+        }))
+        .unwrap();
+        let wire = serde_json::to_string(&camera).unwrap();
+        let stored = Stored::new(&StoredCamera::from(&camera)).unwrap();
+        assert_eq!(stored.json(), wire);
+        let back = stored.get("camera").unwrap();
+        assert_eq!(
+            serde_json::to_string(&CameraDto::from(&back)).unwrap(),
+            wire
+        );
+        assert_eq!(
+            back.camera().unwrap(),
+            super::super::sessions::camera_of(&camera, "camera").unwrap()
+        );
     }
 }

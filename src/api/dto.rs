@@ -11,7 +11,7 @@ use utoipa::ToSchema;
 
 use super::error::ApiError;
 use crate::core::chain::{Chain, Convention, Joint, JointKind};
-use crate::core::pose::Pose;
+use crate::core::pose::{Pose, PoseParts};
 
 /// Tolerance to which several orientations of one pose, or a matrix's
 /// orthonormality, must agree.
@@ -51,14 +51,28 @@ pub struct PoseIn {
 impl PoseIn {
     /// The pose, or an error naming `field` and the member at fault.
     pub fn to_pose(&self, field: &str) -> Result<Pose, ApiError> {
-        crate::core::pose::PoseParts {
+        self.parts().to_pose(field).map_err(|e| core_err(e, ""))
+    }
+
+    /// The parts as given.
+    pub fn parts(&self) -> PoseParts {
+        PoseParts {
             position: self.position,
             quaternion: self.quaternion,
             euler_zyz: self.euler_zyz,
             matrix: self.matrix,
         }
-        .to_pose(field)
-        .map_err(|e| core_err(e, ""))
+    }
+}
+
+impl From<PoseParts> for PoseIn {
+    fn from(p: PoseParts) -> Self {
+        PoseIn {
+            position: p.position,
+            quaternion: p.quaternion,
+            euler_zyz: p.euler_zyz,
+            matrix: p.matrix,
+        }
     }
 }
 
@@ -138,6 +152,58 @@ pub struct JointDto {
     pub limits: Option<[f64; 2]>,
 }
 
+impl From<ConventionDto> for Convention {
+    fn from(c: ConventionDto) -> Self {
+        match c {
+            ConventionDto::Standard => Convention::Standard,
+            ConventionDto::Modified => Convention::Modified,
+        }
+    }
+}
+
+impl From<Convention> for ConventionDto {
+    fn from(c: Convention) -> Self {
+        match c {
+            Convention::Standard => ConventionDto::Standard,
+            Convention::Modified => ConventionDto::Modified,
+        }
+    }
+}
+
+impl From<&JointDto> for Joint {
+    fn from(j: &JointDto) -> Self {
+        Joint {
+            kind: match j.kind {
+                JointTypeDto::Revolute => JointKind::Revolute,
+                JointTypeDto::Prismatic => JointKind::Prismatic,
+            },
+            a: j.a,
+            alpha: j.alpha,
+            d: j.d,
+            theta: j.theta,
+            offset: j.offset,
+            limits: j.limits,
+        }
+    }
+}
+
+impl From<&Joint> for JointDto {
+    fn from(j: &Joint) -> Self {
+        JointDto {
+            kind: match j.kind {
+                JointKind::Revolute => JointTypeDto::Revolute,
+                JointKind::Prismatic => JointTypeDto::Prismatic,
+            },
+            a: j.a,
+            alpha: j.alpha,
+            d: j.d,
+            theta: j.theta,
+            offset: j.offset,
+            limits: j.limits,
+        }
+    }
+}
+
 /// A kinematic model (API.md § Robots).
 #[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
 #[schema(example = json!({"name": "zebra-zero", "convention": "standard", "joints": [
@@ -176,22 +242,7 @@ impl RobotModel {
                 format!("must be 1 to {MAX_NAME} characters"),
             ));
         }
-        let joints = self
-            .joints
-            .iter()
-            .map(|j| Joint {
-                kind: match j.kind {
-                    JointTypeDto::Revolute => JointKind::Revolute,
-                    JointTypeDto::Prismatic => JointKind::Prismatic,
-                },
-                a: j.a,
-                alpha: j.alpha,
-                d: j.d,
-                theta: j.theta,
-                offset: j.offset,
-                limits: j.limits,
-            })
-            .collect();
+        let joints = self.joints.iter().map(Joint::from).collect();
         let base = match &self.base {
             Some(b) => b.to_pose(&p("base"))?,
             None => Pose::identity(),
@@ -200,11 +251,7 @@ impl RobotModel {
             Some(t) => t.to_pose(&p("tool"))?,
             None => Pose::identity(),
         };
-        let convention = match self.convention {
-            ConventionDto::Standard => Convention::Standard,
-            ConventionDto::Modified => Convention::Modified,
-        };
-        Chain::new(convention, joints, base, tool).map_err(|e| core_err(e, prefix))
+        Chain::new(self.convention.into(), joints, base, tool).map_err(|e| core_err(e, prefix))
     }
 
     /// The built-in Zebra Zero of the thesis (SPEC §2).
@@ -213,19 +260,7 @@ impl RobotModel {
         RobotModel {
             name: "zebra-zero".into(),
             convention: ConventionDto::Standard,
-            joints: chain
-                .joints
-                .iter()
-                .map(|j| JointDto {
-                    kind: JointTypeDto::Revolute,
-                    a: j.a,
-                    alpha: j.alpha,
-                    d: j.d,
-                    theta: 0.0,
-                    offset: 0.0,
-                    limits: None,
-                })
-                .collect(),
+            joints: chain.joints.iter().map(JointDto::from).collect(),
             base: None,
             tool: None,
         }

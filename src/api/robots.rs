@@ -9,7 +9,7 @@ use super::dto::{RobotList, RobotModel, RobotOut, RobotRef};
 use super::extract::ApiJson;
 use super::{rfc3339, ApiError, AppState, Problem};
 use crate::core::chain::Chain;
-use crate::db::{self, RobotRecord};
+use crate::db::{self, RobotRecord, Stored, StoredRobot};
 
 /// Id of the built-in thesis robot.
 pub const ZEBRA_ZERO: &str = "zebra-zero";
@@ -19,13 +19,15 @@ fn builtin() -> RobotOut {
 }
 
 fn from_record(r: &RobotRecord) -> Result<RobotOut, ApiError> {
-    let model: RobotModel = serde_json::from_str(&r.model)
+    let model = r
+        .model
+        .get("model")
         .map_err(|e| ApiError::Internal(format!("stored robot {}: {e}", r.id)))?;
     Ok(RobotOut::new(
         r.id.clone(),
         false,
         Some(rfc3339(r.created_at)),
-        model,
+        RobotModel::from(&model),
     ))
 }
 
@@ -103,7 +105,8 @@ pub async fn create(
     let rec = RobotRecord {
         id: db::new_id("rob"),
         name: model.name.clone(),
-        model: serde_json::to_string(&model).map_err(|e| ApiError::Internal(e.to_string()))?,
+        model: Stored::new(&StoredRobot::from(&model))
+            .map_err(|e| ApiError::Internal(e.to_string()))?,
         created_at: db::now_ms(),
         cell_id: caller.cell.clone(),
         created_by: caller.created_by(),

@@ -4,7 +4,6 @@ use axum::extract::{Path, Query, State};
 use axum::http::{HeaderValue, StatusCode};
 use axum::response::{IntoResponse, Response};
 use axum::Json;
-use nalgebra::Vector3;
 use sha2::{Digest, Sha256};
 
 use super::auth::Caller;
@@ -14,7 +13,10 @@ use super::dto_estimate::*;
 use super::extract::{ApiJson, ApiJsonOrEmpty, IdempotencyKey};
 use super::{rfc3339, robots, ApiError, AppState, Problem};
 use crate::core::calib::camera::Camera;
-use crate::db::{self, BatchOutcome, EstimateRecord, SessionRecord, StoredEstimate};
+use crate::db::{
+    self, BatchOutcome, EstimateRecord, SessionRecord, SessionView, Stored, StoredCamera,
+    StoredEstimate, StoredRobot,
+};
 use crate::session::{self, EstimateOptions, Frame, Method, Sample, SessionSpec};
 
 /// Most samples in one batch.
@@ -38,13 +40,10 @@ pub fn camera_of(dto: &CameraDto, field: &str) -> Result<Camera, ApiError> {
         .map_err(|e| ApiError::from(e).within(field))
 }
 
-/// A session as stored, parsed back.
+/// A session as stored, with what it is read back from its record.
 pub struct Loaded {
     pub record: SessionRecord,
     pub spec: SessionSpec,
-    pub robot: RobotModel,
-    pub grid: Option<Vec<[f64; 3]>>,
-    pub camera: Option<CameraDto>,
 }
 
 /// Most sessions whose parsed spec [`SpecCache`] keeps.
@@ -89,45 +88,16 @@ pub async fn load(state: &AppState, id: &str) -> Result<Loaded, ApiError> {
         .db
         .get_session(id)
         .await?
-        .ok_or_else(|| ApiError::NotFound {
-            what: "session",
-            id: id.to_string(),
-        })?;
-    parse_session(record)
+        .ok_or_else(|| unknown_session(id))?;
+    let spec = record.spec()?;
+    Ok(Loaded { record, spec })
 }
 
-/// A stored session parsed back.
-fn parse_session(record: SessionRecord) -> Result<Loaded, ApiError> {
-    let robot: RobotModel =
-        serde_json::from_str(&record.robot).map_err(internal("stored robot"))?;
-    let grid: Option<Vec<[f64; 3]>> = match &record.grid {
-        Some(g) => Some(serde_json::from_str(g).map_err(internal("stored grid"))?),
-        None => None,
-    };
-    let camera: Option<CameraDto> = match &record.camera {
-        Some(c) => Some(serde_json::from_str(c).map_err(internal("stored camera"))?),
-        None => None,
-    };
-    let method = Method::parse(&record.method)
-        .ok_or_else(|| ApiError::Internal(format!("stored method {:?}", record.method)))?;
-    let spec = SessionSpec {
-        method,
-        chain: robot.to_chain("robot")?,
-        grid: grid
-            .as_ref()
-            .map(|g| g.iter().map(|p| Vector3::from(*p)).collect()),
-        camera: match &camera {
-            Some(c) => Some(camera_of(c, "camera")?),
-            None => None,
-        },
-    };
-    Ok(Loaded {
-        record,
-        spec,
-        robot,
-        grid,
-        camera,
-    })
+fn unknown_session(id: &str) -> ApiError {
+    ApiError::NotFound {
+        what: "session",
+        id: id.to_string(),
+    }
 }
 
 /// Create a calibration session.
@@ -181,9 +151,13 @@ pub async fn create(
         method: method.as_str().to_string(),
         label: req.label.clone(),
         robot_id: robot.id.clone(),
-        robot: to_json(&robot.model)?,
-        grid: req.grid.as_ref().map(to_json).transpose()?,
-        camera: req.camera.as_ref().map(to_json).transpose()?,
+        robot: stored(&StoredRobot::from(&robot.model))?,
+        grid: req.grid.as_ref().map(stored).transpose()?,
+        camera: req
+            .camera
+            .as_ref()
+            .map(|c| stored(&StoredCamera::from(c)))
+            .transpose()?,
         created_at: db::now_ms(),
         cell_id: caller.cell.clone(),
         created_by: caller.created_by(),
@@ -192,6 +166,10 @@ pub async fn create(
     state.db.insert_session(&record).await?;
     let out = session_out(&state, &record.id).await?;
     Ok(super::created(out))
+}
+
+fn stored<T: serde::Serialize + serde::de::DeserializeOwned>(v: &T) -> Result<Stored<T>, ApiError> {
+    Stored::new(v).map_err(internal("serialising"))
 }
 
 /// Query of the session list.
@@ -220,15 +198,12 @@ pub async fn list(
     let sessions = rows
         .into_iter()
         .map(|r| {
-            let robot = r.robot_id.clone().unwrap_or_else(|| {
-                serde_json::from_str::<RobotModel>(&r.robot)
-                    .map(|m| m.name)
-                    .unwrap_or_default()
-            });
+            let robot = r
+                .robot_id
+                .clone()
+                .unwrap_or_else(|| r.robot.get("robot").map(|m| m.name).unwrap_or_default());
             Ok(SessionListItem {
-                method: Method::parse(&r.method)
-                    .map(MethodDto::from)
-                    .ok_or_else(|| ApiError::Internal(format!("stored method {:?}", r.method)))?,
+                method: r.method()?.into(),
                 id: r.id,
                 label: r.label,
                 robot,
@@ -239,44 +214,41 @@ pub async fn list(
     Ok(Json(SessionList { sessions }))
 }
 
-async fn session_out(state: &AppState, id: &str) -> Result<SessionOut, ApiError> {
-    // The session, its counters, latest estimate and replans (db::Db::session_view).
-    let view = state
+/// What `GET /v1/sessions/{id}` shows of a session, or 404.
+async fn view(state: &AppState, id: &str) -> Result<SessionView, ApiError> {
+    state
         .db
         .session_view(id)
         .await?
-        .ok_or_else(|| ApiError::NotFound {
-            what: "session",
-            id: id.to_string(),
-        })?;
-    let loaded = parse_session(view.record)?;
-    let counts = view.counts;
+        .ok_or_else(|| unknown_session(id))
+}
+
+/// The typed answer for a session, each stored part read back.
+async fn session_out(state: &AppState, id: &str) -> Result<SessionOut, ApiError> {
+    let view = view(state, id).await?;
     // The latest answer as it was given (a cache column, never parsed).
     let latest_estimate = view
         .latest_estimate
         .map(serde_json::value::RawValue::from_string)
         .transpose()
         .map_err(internal("stored estimate"))?;
-    let replans = view.replans.iter().map(ReplanSummary::from).collect();
-    let r = loaded.record;
+    let r = view.record;
     Ok(SessionOut {
+        method: r.method()?.into(),
+        robot: RobotModel::from(&r.robot.get("robot")?),
+        grid: r.grid.as_ref().map(|g| g.get("grid")).transpose()?,
+        camera: match &r.camera {
+            Some(c) => Some(CameraDto::from(&c.get("camera")?)),
+            None => None,
+        },
         id: r.id,
-        method: loaded.spec.method.into(),
         label: r.label,
         robot_id: r.robot_id,
-        robot: loaded.robot,
-        grid: loaded.grid,
-        camera: loaded.camera,
         created_at: rfc3339(r.created_at),
-        measurements: MeasurementCounts {
-            batches: counts.batches,
-            original: counts.original,
-            current: counts.current,
-            pairs: counts.pairs as usize,
-        },
+        measurements: view.counts.into(),
         latest_estimate,
         acceptance: r.acceptance.as_ref().map(AcceptanceDto::from),
-        replans,
+        replans: view.replans.iter().map(ReplanSummary::from).collect(),
     })
 }
 
@@ -298,34 +270,20 @@ pub async fn get_one(
 
 /// The JSON of [`SessionOut`] for `GET`, written from the one query of
 /// [`db::Db::session_view`] without parsing what is stored as JSON: the
-/// robot, grid, camera and latest estimate were stored as serde_json wrote
-/// them from the same DTOs, and go into the answer as they are; the
-/// acceptance criteria and replan summaries are rendered from their
-/// records, and the other members are written as [`SessionOut`] writes
-/// them, in its order.
+/// stored robot, grid and camera ([`db::records`]) are written in the
+/// same JSON as their wire types and the latest estimate is the answer as
+/// given, so they go into the answer as they are; the acceptance criteria
+/// and replan summaries are rendered from their records, and the other
+/// members are written as [`SessionOut`] writes them, in its order. A test
+/// holds this to [`session_out`]'s typed answer.
 async fn session_json(state: &AppState, id: &str) -> Result<String, ApiError> {
-    let view = state
-        .db
-        .session_view(id)
-        .await?
-        .ok_or_else(|| ApiError::NotFound {
-            what: "session",
-            id: id.to_string(),
-        })?;
+    let view = view(state, id).await?;
     let r = &view.record;
-    let method = Method::parse(&r.method)
-        .ok_or_else(|| ApiError::Internal(format!("stored method {:?}", r.method)))?;
-    let c = view.counts;
-    let counts = MeasurementCounts {
-        batches: c.batches,
-        original: c.original,
-        current: c.current,
-        pairs: c.pairs as usize,
-    };
+    let counts = MeasurementCounts::from(view.counts);
     let mut out = String::with_capacity(
-        256 + r.robot.len()
-            + r.grid.as_ref().map_or(0, String::len)
-            + r.camera.as_ref().map_or(0, String::len)
+        256 + r.robot.json().len()
+            + r.grid.as_ref().map_or(0, |g| g.json().len())
+            + r.camera.as_ref().map_or(0, |c| c.json().len())
             + view.latest_estimate.as_ref().map_or(0, String::len)
             + 128 * view.replans.len(),
     );
@@ -337,19 +295,19 @@ async fn session_json(state: &AppState, id: &str) -> Result<String, ApiError> {
         out.push_str(json);
     };
     member(&mut out, "id", &to_json(&r.id)?);
-    member(&mut out, "method", &to_json(&MethodDto::from(method))?);
+    member(&mut out, "method", &to_json(&MethodDto::from(r.method()?))?);
     if let Some(label) = &r.label {
         member(&mut out, "label", &to_json(label)?);
     }
     if let Some(robot_id) = &r.robot_id {
         member(&mut out, "robot_id", &to_json(robot_id)?);
     }
-    member(&mut out, "robot", &r.robot);
+    member(&mut out, "robot", r.robot.json());
     if let Some(grid) = &r.grid {
-        member(&mut out, "grid", grid);
+        member(&mut out, "grid", grid.json());
     }
     if let Some(camera) = &r.camera {
-        member(&mut out, "camera", camera);
+        member(&mut out, "camera", camera.json());
     }
     member(&mut out, "created_at", &to_json(&rfc3339(r.created_at))?);
     member(&mut out, "measurements", &to_json(&counts)?);

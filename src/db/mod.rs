@@ -28,16 +28,18 @@ use sqlx::sqlite::{
 };
 use sqlx::{ConnectOptions, Row};
 
-use crate::session::{Acceptance, Frame, Sample};
+use crate::session::{Acceptance, Frame, Method, Sample, SessionSpec};
 
 pub mod cells;
 mod checkpoint;
 mod estimates;
 mod ingest;
+pub mod records;
 pub mod writer;
 
 pub use estimates::{EstimateRecord, ReplanRecord, ReplanSummaryRecord, StoredEstimate};
 pub use ingest::Pairing;
+pub use records::{Stored, StoredCamera, StoredGrid, StoredRobot};
 use writer::Writer;
 
 /// Result of the storage layer.
@@ -48,8 +50,8 @@ pub type Result<T> = std::result::Result<T, sqlx::Error>;
 pub struct RobotRecord {
     pub id: String,
     pub name: String,
-    /// JSON of the model.
-    pub model: String,
+    /// The model as given.
+    pub model: Stored<StoredRobot>,
     pub created_at: i64,
     /// Owning cell (`None`: the admin's, or made in open mode).
     pub cell_id: Option<String>,
@@ -64,12 +66,12 @@ pub struct SessionRecord {
     pub method: String,
     pub label: Option<String>,
     pub robot_id: Option<String>,
-    /// JSON of the robot model.
-    pub robot: String,
-    /// JSON grid.
-    pub grid: Option<String>,
-    /// JSON camera.
-    pub camera: Option<String>,
+    /// The robot model, a snapshot taken at creation.
+    pub robot: Stored<StoredRobot>,
+    /// Grid points in E_b (mm).
+    pub grid: Option<Stored<StoredGrid>>,
+    /// The camera of a camera session.
+    pub camera: Option<Stored<StoredCamera>>,
     pub created_at: i64,
     /// Owning cell (`None`: the admin's, or made in open mode).
     pub cell_id: Option<String>,
@@ -78,6 +80,41 @@ pub struct SessionRecord {
     /// Acceptance criteria set at creation, if any (stored as the JSON
     /// object of migration 0004).
     pub acceptance: Option<Acceptance>,
+}
+
+fn stored_error(what: &str, e: impl std::fmt::Display) -> sqlx::Error {
+    sqlx::Error::Decode(format!("stored {what}: {e}").into())
+}
+
+impl SessionRecord {
+    /// The session's method.
+    pub fn method(&self) -> Result<Method> {
+        Method::parse(&self.method).ok_or_else(|| stored_error("method", &self.method))
+    }
+
+    /// What the session is, read back from its record.
+    pub fn spec(&self) -> Result<SessionSpec> {
+        fn stored(what: &str) -> impl Fn(crate::core::Error) -> sqlx::Error + '_ {
+            move |e| stored_error(what, e)
+        }
+        Ok(SessionSpec {
+            method: self.method()?,
+            chain: self.robot.get("robot")?.chain().map_err(stored("robot"))?,
+            grid: match &self.grid {
+                Some(g) => Some(
+                    g.get("grid")?
+                        .into_iter()
+                        .map(nalgebra::Vector3::from)
+                        .collect(),
+                ),
+                None => None,
+            },
+            camera: match &self.camera {
+                Some(c) => Some(c.get("camera")?.camera().map_err(stored("camera"))?),
+                None => None,
+            },
+        })
+    }
 }
 
 /// Outcome of storing a batch.
@@ -258,7 +295,7 @@ impl Db {
                     )
                     .bind(&r.id)
                     .bind(&r.name)
-                    .bind(&r.model)
+                    .bind(r.model.json())
                     .bind(r.created_at)
                     .bind(&r.cell_id)
                     .bind(&r.created_by)
@@ -284,7 +321,7 @@ impl Db {
         RobotRecord {
             id: r.get(0),
             name: r.get(1),
-            model: r.get(2),
+            model: Stored::from_column(r.get(2)),
             created_at: r.get(3),
             cell_id: r.get(4),
             created_by: r.get(5),
@@ -320,9 +357,9 @@ impl Db {
                     .bind(&s.method)
                     .bind(&s.label)
                     .bind(&s.robot_id)
-                    .bind(&s.robot)
-                    .bind(&s.grid)
-                    .bind(&s.camera)
+                    .bind(s.robot.json())
+                    .bind(s.grid.as_ref().map(Stored::json))
+                    .bind(s.camera.as_ref().map(Stored::json))
                     .bind(s.created_at)
                     .bind(&s.cell_id)
                     .bind(&s.created_by)
@@ -345,9 +382,9 @@ impl Db {
             method: r.get(1),
             label: r.get(2),
             robot_id: r.get(3),
-            robot: r.get(4),
-            grid: r.get(5),
-            camera: r.get(6),
+            robot: Stored::from_column(r.get(4)),
+            grid: r.get::<Option<String>, _>(5).map(Stored::from_column),
+            camera: r.get::<Option<String>, _>(6).map(Stored::from_column),
             created_at: r.get(7),
             cell_id: r.get(8),
             created_by: r.get(9),

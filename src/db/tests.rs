@@ -21,8 +21,8 @@ fn session(id: &str, method: &str, grid: Option<usize>) -> SessionRecord {
         method: method.into(),
         label: None,
         robot_id: Some("zebra-zero".into()),
-        robot: "{}".into(),
-        grid: grid.map(|n| serde_json::to_string(&vec![[0.0, 0.0, 0.0]; n]).unwrap()),
+        robot: Stored::from_column("{}".into()),
+        grid: grid.map(|n| Stored::new(&vec![[0.0, 0.0, 0.0]; n]).unwrap()),
         camera: None,
         created_at: now_ms(),
         cell_id: None,
@@ -433,8 +433,8 @@ async fn migration_0003_backfills_counters_of_existing_rows() {
         )
         .bind(&s.id)
         .bind(&s.method)
-        .bind(&s.robot)
-        .bind(&s.grid)
+        .bind(s.robot.json())
+        .bind(s.grid.as_ref().map(Stored::json))
         .execute(&mut conn)
         .await
         .unwrap();

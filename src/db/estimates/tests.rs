@@ -19,7 +19,7 @@ fn session_record(id: &str, acceptance: Option<Acceptance>) -> SessionRecord {
         method: "internal".into(),
         label: None,
         robot_id: None,
-        robot: "{}".into(),
+        robot: crate::db::Stored::from_column("{}".into()),
         grid: None,
         camera: None,
         created_at: now_ms(),
