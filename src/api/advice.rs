@@ -8,6 +8,7 @@ use super::dto_estimate::{
     AdviceRequest, AdviceResponse, PredictedStdDto, SuggestionDto, MAX_CANDIDATES,
 };
 use super::extract::ApiJson;
+use super::responses::{NoEstimate, UnknownSession};
 use super::{sessions, ApiError, AppState, Problem};
 use crate::session::{self, Method};
 
@@ -16,9 +17,7 @@ use crate::session::{self, Method};
 /// out of the robot's reach from the estimated E_b1 are listed apart.
 #[utoipa::path(post, path = "/v1/sessions/{id}/advice", tag = "sessions", request_body = AdviceRequest,
     params(("id" = String, Path, description = "Session id")),
-    responses((status = 200, description = "Suggestions in order of choice", body = AdviceResponse),
-              (status = 404, description = "Unknown session", body = Problem, content_type = "application/problem+json"),
-              (status = 409, description = "No estimate yet (`no_estimate`)", body = Problem, content_type = "application/problem+json"),
+    responses((status = 200, description = "Suggestions in order of choice", body = AdviceResponse), UnknownSession, NoEstimate,
               (status = 422, description = "Invalid input, or not an internal session", body = Problem, content_type = "application/problem+json")))]
 pub async fn advise(
     State(state): State<AppState>,

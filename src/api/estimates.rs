@@ -12,6 +12,7 @@ use serde::{Deserialize, Serialize};
 use utoipa::{IntoParams, ToSchema};
 
 use super::dto::{EstimateResponse, MethodDto, PoseOut};
+use super::responses::UnknownSession;
 use super::{sessions, ApiError, AppState, Problem};
 use crate::db::EstimateRecord;
 
@@ -74,8 +75,7 @@ pub struct ListQuery {
 /// The session's estimates, newest first.
 #[utoipa::path(get, path = "/v1/sessions/{id}/estimates", operation_id = "list_estimates", tag = "sessions",
     params(("id" = String, Path, description = "Session id"), ListQuery),
-    responses((status = 200, description = "Summaries of the session's estimates, newest first", body = EstimateList),
-              (status = 404, description = "Unknown session", body = Problem, content_type = "application/problem+json"),
+    responses((status = 200, description = "Summaries of the session's estimates, newest first", body = EstimateList), UnknownSession,
               (status = 422, description = "`limit` out of range or not an integer (`invalid_input`)", body = Problem, content_type = "application/problem+json")))]
 pub async fn list(
     State(state): State<AppState>,

@@ -10,6 +10,7 @@ use utoipa::ToSchema;
 use super::dto::{ForwardRequest, ForwardResponse, PoseIn, PoseOut, RobotRef};
 use super::extract::ApiJson;
 use super::load::JsonBytes;
+use super::responses::{InvalidInput, UnknownRobot};
 use super::{robots, ApiError, AppState, Problem};
 use crate::core::motion::ik;
 
@@ -18,9 +19,7 @@ pub const MAX_FORWARD: usize = 100_000;
 
 /// Tool poses and geometric Jacobians for joint vectors.
 #[utoipa::path(post, path = "/v1/kinematics/forward", tag = "kinematics", request_body = ForwardRequest,
-    responses((status = 200, description = "Poses in E_b and 6 x n Jacobians", body = ForwardResponse),
-              (status = 404, description = "Unknown robot", body = Problem, content_type = "application/problem+json"),
-              (status = 422, description = "Invalid input", body = Problem, content_type = "application/problem+json")))]
+    responses((status = 200, description = "Poses in E_b and 6 x n Jacobians", body = ForwardResponse), UnknownRobot, InvalidInput))]
 pub async fn forward(
     State(state): State<AppState>,
     caller: super::auth::Caller,
@@ -98,8 +97,7 @@ pub struct InverseResponse {
 
 /// Inverse kinematics by closed-loop iteration (SPEC §7, 2.29).
 #[utoipa::path(post, path = "/v1/kinematics/inverse", tag = "kinematics", request_body = InverseRequest,
-    responses((status = 200, description = "Joints reaching the pose", body = InverseResponse),
-              (status = 404, description = "Unknown robot", body = Problem, content_type = "application/problem+json"),
+    responses((status = 200, description = "Joints reaching the pose", body = InverseResponse), UnknownRobot,
               (status = 422, description = "Invalid input, or `unreachable` with the remaining error", body = Problem, content_type = "application/problem+json")))]
 pub async fn inverse(
     State(state): State<AppState>,

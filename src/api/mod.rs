@@ -36,6 +36,7 @@ pub mod openapi_extra;
 pub mod page;
 pub mod points;
 pub mod replans;
+pub mod responses;
 pub mod robots;
 pub mod sessions;
 pub mod trajectories;

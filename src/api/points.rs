@@ -8,8 +8,9 @@ use axum::Json;
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
+use super::responses::UnknownSession;
 use super::sessions::load;
-use super::{ApiError, AppState, Problem};
+use super::{ApiError, AppState};
 
 /// Where a point's original position (in E_b) comes from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
@@ -47,8 +48,7 @@ pub struct SessionPoints {
 /// The session's paired points (original in E_b, current in E_b1; mm).
 #[utoipa::path(get, path = "/v1/sessions/{id}/points", operation_id = "list_points", tag = "sessions",
     params(("id" = String, Path, description = "Session id")),
-    responses((status = 200, description = "Paired points", body = SessionPoints),
-              (status = 404, description = "Unknown session", body = Problem, content_type = "application/problem+json")))]
+    responses((status = 200, description = "Paired points", body = SessionPoints), UnknownSession))]
 pub async fn list(
     State(state): State<AppState>,
     Path(id): Path<String>,

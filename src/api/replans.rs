@@ -10,6 +10,7 @@ use utoipa::ToSchema;
 use super::convert::ReplanInput;
 use super::dto::PoseIn;
 use super::extract::ApiJson;
+use super::responses::{NoEstimate, UnknownSession};
 use super::{sessions, ApiError, AppState, Problem};
 use crate::db::{self, ReplanRecord, ReplanSummaryRecord};
 use crate::session;
@@ -86,9 +87,7 @@ pub struct ReplanResponse {
 /// session's latest estimate; stored with the session.
 #[utoipa::path(post, path = "/v1/sessions/{id}/replan", tag = "sessions", request_body = ReplanRequest,
     params(("id" = String, Path, description = "Session id")),
-    responses((status = 200, description = "Replanned joints and their error against the plan", body = ReplanResponse),
-              (status = 404, description = "Unknown session", body = Problem, content_type = "application/problem+json"),
-              (status = 409, description = "No estimate yet (`no_estimate`)", body = Problem, content_type = "application/problem+json"),
+    responses((status = 200, description = "Replanned joints and their error against the plan", body = ReplanResponse), UnknownSession, NoEstimate,
               (status = 422, description = "Invalid input, or a sample `unreachable` (named)", body = Problem, content_type = "application/problem+json")))]
 pub async fn replan_session(
     State(state): State<AppState>,

@@ -7,6 +7,7 @@ use axum::Json;
 use super::auth::Caller;
 use super::dto::{RobotList, RobotModel, RobotOut, RobotRef};
 use super::extract::ApiJson;
+use super::responses::UnknownRobot;
 use super::{rfc3339, ApiError, AppState, Problem};
 use crate::core::chain::Chain;
 use crate::db::{self, RobotRecord, Stored, StoredRobot};
@@ -118,8 +119,7 @@ pub async fn create(
 /// One robot.
 #[utoipa::path(get, path = "/v1/robots/{id}", tag = "robots",
     params(("id" = String, Path, description = "Robot id")),
-    responses((status = 200, description = "The robot", body = RobotOut),
-              (status = 404, description = "Unknown robot", body = Problem, content_type = "application/problem+json")))]
+    responses((status = 200, description = "The robot", body = RobotOut), UnknownRobot))]
 pub async fn get_one(
     State(state): State<AppState>,
     caller: Caller,

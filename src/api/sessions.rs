@@ -11,6 +11,7 @@ use super::convert::estimate_out;
 use super::dto::*;
 use super::dto_estimate::*;
 use super::extract::{ApiJson, ApiJsonOrEmpty, IdempotencyKey};
+use super::responses::{InvalidInput, UnknownRobot, UnknownSession};
 use super::{rfc3339, robots, ApiError, AppState, Problem};
 use crate::core::calib::camera::Camera;
 use crate::db::{
@@ -102,9 +103,7 @@ fn unknown_session(id: &str) -> ApiError {
 
 /// Create a calibration session.
 #[utoipa::path(post, path = "/v1/sessions", tag = "sessions", request_body = CreateSession,
-    responses((status = 201, description = "Created", body = SessionOut),
-              (status = 404, description = "Unknown robot", body = Problem, content_type = "application/problem+json"),
-              (status = 422, description = "Invalid input", body = Problem, content_type = "application/problem+json")))]
+    responses((status = 201, description = "Created", body = SessionOut), UnknownRobot, InvalidInput))]
 pub async fn create(
     State(state): State<AppState>,
     caller: Caller,
@@ -255,8 +254,7 @@ async fn session_out(state: &AppState, id: &str) -> Result<SessionOut, ApiError>
 /// One session with its measurement counts, latest estimate and replans.
 #[utoipa::path(get, path = "/v1/sessions/{id}", tag = "sessions",
     params(("id" = String, Path, description = "Session id")),
-    responses((status = 200, description = "The session", body = SessionOut),
-              (status = 404, description = "Unknown session", body = Problem, content_type = "application/problem+json")))]
+    responses((status = 200, description = "The session", body = SessionOut), UnknownSession))]
 pub async fn get_one(
     State(state): State<AppState>,
     Path(id): Path<String>,
@@ -443,8 +441,7 @@ fn hex(bytes: &[u8]) -> String {
 /// Estimate T_bb1 from the session's measurements; the estimate is stored.
 #[utoipa::path(post, path = "/v1/sessions/{id}/estimate", tag = "sessions", request_body(content = EstimateRequest, description = "Options; the body may be empty"),
     params(("id" = String, Path, description = "Session id")),
-    responses((status = 200, description = "The estimate (stored with the session)", body = EstimateResponse),
-              (status = 404, description = "Unknown session", body = Problem, content_type = "application/problem+json"),
+    responses((status = 200, description = "The estimate (stored with the session)", body = EstimateResponse), UnknownSession,
               (status = 422, description = "Invalid options, degenerate points (`degenerate_points`), not converged", body = Problem, content_type = "application/problem+json")))]
 pub async fn estimate(
     State(state): State<AppState>,

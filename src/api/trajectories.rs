@@ -10,7 +10,8 @@ use utoipa::ToSchema;
 
 use super::dto::{PoseIn, PoseOut};
 use super::extract::ApiJson;
-use super::{ApiError, AppState, Problem};
+use super::responses::InvalidField;
+use super::{ApiError, AppState};
 use crate::core::motion::{cartesian, plan};
 
 /// Joint-space profile.
@@ -109,8 +110,7 @@ pub struct CartesianResponse {
 
 /// Plan a joint-space trajectory (SPEC §8).
 #[utoipa::path(post, path = "/v1/trajectories", tag = "trajectories", request_body = TrajectoryRequest,
-    responses((status = 200, description = "Sampled trajectory", body = TrajectoryResponse),
-              (status = 422, description = "Invalid input (field named)", body = Problem, content_type = "application/problem+json")))]
+    responses((status = 200, description = "Sampled trajectory", body = TrajectoryResponse), InvalidField))]
 pub async fn trajectory(
     State(state): State<AppState>,
     ApiJson(req): ApiJson<TrajectoryRequest>,
@@ -145,8 +145,7 @@ pub async fn trajectory(
 
 /// Plan a Cartesian line or arc in E_b.
 #[utoipa::path(post, path = "/v1/trajectories/cartesian", tag = "trajectories", request_body = CartesianRequest,
-    responses((status = 200, description = "Sampled path", body = CartesianResponse),
-              (status = 422, description = "Invalid input (field named)", body = Problem, content_type = "application/problem+json")))]
+    responses((status = 200, description = "Sampled path", body = CartesianResponse), InvalidField))]
 pub async fn cartesian_path(
     State(state): State<AppState>,
     ApiJson(req): ApiJson<CartesianRequest>,
