@@ -1,7 +1,7 @@
 //! Helpers shared by the core's unit tests: the reference vectors of
 //! `../shared/reference` and small fixed point sets (mm).
 
-use nalgebra::Vector3;
+use nalgebra::{Matrix3, Vector3};
 use proptest::prelude::*;
 
 use crate::core::pose::Pose;
@@ -67,4 +67,18 @@ pub fn moved_with_noise(t: &Pose, current: &[Vector3<f64>], noise: &[f64]) -> Ve
             t.transform_point(c) + Vector3::new(noise[3 * i], noise[3 * i + 1], noise[3 * i + 2])
         })
         .collect()
+}
+
+/// The axes of a camera (the columns of its rotation in E_b) whose optical
+/// axis z is `z` (a unit vector): x level (normal to E_b's z) unless the
+/// axis is nearly vertical, then normal to E_b's x; y = z × x.
+pub fn camera_axes(z: Vector3<f64>) -> Matrix3<f64> {
+    let helper = if z.z.abs() < 0.9 {
+        Vector3::z()
+    } else {
+        Vector3::x()
+    };
+    let x = helper.cross(&z).normalize();
+    let y = z.cross(&x);
+    Matrix3::from_columns(&[x, y, z])
 }

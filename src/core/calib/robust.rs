@@ -1276,21 +1276,8 @@ mod tests {
 
     /// A camera at `from` looking at `target` (also used by the sweep).
     pub(super) fn look_at(target: Vector3<f64>, from: Vector3<f64>) -> Camera {
-        let z = (target - from).normalize();
-        let helper = if z.z.abs() < 0.9 {
-            Vector3::z()
-        } else {
-            Vector3::x()
-        };
-        let x = helper.cross(&z).normalize();
-        let y = z.cross(&x);
-        Camera::new(
-            8.0,
-            [120.0, 120.0],
-            [320.0, 240.0],
-            Pose::new(nalgebra::Matrix3::from_columns(&[x, y, z]), from),
-        )
-        .unwrap()
+        let axes = crate::core::test_support::camera_axes((target - from).normalize());
+        Camera::new(8.0, [120.0, 120.0], [320.0, 240.0], Pose::new(axes, from)).unwrap()
     }
 
     fn pnp_fit<'a>(

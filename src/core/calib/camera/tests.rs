@@ -1,4 +1,4 @@
-use nalgebra::{Matrix3, SMatrix, SVector, Vector2, Vector3, Vector6};
+use nalgebra::{SMatrix, SVector, Vector2, Vector3, Vector6};
 
 use super::refine::{retract_left, PnpProblem};
 use super::*;
@@ -7,7 +7,7 @@ use crate::core::error::Error;
 use crate::core::lsq::{Normal, Problem};
 use crate::core::pose::Pose;
 use crate::core::rotation;
-use crate::core::test_support::{reference, vec3};
+use crate::core::test_support::{camera_axes, reference, vec3};
 use proptest::prelude::*;
 
 fn f(v: &serde_json::Value) -> f64 {
@@ -411,35 +411,23 @@ fn planar_target_seen_obliquely_is_flagged_ambiguous() {
     assert!(dp < 1e-6 && dr < 1e-9, "{dp} {dr}");
 }
 
-/// A camera at `distance` from `target` (E_b) looking at it from the
-/// direction given by two angles, with a roll about its axis.
-#[allow(clippy::too_many_arguments)]
-fn camera_looking_at(
+/// The pose in E_b of a camera at `distance` from `target` looking at it
+/// from the direction given by two angles, with a roll about its axis.
+fn pose_looking_at(
     target: Vector3<f64>,
     distance: f64,
     azimuth: f64,
     elevation: f64,
     roll: f64,
-    focal: f64,
-    scale: [f64; 2],
-    pp: [f64; 2],
-) -> Camera {
+) -> Pose {
     let dir = Vector3::new(
         elevation.cos() * azimuth.cos(),
         elevation.cos() * azimuth.sin(),
         elevation.sin(),
     );
     let position = target + dir * distance;
-    let z = -dir; // optical axis towards the target
-    let helper = if z.z.abs() < 0.9 {
-        Vector3::z()
-    } else {
-        Vector3::x()
-    };
-    let x = helper.cross(&z).normalize();
-    let y = z.cross(&x);
-    let r = Matrix3::from_columns(&[x, y, z]) * rotation::rot_z(roll);
-    Camera::new(focal, scale, pp, Pose::new(r, position)).unwrap()
+    // The optical axis towards the target.
+    Pose::new(camera_axes(-dir) * rotation::rot_z(roll), position)
 }
 
 /// No wrong minimum over varied scenes: random, thin and planar sets of
@@ -472,16 +460,20 @@ fn no_wrong_minima_over_varied_scenes() {
                             ) * size
                         })
                         .collect();
-                    let cam = camera_looking_at(
+                    let pose = pose_looking_at(
                         Vector3::zeros(),
                         size * (near + (far - near) * u(&mut rng)),
                         6.3 * u(&mut rng),
                         0.2 + 1.2 * u(&mut rng),
                         6.3 * u(&mut rng),
+                    );
+                    let cam = Camera::new(
                         4.0 + 20.0 * u(&mut rng),
                         [100.0 + 200.0 * u(&mut rng), 100.0 + 200.0 * u(&mut rng)],
                         [320.0, 240.0],
-                    );
+                        pose,
+                    )
+                    .unwrap();
                     let cfb = cam.camera_from_base();
                     let visible = in_base.iter().all(|p| {
                         let q = cfb.transform_point(p);
@@ -573,7 +565,8 @@ proptest! {
         let planar = flatness < 2;
         let in_base: Vec<_> = current.iter().map(|c| truth.transform_point(c)).collect();
         let centroid = in_base.iter().fold(Vector3::zeros(), |a, p| a + p) / in_base.len() as f64;
-        let cam = camera_looking_at(centroid, distance, azimuth, elevation, roll, focal, scale, pp);
+        let pose = pose_looking_at(centroid, distance, azimuth, elevation, roll);
+        let cam = Camera::new(focal, scale, pp, pose).unwrap();
         let image: Vec<_> = in_base.iter().map(|p| cam.project(p).unwrap()).collect();
         let e = estimate_pnp(&cam, &current, &image, &CameraOptions::default()).unwrap();
         prop_assert_eq!(e.coplanar, planar);
@@ -603,7 +596,8 @@ proptest! {
         prop_assume!(s2 > 0.2 * s1 && (planar || s3 > 0.2 * s1));
         let in_base: Vec<_> = current.iter().map(|c| truth.transform_point(c)).collect();
         let centroid = in_base.iter().fold(Vector3::zeros(), |a, p| a + p) / in_base.len() as f64;
-        let cam = camera_looking_at(centroid, distance, azimuth, elevation, 0.3, 6.0, [100.0, 100.0], [0.0, 0.0]);
+        let pose = pose_looking_at(centroid, distance, azimuth, elevation, 0.3);
+        let cam = Camera::new(6.0, [100.0, 100.0], [0.0, 0.0], pose).unwrap();
         let image: Vec<_> = in_base
             .iter()
             .zip(&noise)
@@ -625,7 +619,8 @@ proptest! {
         elevation in -1.2..1.2f64,
         roll in -std::f64::consts::PI..std::f64::consts::PI,
     ) {
-        let cam = camera_looking_at(Vector3::zeros(), distance, azimuth, elevation, roll, 6.0, [100.0, 80.0], [10.0, -20.0]);
+        let pose = pose_looking_at(Vector3::zeros(), distance, azimuth, elevation, roll);
+        let cam = Camera::new(6.0, [100.0, 80.0], [10.0, -20.0], pose).unwrap();
         let p = Vector3::from(p);
         let m = cam.project(&p).unwrap();
         let back = cam.lift(&m, cam.depth(&p)).unwrap();
