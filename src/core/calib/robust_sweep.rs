@@ -105,6 +105,19 @@ impl Tally {
         want.sort_unstable();
         self.exact += usize::from(want == found);
     }
+    /// Classifies the `n` points of `problem` and records the outcome
+    /// against the true outliers `bad`.
+    fn classify<P: RobustProblem>(&mut self, problem: &P, bad: &[(usize, f64)], n: usize) {
+        match robust_fit(problem, &RobustOptions::default()) {
+            Ok(r) => {
+                let found: Vec<usize> = r.outliers.iter().map(|x| x.index).collect();
+                self.add(bad, &found, n);
+                self.oracle(problem, bad, &found);
+            }
+            Err(_) => self.failed += 1,
+        }
+    }
+
     fn merge(&mut self, o: &Tally) {
         self.trials += o.trials;
         self.clean_points += o.clean_points;
@@ -170,58 +183,24 @@ fn corrupt(rng: &mut ChaCha8Rng, n: usize, frac: f64) -> Vec<(usize, f64)> {
 const SIZES: [usize; 10] = [6, 7, 8, 10, 12, 15, 20, 25, 35, 50];
 const FRACTIONS: [f64; 5] = [0.0, 0.1, 0.2, 0.3, 0.4];
 
-fn method_1_sweep(per_cell: usize) -> Vec<(usize, Tally)> {
+/// Runs `trial` `per_cell` times for each size, noise level σ and
+/// outlier fraction, each time on a generator of its own seed (`salt`
+/// tells the sweeps apart); one tally per size.
+fn sweep(
+    sigmas: &[f64],
+    per_cell: usize,
+    salt: u64,
+    mut trial: impl FnMut(&mut ChaCha8Rng, usize, f64, f64, &mut Tally),
+) -> Vec<(usize, Tally)> {
     let mut rows = Vec::new();
     for (a, &n) in SIZES.iter().enumerate() {
         let mut tally = Tally::default();
-        for (b, sigma) in [0.02, 0.1, 0.5, 1.0].into_iter().enumerate() {
+        for (b, &sigma) in sigmas.iter().enumerate() {
             for (c, frac) in FRACTIONS.into_iter().enumerate() {
-                for trial in 0..per_cell {
-                    let seed = (((a * 10 + b) * 10 + c) * 100_000 + trial) as u64;
-                    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x00de_7ec7);
-                    let t = Pose::new(
-                        rotation::exp_so3(&(normal3(&mut rng) * 0.8)),
-                        normal3(&mut rng) * 200.0,
-                    );
-                    let size = rng.gen_range(150.0..800.0);
-                    let current: Vec<Vector3<f64>> = (0..n)
-                        .map(|_| {
-                            Vector3::new(
-                                rng.gen_range(0.0..size),
-                                rng.gen_range(-0.5 * size..0.5 * size),
-                                rng.gen_range(0.0..0.6 * size),
-                            )
-                        })
-                        .collect();
-                    let mut original: Vec<Vector3<f64>> = current
-                        .iter()
-                        .map(|c| t.transform_point(c) + normal3(&mut rng) * sigma)
-                        .collect();
-                    let bad = corrupt(&mut rng, n, frac);
-                    for &(i, s) in &bad {
-                        original[i] += unit3(&mut rng) * s * sigma;
-                    }
-                    let o = &original;
-                    let cu = &current;
-                    let fit = move |idx: &[usize]| {
-                        let oo: Vec<_> = idx.iter().map(|&i| o[i]).collect();
-                        let cc: Vec<_> = idx.iter().map(|&i| cu[i]).collect();
-                        points::estimate(&oo, &cc, &points::Options::default())
-                            .map(|e| e.base_from_current)
-                    };
-                    let problem = PointPairs {
-                        original: o,
-                        current: cu,
-                        fit,
-                    };
-                    match robust_fit(&problem, &RobustOptions::default()) {
-                        Ok(r) => {
-                            let found: Vec<usize> = r.outliers.iter().map(|x| x.index).collect();
-                            tally.add(&bad, &found, n);
-                            tally.oracle(&problem, &bad, &found);
-                        }
-                        Err(_) => tally.failed += 1,
-                    }
+                for t in 0..per_cell {
+                    let seed = (((a * 10 + b) * 10 + c) * 100_000 + t) as u64;
+                    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ salt);
+                    trial(&mut rng, n, sigma, frac, &mut tally);
                 }
             }
         }
@@ -230,73 +209,102 @@ fn method_1_sweep(per_cell: usize) -> Vec<(usize, Tally)> {
     rows
 }
 
-fn pnp_sweep(per_cell: usize) -> Vec<(usize, Tally)> {
-    let mut rows = Vec::new();
-    for (a, &n) in SIZES.iter().enumerate() {
-        let mut tally = Tally::default();
-        for (b, sigma) in [0.1, 0.5, 1.0].into_iter().enumerate() {
-            for (c, frac) in FRACTIONS.into_iter().enumerate() {
-                for trial in 0..per_cell {
-                    let seed = (((a * 10 + b) * 10 + c) * 100_000 + trial) as u64;
-                    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x0c0a_3e7a);
-                    let t = Pose::new(
-                        rotation::exp_so3(&(normal3(&mut rng) * 0.05)),
-                        normal3(&mut rng) * 10.0,
-                    );
-                    let current: Vec<Vector3<f64>> = (0..n)
-                        .map(|_| {
-                            Vector3::new(
-                                rng.gen_range(100.0..500.0),
-                                rng.gen_range(-200.0..200.0),
-                                rng.gen_range(0.0..300.0),
-                            )
-                        })
-                        .collect();
-                    let centre = Vector3::new(300.0, 0.0, 150.0);
-                    let dist = rng.gen_range(900.0..2500.0);
-                    let az: f64 = rng.gen_range(-3.0..3.0);
-                    let target = t.transform_point(&centre);
-                    let cam = look_at(
-                        target,
-                        target + Vector3::new(az.cos(), az.sin(), 0.7).normalize() * dist,
-                    );
-                    let mut image: Vec<Vector2<f64>> = current
-                        .iter()
-                        .map(|c| {
-                            cam.project(&t.transform_point(c)).unwrap()
-                                + Vector2::new(
-                                    StandardNormal.sample(&mut rng),
-                                    StandardNormal.sample(&mut rng),
-                                ) * sigma
-                        })
-                        .collect();
-                    let bad = corrupt(&mut rng, n, frac);
-                    for &(i, s) in &bad {
-                        let ang: f64 = rng.gen_range(0.0..std::f64::consts::TAU);
-                        image[i] += Vector2::new(ang.cos(), ang.sin()) * s * sigma;
-                    }
-                    let (cam_r, cu, im) = (&cam, &current, &image);
-                    let fit = move |idx: &[usize]| {
-                        let cc: Vec<_> = idx.iter().map(|&i| cu[i]).collect();
-                        let mm: Vec<_> = idx.iter().map(|&i| im[i]).collect();
-                        camera::estimate_pnp(cam_r, &cc, &mm, &CameraOptions::default())
-                            .map(|e| e.estimate.base_from_current)
-                    };
-                    let problem = ImagePoints::new(cam_r, cu, im, fit);
-                    match robust_fit(&problem, &RobustOptions::default()) {
-                        Ok(r) => {
-                            let found: Vec<usize> = r.outliers.iter().map(|x| x.index).collect();
-                            tally.add(&bad, &found, n);
-                            tally.oracle(&problem, &bad, &found);
-                        }
-                        Err(_) => tally.failed += 1,
-                    }
-                }
+fn method_1_sweep(per_cell: usize) -> Vec<(usize, Tally)> {
+    sweep(
+        &[0.02, 0.1, 0.5, 1.0],
+        per_cell,
+        0x00de_7ec7,
+        |rng, n, sigma, frac, tally| {
+            let t = Pose::new(
+                rotation::exp_so3(&(normal3(rng) * 0.8)),
+                normal3(rng) * 200.0,
+            );
+            let size = rng.gen_range(150.0..800.0);
+            let current: Vec<Vector3<f64>> = (0..n)
+                .map(|_| {
+                    Vector3::new(
+                        rng.gen_range(0.0..size),
+                        rng.gen_range(-0.5 * size..0.5 * size),
+                        rng.gen_range(0.0..0.6 * size),
+                    )
+                })
+                .collect();
+            let mut original: Vec<Vector3<f64>> = current
+                .iter()
+                .map(|c| t.transform_point(c) + normal3(rng) * sigma)
+                .collect();
+            let bad = corrupt(rng, n, frac);
+            for &(i, s) in &bad {
+                original[i] += unit3(rng) * s * sigma;
             }
-        }
-        rows.push((n, tally));
-    }
-    rows
+            let o = &original;
+            let cu = &current;
+            let fit = move |idx: &[usize]| {
+                let oo: Vec<_> = idx.iter().map(|&i| o[i]).collect();
+                let cc: Vec<_> = idx.iter().map(|&i| cu[i]).collect();
+                points::estimate(&oo, &cc, &points::Options::default()).map(|e| e.base_from_current)
+            };
+            let problem = PointPairs {
+                original: o,
+                current: cu,
+                fit,
+            };
+            tally.classify(&problem, &bad, n);
+        },
+    )
+}
+
+fn pnp_sweep(per_cell: usize) -> Vec<(usize, Tally)> {
+    sweep(
+        &[0.1, 0.5, 1.0],
+        per_cell,
+        0x0c0a_3e7a,
+        |rng, n, sigma, frac, tally| {
+            let t = Pose::new(
+                rotation::exp_so3(&(normal3(rng) * 0.05)),
+                normal3(rng) * 10.0,
+            );
+            let current: Vec<Vector3<f64>> = (0..n)
+                .map(|_| {
+                    Vector3::new(
+                        rng.gen_range(100.0..500.0),
+                        rng.gen_range(-200.0..200.0),
+                        rng.gen_range(0.0..300.0),
+                    )
+                })
+                .collect();
+            let centre = Vector3::new(300.0, 0.0, 150.0);
+            let dist = rng.gen_range(900.0..2500.0);
+            let az: f64 = rng.gen_range(-3.0..3.0);
+            let target = t.transform_point(&centre);
+            let cam = look_at(
+                target,
+                target + Vector3::new(az.cos(), az.sin(), 0.7).normalize() * dist,
+            );
+            let mut image: Vec<Vector2<f64>> = current
+                .iter()
+                .map(|c| {
+                    cam.project(&t.transform_point(c)).unwrap()
+                        + Vector2::new(StandardNormal.sample(rng), StandardNormal.sample(rng))
+                            * sigma
+                })
+                .collect();
+            let bad = corrupt(rng, n, frac);
+            for &(i, s) in &bad {
+                let ang: f64 = rng.gen_range(0.0..std::f64::consts::TAU);
+                image[i] += Vector2::new(ang.cos(), ang.sin()) * s * sigma;
+            }
+            let (cam_r, cu, im) = (&cam, &current, &image);
+            let fit = move |idx: &[usize]| {
+                let cc: Vec<_> = idx.iter().map(|&i| cu[i]).collect();
+                let mm: Vec<_> = idx.iter().map(|&i| im[i]).collect();
+                camera::estimate_pnp(cam_r, &cc, &mm, &CameraOptions::default())
+                    .map(|e| e.estimate.base_from_current)
+            };
+            let problem = ImagePoints::new(cam_r, cu, im, fit);
+            tally.classify(&problem, &bad, n);
+        },
+    )
 }
 
 /// No clean point flagged in any trial; from `full_power` points on
