@@ -47,7 +47,7 @@ const INTERNAL: Pairing = Pairing {
     grid_points: 0,
 };
 
-async fn store(
+async fn store_paired(
     db: &Db,
     sid: &str,
     key: Option<&str>,
@@ -60,6 +60,17 @@ async fn store(
         format!("{b} {} {} {} {}", c.batches, c.original, c.current, c.pairs)
     })
     .await
+}
+
+/// Stores a batch of an internal session without a grid.
+async fn store(
+    db: &Db,
+    sid: &str,
+    key: Option<&str>,
+    fp: &str,
+    samples: Vec<Sample>,
+) -> Result<BatchOutcome> {
+    store_paired(db, sid, key, fp, samples, INTERNAL).await
 }
 
 /// Holds the writer busy for `ms` so that the writes sent meanwhile form
@@ -77,15 +88,28 @@ fn hold_writer(db: &Db, ms: u64) -> tokio::task::JoinHandle<Result<()>> {
     })
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn writes_waiting_are_committed_in_one_group() {
-    let (_d, db) = open().await;
+/// A database holding the internal session `s`, its writer held busy for
+/// 300 ms from 50 ms ago so that the writes sent now form the next group;
+/// the writer's counts before them.
+async fn held_session() -> (
+    tempfile::TempDir,
+    Db,
+    tokio::task::JoinHandle<Result<()>>,
+    writer::WriterStats,
+) {
+    let (dir, db) = open().await;
     db.insert_session(&session("s", "internal", None))
         .await
         .unwrap();
     let hold = hold_writer(&db, 300);
     tokio::time::sleep(std::time::Duration::from_millis(50)).await;
     let before = db.writer_stats();
+    (dir, db, hold, before)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn writes_waiting_are_committed_in_one_group() {
+    let (_d, db, hold, before) = held_session().await;
     let mut tasks = Vec::new();
     for i in 0..20 {
         let db = db.clone();
@@ -97,7 +121,6 @@ async fn writes_waiting_are_committed_in_one_group() {
                 Some(&key),
                 "fp",
                 vec![sample(Frame::Current, i, false)],
-                INTERNAL,
             )
             .await
         }));
@@ -125,13 +148,7 @@ async fn writes_waiting_are_committed_in_one_group() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn two_retries_of_one_key_in_one_group_store_once() {
-    let (_d, db) = open().await;
-    db.insert_session(&session("s", "internal", None))
-        .await
-        .unwrap();
-    let hold = hold_writer(&db, 300);
-    tokio::time::sleep(std::time::Duration::from_millis(50)).await;
-    let before = db.writer_stats();
+    let (_d, db, hold, before) = held_session().await;
     let mut tasks = Vec::new();
     for fp in ["same", "same", "other"] {
         let db = db.clone();
@@ -142,7 +159,6 @@ async fn two_retries_of_one_key_in_one_group_store_once() {
                 Some("key"),
                 fp,
                 vec![sample(Frame::Original, 3, false)],
-                INTERNAL,
             )
             .await
             .unwrap()
@@ -171,7 +187,6 @@ async fn two_retries_of_one_key_in_one_group_store_once() {
         Some("key"),
         "same",
         vec![sample(Frame::Original, 3, false)],
-        INTERNAL,
     )
     .await
     .unwrap();
@@ -180,13 +195,7 @@ async fn two_retries_of_one_key_in_one_group_store_once() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_failing_job_does_not_fail_its_group() {
-    let (_d, db) = open().await;
-    db.insert_session(&session("s", "internal", None))
-        .await
-        .unwrap();
-    let hold = hold_writer(&db, 300);
-    tokio::time::sleep(std::time::Duration::from_millis(50)).await;
-    let before = db.writer_stats();
+    let (_d, db, hold, before) = held_session().await;
     let good = |i: i64| {
         let db = db.clone();
         tokio::spawn(async move {
@@ -196,7 +205,6 @@ async fn a_failing_job_does_not_fail_its_group() {
                 None,
                 "fp",
                 vec![sample(Frame::Current, i, false); 3],
-                INTERNAL,
             )
             .await
         })
@@ -214,7 +222,6 @@ async fn a_failing_job_does_not_fail_its_group() {
                 None,
                 "fp",
                 vec![sample(Frame::Current, 1, false)],
-                INTERNAL,
             )
             .await
         })
@@ -269,7 +276,6 @@ async fn a_failing_job_does_not_fail_its_group() {
         None,
         "fp",
         vec![sample(Frame::Original, 1, false)],
-        INTERNAL,
     )
     .await
     .unwrap();
@@ -375,7 +381,9 @@ async fn counters_agree_with_a_recount_of_all_samples() {
         for b in 0..rng.gen_range(1..10) {
             let batch = random_batch(&mut rng, method == Method::Camera);
             all.extend(batch.iter().cloned());
-            let out = store(&db, &sid, None, "fp", batch, pairing).await.unwrap();
+            let out = store_paired(&db, &sid, None, "fp", batch, pairing)
+                .await
+                .unwrap();
             let want = recount(&spec, &all, b + 1);
             let BatchOutcome::Stored(answer) = out else {
                 panic!("{out:?}")
@@ -534,7 +542,6 @@ async fn close_finishes_the_writes_sent() {
             None,
             "fp",
             vec![sample(Frame::Current, 0, false)],
-            INTERNAL,
         )
         .await
     });
