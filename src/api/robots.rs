@@ -7,9 +7,10 @@ use axum::Json;
 use super::auth::Caller;
 use super::dto::{RobotList, RobotModel, RobotOut, RobotRef};
 use super::extract::ApiJson;
+use super::responses::UnknownRobot;
 use super::{rfc3339, ApiError, AppState, Problem};
 use crate::core::chain::Chain;
-use crate::db::{self, RobotRecord};
+use crate::db::{self, RobotRecord, Stored, StoredRobot};
 
 /// Id of the built-in thesis robot.
 pub const ZEBRA_ZERO: &str = "zebra-zero";
@@ -19,13 +20,15 @@ fn builtin() -> RobotOut {
 }
 
 fn from_record(r: &RobotRecord) -> Result<RobotOut, ApiError> {
-    let model: RobotModel = serde_json::from_str(&r.model)
+    let model = r
+        .model
+        .get("model")
         .map_err(|e| ApiError::Internal(format!("stored robot {}: {e}", r.id)))?;
     Ok(RobotOut::new(
         r.id.clone(),
         false,
         Some(rfc3339(r.created_at)),
-        model,
+        RobotModel::from(&model),
     ))
 }
 
@@ -103,7 +106,8 @@ pub async fn create(
     let rec = RobotRecord {
         id: db::new_id("rob"),
         name: model.name.clone(),
-        model: serde_json::to_string(&model).map_err(|e| ApiError::Internal(e.to_string()))?,
+        model: Stored::new(&StoredRobot::from(&model))
+            .map_err(|e| ApiError::Internal(e.to_string()))?,
         created_at: db::now_ms(),
         cell_id: caller.cell.clone(),
         created_by: caller.created_by(),
@@ -115,8 +119,7 @@ pub async fn create(
 /// One robot.
 #[utoipa::path(get, path = "/v1/robots/{id}", tag = "robots",
     params(("id" = String, Path, description = "Robot id")),
-    responses((status = 200, description = "The robot", body = RobotOut),
-              (status = 404, description = "Unknown robot", body = Problem, content_type = "application/problem+json")))]
+    responses((status = 200, description = "The robot", body = RobotOut), UnknownRobot))]
 pub async fn get_one(
     State(state): State<AppState>,
     caller: Caller,
