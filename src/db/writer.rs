@@ -285,6 +285,11 @@ async fn run(
     mut bulk_rx: mpsc::Receiver<BulkJob>,
     stats: Arc<Counters>,
 ) {
+    // The write connection's handle as `rusqlite` sees it, for the bulk
+    // jobs; made under the first lock of the handle, used only under one,
+    // and dropped (finalizing its cached statements) before the
+    // connection closes.
+    let mut direct: Option<rusqlite::Connection> = None;
     let mut msgs = Vec::with_capacity(MAX_GROUP);
     let mut bulk = Vec::with_capacity(MAX_GROUP);
     let mut group = Vec::with_capacity(MAX_GROUP);
@@ -325,7 +330,7 @@ async fn run(
             }
         }
         if !group.is_empty() || !bulk.is_empty() {
-            commit_group(&mut conn, &mut bulk, &mut group, &stats).await;
+            commit_group(&mut conn, &mut direct, &mut bulk, &mut group, &stats).await;
         }
         if let Some(tx) = close {
             rx.close();
@@ -337,6 +342,17 @@ async fn run(
             }
             while let Ok(j) = bulk_rx.try_recv() {
                 let _ = j.reply.send(Err(closed()));
+            }
+            if let Some(d) = direct.take() {
+                match conn.lock_handle().await {
+                    Ok(handle) => {
+                        drop(d);
+                        drop(handle);
+                    }
+                    // The connection's thread is gone: nothing else can
+                    // touch the handle any more.
+                    Err(_) => drop(d),
+                }
             }
             if let Err(e) = conn.close().await {
                 tracing::warn!(error = %e, "closing the write connection");
@@ -365,6 +381,7 @@ fn failed(what: &str, e: &sqlx::Error) -> sqlx::Error {
 /// is rolled back to its savepoint, which undoes only what it did.
 async fn commit_group(
     conn: &mut SqliteConnection,
+    direct: &mut Option<rusqlite::Connection>,
     bulk: &mut Vec<BulkJob>,
     group: &mut Vec<Job>,
     stats: &Counters,
@@ -387,7 +404,7 @@ async fn commit_group(
     let mut broken = if bulk.is_empty() {
         None
     } else {
-        run_bulk(conn, bulk, &mut done).await.err()
+        run_bulk(conn, direct, bulk, &mut done).await.err()
     };
     // Whether the savepoint of the job before is still open.
     let mut open = false;
@@ -461,19 +478,32 @@ async fn commit_group(
 /// handle while sqlx's connection thread is held off; their answers go to
 /// `done`. On an error that leaves the transaction in doubt (a savepoint
 /// that cannot be opened or undone) the jobs not run stay in `bulk`.
+///
+/// `direct` is the handle wrapped by `rusqlite`, kept from one group to the
+/// next so that its prepared statements are prepared once.
 async fn run_bulk(
     conn: &mut SqliteConnection,
+    direct: &mut Option<rusqlite::Connection>,
     bulk: &mut Vec<BulkJob>,
     done: &mut Vec<(Reply, Result<Output>)>,
 ) -> Result<()> {
     let mut handle = conn.lock_handle().await?;
-    // SAFETY: `handle` keeps sqlx's connection thread from touching the
-    // database handle or its statements until it is dropped, and `direct`
-    // (which does not close the handle) is dropped before it, finalizing
-    // its own statements while the lock is still held. Nothing else uses
-    // the handle meanwhile: this is the writer's only thread.
-    let direct = unsafe { rusqlite::Connection::from_handle(handle.as_raw_handle().as_ptr()) }
-        .map_err(sqlite_error)?;
+    let direct = match direct {
+        Some(d) => d,
+        None => {
+            // SAFETY: the wrapper does not close the handle when dropped,
+            // and it is used only here, while `handle` keeps sqlx's
+            // connection thread from touching the database handle or any
+            // of its statements; between groups its cached statements are
+            // reset (they hold no lock), and it is dropped, under the lock,
+            // before the connection is closed. The handle does not change
+            // for the connection's life, and nothing else uses it: this is
+            // the writer's only thread.
+            let d = unsafe { rusqlite::Connection::from_handle(handle.as_raw_handle().as_ptr()) }
+                .map_err(sqlite_error)?;
+            direct.insert(d)
+        }
+    };
     let mut jobs = std::mem::take(bulk).into_iter();
     let mut broken = None;
     for job in jobs.by_ref() {
@@ -483,7 +513,7 @@ async fn run_bulk(
             broken = Some(e);
             break;
         }
-        let res = std::panic::catch_unwind(AssertUnwindSafe(|| (job.run)(&direct)))
+        let res = std::panic::catch_unwind(AssertUnwindSafe(|| (job.run)(direct)))
             .unwrap_or_else(|_| Err(sqlx::Error::Protocol("a write job panicked".into())));
         let end = if res.is_ok() {
             "RELEASE job"
@@ -498,7 +528,6 @@ async fn run_bulk(
         }
     }
     bulk.extend(jobs);
-    drop(direct);
     drop(handle);
     broken.map_or(Ok(()), |e| Err(failed("savepoint", &e)))
 }
