@@ -20,7 +20,7 @@ use crate::db::{
 use crate::session::replan::Planned;
 use crate::session::{
     self, Acceptance, CameraVariant, EstimateOptions, EstimateResult, Estimator, Method,
-    NoiseModel, RobustSettings, SessionSpec,
+    NamedEstimator, NoiseModel, RobustSettings, SessionSpec,
 };
 
 fn positive(field: &str, v: f64) -> Result<f64, ApiError> {
@@ -136,22 +136,14 @@ impl TryFrom<(&EstimateRequest, &SessionSpec)> for EstimateOptions {
                 ));
             }
         }
-        let estimator = match req.estimator {
-            Some(EstimatorDto::Robust) if noise.is_some() => Estimator::Weighted,
-            Some(EstimatorDto::Robust) => Estimator::LeastSquares,
-            Some(EstimatorDto::Weighted) => {
-                if noise.is_none() {
-                    return Err(ApiError::invalid(
-                        "noise",
-                        "the weighted estimator needs a noise model",
-                    ));
-                }
-                Estimator::Weighted
-            }
-            Some(EstimatorDto::LeastSquares) => Estimator::LeastSquares,
-            None if noise.is_some() => Estimator::Weighted,
-            None => Estimator::LeastSquares,
-        };
+        let named = req.estimator.map(|e| match e {
+            EstimatorDto::LeastSquares => NamedEstimator::LeastSquares,
+            EstimatorDto::Weighted => NamedEstimator::Weighted,
+            EstimatorDto::Robust => NamedEstimator::Robust,
+        });
+        let estimator = Estimator::for_request(named, noise.is_some()).ok_or_else(|| {
+            ApiError::invalid("noise", "the weighted estimator needs a noise model")
+        })?;
         let camera_variant = match req.camera_estimator {
             None | Some(CameraEstimatorDto::Reprojection) => CameraVariant::Reprojection,
             Some(CameraEstimatorDto::Depth) => CameraVariant::Depth,

@@ -30,7 +30,31 @@ pub enum Estimator {
     Weighted,
 }
 
+/// The estimator a request names.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum NamedEstimator {
+    LeastSquares,
+    Weighted,
+    /// Classification into inliers and outliers on top of the ordinary fit.
+    Robust,
+}
+
 impl Estimator {
+    /// The ordinary fit that runs for what a request names (`None`: nothing
+    /// named), with or without a noise model: the weighted (maximum
+    /// likelihood) fit whenever a noise model is given, unless least
+    /// squares is named; the robust estimator classifies on top of that
+    /// same fit. `None` when the weighted fit is named without a noise
+    /// model.
+    pub fn for_request(named: Option<NamedEstimator>, has_noise: bool) -> Option<Estimator> {
+        match named {
+            Some(NamedEstimator::LeastSquares) => Some(Estimator::LeastSquares),
+            Some(NamedEstimator::Weighted) if !has_noise => None,
+            _ if has_noise => Some(Estimator::Weighted),
+            _ => Some(Estimator::LeastSquares),
+        }
+    }
+
     /// The wire name.
     pub fn as_str(self) -> &'static str {
         match self {
