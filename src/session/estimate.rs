@@ -899,3 +899,30 @@ fn weighted_pairs(
         })
         .collect()
 }
+
+#[cfg(test)]
+mod estimator_choice {
+    use super::{Estimator, NamedEstimator};
+
+    #[test]
+    fn a_noise_model_makes_the_fit_weighted_unless_least_squares_is_named() {
+        use NamedEstimator::*;
+        let cases = [
+            (None, false, Some(Estimator::LeastSquares)),
+            (None, true, Some(Estimator::Weighted)),
+            (Some(LeastSquares), true, Some(Estimator::LeastSquares)),
+            (Some(LeastSquares), false, Some(Estimator::LeastSquares)),
+            (Some(Weighted), true, Some(Estimator::Weighted)),
+            (Some(Weighted), false, None),
+            (Some(Robust), true, Some(Estimator::Weighted)),
+            (Some(Robust), false, Some(Estimator::LeastSquares)),
+        ];
+        for (named, noise, want) in cases {
+            assert_eq!(
+                Estimator::for_request(named, noise),
+                want,
+                "{named:?}, noise {noise}"
+            );
+        }
+    }
+}
