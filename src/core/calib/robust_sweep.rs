@@ -55,6 +55,14 @@ struct Tally {
     /// Trials whose set differs from the true one although the test on the
     /// true inliers' fit would have found exactly it.
     search_failures: usize,
+    /// Outliers the search kept that the oracle finds.
+    search_missed: usize,
+    /// Trials with such a miss whose oracle set (the points the oracle
+    /// keeps) is itself stable under the per-point test: every point of it
+    /// passes against the fit on it, every other point fails. Only these
+    /// could a better search over stable sets recover; in the others the
+    /// oracle's finds hold only while its own misses stay out of the fit.
+    oracle_set_stable: usize,
 }
 
 impl Tally {
@@ -75,6 +83,22 @@ impl Tally {
         let kept = |i: usize| c.ratio[i] <= 1.0;
         let missed = bad.iter().filter(|(b, _)| kept(*b)).count();
         self.oracle_missed += missed;
+        let search_missed = bad
+            .iter()
+            .filter(|(b, _)| !kept(*b) && !found.contains(b))
+            .count();
+        self.search_missed += search_missed;
+        if search_missed > 0 {
+            let set: Vec<usize> = (0..n).filter(|&i| kept(i)).collect();
+            let stable = problem.fit(&set).ok().and_then(|m| {
+                problem.residuals(&m, &mut r);
+                judge(problem, &m, &set, &r, None, &mut q, 1e-6)
+            });
+            let stable = stable.is_some_and(|j| {
+                (0..n).all(|i| (j.ratio[i] <= 1.0) == set.binary_search(&i).is_ok())
+            });
+            self.oracle_set_stable += usize::from(stable);
+        }
         let mut want: Vec<usize> = bad.iter().map(|x| x.0).collect();
         want.sort_unstable();
         let oracle_out: Vec<usize> = (0..n).filter(|&i| !kept(i)).collect();
@@ -132,17 +156,19 @@ impl Tally {
         self.failed += o.failed;
         self.oracle_missed += o.oracle_missed;
         self.search_failures += o.search_failures;
+        self.search_missed += o.search_missed;
+        self.oracle_set_stable += o.oracle_set_stable;
     }
 }
 
 fn print(name: &str, rows: &[(usize, Tally)]) {
     eprintln!("{name}");
-    eprintln!("n | trials | clean datasets flagged | false alarms / clean points | missed 10-15σ | 15-20σ | 20-30σ | 30-50σ | exact | failed | oracle missed | search failures");
+    eprintln!("n | trials | clean datasets flagged | false alarms / clean points | missed 10-15σ | 15-20σ | 20-30σ | 30-50σ | exact | failed | oracle missed | search failures | missed, oracle found | oracle set stable");
     let mut all = Tally::default();
     for (n, t) in rows {
         all.merge(t);
         eprintln!(
-            "{n} | {} | {}/{} | {}/{} | {}/{} | {}/{} | {}/{} | {}/{} | {}/{} | {} | {} | {}",
+            "{n} | {} | {}/{} | {}/{} | {}/{} | {}/{} | {}/{} | {}/{} | {}/{} | {} | {} | {} | {} | {}",
             t.trials,
             t.clean_trials_flagged,
             t.clean_trials,
@@ -160,7 +186,9 @@ fn print(name: &str, rows: &[(usize, Tally)]) {
             t.trials,
             t.failed,
             t.oracle_missed,
-            t.search_failures
+            t.search_failures,
+            t.search_missed,
+            t.oracle_set_stable
         );
     }
     eprintln!("all: {all:?}");
