@@ -59,7 +59,12 @@
 //! is itself uncertain, so at small n the found size varies. Outliers of 10σ
 //! or more are always found from about 25 pairs (35 image points) on, and
 //! at n ≤ 12 only those well past the cut: the sweep in
-//! `robust_sweep.rs` measures both error rates (docs/results.md). A
+//! `robust_sweep.rs` measures both error rates (docs/results.md). Most
+//! small-n misses beyond the test's own power are not the search's: the
+//! sweep found a stable set matching the classification from the true
+//! inliers' fit in 1 of those trials; in the others an outlier under the
+//! cut must stay in any stable set and hides the rest (a search over
+//! groups of 2–6 deleted points was tried and found nothing). A
 //! known noise model (`noise`, or `outlier_threshold`) removes the
 //! scale's uncertainty and finds anything past 5σ at any n.
 //!
