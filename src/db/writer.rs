@@ -303,6 +303,8 @@ async fn run(
             n = bulk_rx.recv_many(&mut bulk, MAX_GROUP) => n > 0,
         };
         if !open {
+            // Every handle was dropped: the connection goes with the task.
+            release_direct(&mut conn, &mut direct).await;
             break;
         }
         take_waiting(&mut rx, &mut msgs, MAX_GROUP);
@@ -343,17 +345,7 @@ async fn run(
             while let Ok(j) = bulk_rx.try_recv() {
                 let _ = j.reply.send(Err(closed()));
             }
-            if let Some(d) = direct.take() {
-                match conn.lock_handle().await {
-                    Ok(handle) => {
-                        drop(d);
-                        drop(handle);
-                    }
-                    // The connection's thread is gone: nothing else can
-                    // touch the handle any more.
-                    Err(_) => drop(d),
-                }
-            }
+            release_direct(&mut conn, &mut direct).await;
             if let Err(e) = conn.close().await {
                 tracing::warn!(error = %e, "closing the write connection");
             }
@@ -470,6 +462,22 @@ async fn commit_group(
                 });
             }
             false
+        }
+    }
+}
+
+/// Drops the `rusqlite` view of the handle (finalizing its statements)
+/// under the handle's lock, before the connection is closed or dropped.
+async fn release_direct(conn: &mut SqliteConnection, direct: &mut Option<rusqlite::Connection>) {
+    if let Some(d) = direct.take() {
+        match conn.lock_handle().await {
+            Ok(handle) => {
+                drop(d);
+                drop(handle);
+            }
+            // The connection's thread is gone: nothing else can touch the
+            // handle any more.
+            Err(_) => drop(d),
         }
     }
 }
