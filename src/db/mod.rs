@@ -503,13 +503,15 @@ impl Db {
                  SELECT s.batch_seq AS q, s.idx AS i, s.frame, s.point, s.joints, s.position,
                         s.image, s.depth
                  FROM session_points p JOIN samples s
-                   ON s.batch_seq = p.original_seq AND s.idx = p.original_idx
+                   ON s.session_id = p.session_id AND s.batch_seq = p.original_seq
+                  AND s.idx = p.original_idx
                  WHERE p.session_id = ?1
                  UNION ALL
                  SELECT s.batch_seq, s.idx, s.frame, s.point, s.joints, s.position,
                         s.image, s.depth
                  FROM session_points p JOIN samples s
-                   ON s.batch_seq = p.current_seq AND s.idx = p.current_idx
+                   ON s.session_id = p.session_id AND s.batch_seq = p.current_seq
+                  AND s.idx = p.current_idx
                  WHERE p.session_id = ?1)
              ORDER BY q, i",
         )
