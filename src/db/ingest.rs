@@ -96,8 +96,8 @@ impl BatchJob {
     /// job): reads what the batch depends on (a batch stored under the key,
     /// the session's counters, the last batch number, the state of the
     /// batch's points), then writes the counters, the batch, its samples
-    /// and the points' state, each with a prepared statement kept for the
-    /// group.
+    /// and the points' state, each with a prepared statement the writer
+    /// keeps from group to group.
     fn run(
         self,
         c: &rusqlite::Connection,

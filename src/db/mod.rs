@@ -237,9 +237,10 @@ impl Db {
         // Checkpoints run on their own connection (see [`checkpoint`]).
         // The writer keeps the savepoints' sub-journals in memory (each
         // job of a group has one; on disk, every page a job first touches
-        // is written to a temporary file) and a page cache large enough
-        // for a whole group (64 MiB), so a group's pages do not spill into
-        // the WAL before its commit.
+        // is written to a temporary file: the writer's pwrite calls in a
+        // profile), and a 64 MiB page cache (the default 2 MiB holds ~500
+        // pages; a group of hundreds of batches dirties more) so a large
+        // group's pages need not spill into the WAL before its commit.
         sqlx::query(
             "PRAGMA wal_autocheckpoint = 0; PRAGMA temp_store = MEMORY; PRAGMA cache_size = -65536",
         )
