@@ -59,17 +59,55 @@ pub fn principal_axes(points: &[Vector3<f64>]) -> PrincipalAxes {
     let centroid = centroid(points);
     let scatter = scatter(points, &centroid);
     let eig = nalgebra::linalg::SymmetricEigen::new(scatter);
+    let (eigenvalues, eigenvectors) = jacobi_polish(&scatter, eig.eigenvectors);
     let mut order = [0usize, 1, 2];
-    order.sort_by(|&a, &b| eig.eigenvalues[b].total_cmp(&eig.eigenvalues[a]));
-    let e1 = eig.eigenvectors.column(order[0]).into_owned();
-    let e2 = eig.eigenvectors.column(order[1]).into_owned();
+    order.sort_by(|&a, &b| eigenvalues[b].total_cmp(&eigenvalues[a]));
+    let e1 = eigenvectors.column(order[0]).into_owned();
+    let e2 = eigenvectors.column(order[1]).into_owned();
     let e3 = e1.cross(&e2);
     PrincipalAxes {
         centroid,
         scatter,
-        eigenvalues: order.map(|k| eig.eigenvalues[k].max(0.0)),
+        eigenvalues: order.map(|k| eigenvalues[k].max(0.0)),
         vectors: Matrix3::from_columns(&[e1, e2, e3]),
     }
+}
+
+/// Cyclic Jacobi rotations from the eigenvectors `v` of the symmetric `a`
+/// until `D = Vᵀ A V` is diagonal to rounding (|D_pq| ≤ 4ε·max|D_ii|, at
+/// most 8 sweeps; from a good start one or two): the eigenvalues (diagonal
+/// of D) and the rotated eigenvectors. nalgebra's `SymmetricEigen` stops
+/// early on some 3×3 scatters (VᵀAV off-diagonal at ~4e-9 of λ_max, found
+/// by the property test below); the rotations take that to rounding.
+fn jacobi_polish(a: &Matrix3<f64>, mut v: Matrix3<f64>) -> ([f64; 3], Matrix3<f64>) {
+    let mut d = v.transpose() * a * v;
+    for _ in 0..8 {
+        let scale = d[(0, 0)].abs().max(d[(1, 1)].abs()).max(d[(2, 2)].abs());
+        let tol = 4.0 * f64::EPSILON * scale;
+        if d[(0, 1)].abs() <= tol && d[(0, 2)].abs() <= tol && d[(1, 2)].abs() <= tol {
+            break;
+        }
+        for (p, q) in [(0, 1), (0, 2), (1, 2)] {
+            let apq = d[(p, q)];
+            if apq.abs() <= tol {
+                continue;
+            }
+            // The rotation P (P_pp = P_qq = c, P_pq = s, P_qp = −s) with
+            // (PᵀDP)_pq = 0: t = s/c the smaller root of t² + 2θt − 1 = 0.
+            let theta = (d[(q, q)] - d[(p, p)]) / (2.0 * apq);
+            let t = theta.signum() / (theta.abs() + (theta * theta + 1.0).sqrt());
+            let c = 1.0 / (t * t + 1.0).sqrt();
+            let s = t * c;
+            let mut r = Matrix3::identity();
+            r[(p, p)] = c;
+            r[(q, q)] = c;
+            r[(p, q)] = s;
+            r[(q, p)] = -s;
+            d = r.transpose() * d * r;
+            v *= r;
+        }
+    }
+    ([d[(0, 0)], d[(1, 1)], d[(2, 2)]], v)
 }
 
 /// Shape of a point set: centroid and singular values of the centred set.
