@@ -9,7 +9,15 @@
 //! [`PAUSE`]): it copies what readers no longer need and never blocks the
 //! writer or a reader. Durability does not depend on it: a commit is on
 //! disk once its WAL frames are synced, before any checkpoint.
+//!
+//! A passive checkpoint alone never lets the WAL start over under steady
+//! writes (see [`super::writer`]'s `restart_wal`): once the WAL holds
+//! [`RESTART_FRAMES`], this task checkpoints without pausing until fewer
+//! than [`TAIL_FRAMES`] are left to copy, then asks the writer to copy
+//! those between two groups, after which the WAL is written from its start
+//! again (and, past `journal_size_limit`, truncated).
 
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
@@ -20,6 +28,11 @@ use tokio::task::JoinHandle;
 
 /// Least time between two checkpoints.
 pub const PAUSE: Duration = Duration::from_millis(100);
+/// WAL frames (pages of 4 KiB: 32 MiB) from which the WAL should start
+/// over.
+pub const RESTART_FRAMES: i64 = 8192;
+/// Frames left to copy under which the writer is asked to copy them.
+pub const TAIL_FRAMES: i64 = 1024;
 
 /// The checkpoint task.
 #[derive(Debug)]
@@ -29,10 +42,15 @@ pub(super) struct Checkpointer {
 }
 
 impl Checkpointer {
-    /// Starts checkpointing on `conn` whenever `committed` is notified.
-    pub(super) fn start(conn: SqliteConnection, committed: Arc<Notify>) -> Checkpointer {
+    /// Starts checkpointing on `conn` whenever `committed` is notified;
+    /// sets `wal_restart` to ask the writer to let the WAL start over.
+    pub(super) fn start(
+        conn: SqliteConnection,
+        committed: Arc<Notify>,
+        wal_restart: Arc<AtomicBool>,
+    ) -> Checkpointer {
         let stop = Arc::new(Notify::new());
-        let task = tokio::spawn(run(conn, committed, stop.clone()));
+        let task = tokio::spawn(run(conn, committed, wal_restart, stop.clone()));
         Checkpointer {
             stop,
             task: Mutex::new(Some(task)),
@@ -49,17 +67,31 @@ impl Checkpointer {
     }
 }
 
-async fn run(mut conn: SqliteConnection, committed: Arc<Notify>, stop: Arc<Notify>) {
+async fn run(
+    mut conn: SqliteConnection,
+    committed: Arc<Notify>,
+    wal_restart: Arc<AtomicBool>,
+    stop: Arc<Notify>,
+) {
     loop {
         tokio::select! {
             _ = committed.notified() => {}
             _ = stop.notified() => break,
         }
-        if let Err(e) = sqlx::query("PRAGMA wal_checkpoint(PASSIVE)")
-            .execute(&mut conn)
+        match sqlx::query_as::<_, (i64, i64, i64)>("PRAGMA wal_checkpoint(PASSIVE)")
+            .fetch_one(&mut conn)
             .await
         {
-            tracing::warn!(error = %e, "WAL checkpoint");
+            Ok((_busy, log, copied)) if log >= RESTART_FRAMES => {
+                if log - copied < TAIL_FRAMES {
+                    wal_restart.store(true, Ordering::Relaxed);
+                } else {
+                    // Catch up without pausing.
+                    continue;
+                }
+            }
+            Ok(_) => {}
+            Err(e) => tracing::warn!(error = %e, "WAL checkpoint"),
         }
         tokio::select! {
             _ = tokio::time::sleep(PAUSE) => {}

@@ -141,26 +141,38 @@ impl BatchJob {
             .optional()?
             .unwrap_or(0);
 
-        // The new state of the batch's points and the change of pairs.
-        let mut point_state = c.prepare_cached(
-            "SELECT original, current, current_image FROM session_points
-             WHERE session_id = ?1 AND point = ?2",
-        )?;
+        // The new state of the batch's points and the change of pairs: the
+        // session's points in the batch's range of labels, in one range
+        // read of the primary key.
+        let mut known: BTreeMap<i64, PointState> = BTreeMap::new();
+        if let (Some((&lo, _)), Some((&hi, _))) =
+            (self.points.first_key_value(), self.points.last_key_value())
+        {
+            let mut st = c.prepare_cached(
+                "SELECT point, original, current, current_image FROM session_points
+                 WHERE session_id = ?1 AND point BETWEEN ?2 AND ?3",
+            )?;
+            let mut rows = st.query((&self.session_id, lo, hi))?;
+            while let Some(r) = rows.next()? {
+                let point: i64 = r.get(0)?;
+                if self.points.contains_key(&point) {
+                    known.insert(
+                        point,
+                        PointState {
+                            original: r.get(1)?,
+                            current: r.get(2)?,
+                            current_image: r.get(3)?,
+                        },
+                    );
+                }
+            }
+        }
         let mut pairs_delta = 0i64;
         let mut after_batch: Vec<(i64, PointState, BatchPoint)> =
             Vec::with_capacity(self.points.len());
         for (&point, bp) in &self.points {
             let from_batch = &bp.state;
-            let was = point_state
-                .query_row((&self.session_id, point), |r| {
-                    Ok(PointState {
-                        original: r.get(0)?,
-                        current: r.get(1)?,
-                        current_image: r.get(2)?,
-                    })
-                })
-                .optional()?
-                .unwrap_or_default();
+            let was = known.get(&point).copied().unwrap_or_default();
             let after = PointState {
                 original: was.original || from_batch.original,
                 current: was.current || from_batch.current,
@@ -220,51 +232,109 @@ impl BatchJob {
             now_ms(),
             &self.created_by,
         ))?;
-        let mut sample = c.prepare_cached(
-            "INSERT INTO samples (batch_seq, idx, session_id, frame, point, joints, position, image, depth)
-             VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9)",
-        )?;
-        for (i, s) in self.rows.iter().enumerate() {
-            sample.execute((
-                seq,
-                i as i64,
-                &self.session_id,
-                s.frame,
-                s.point,
-                &s.joints,
-                &s.position,
-                &s.image,
-                s.depth,
-            ))?;
-        }
-        let mut point = c.prepare_cached(
-            "INSERT INTO session_points (session_id, point, original, current, current_image,
-                                         original_seq, original_idx, current_seq, current_idx)
-             VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9)
-             ON CONFLICT (session_id, point) DO UPDATE SET
-                 original = excluded.original,
-                 current = excluded.current,
-                 current_image = excluded.current_image,
-                 original_seq = coalesce(excluded.original_seq, original_seq),
-                 original_idx = coalesce(excluded.original_idx, original_idx),
-                 current_seq = coalesce(excluded.current_seq, current_seq),
-                 current_idx = coalesce(excluded.current_idx, current_idx)",
-        )?;
-        for (p, st, bp) in &after_batch {
-            point.execute((
-                &self.session_id,
-                p,
-                st.original,
-                st.current,
-                st.current_image,
-                bp.original_idx.map(|_| seq),
-                bp.original_idx,
-                bp.current_idx.map(|_| seq),
-                bp.current_idx,
-            ))?;
-        }
+        insert_many(c, &SAMPLES_SQL, &self.rows, |st, at, i, s| {
+            st.raw_bind_parameter(at, seq)?;
+            st.raw_bind_parameter(at + 1, i as i64)?;
+            st.raw_bind_parameter(at + 2, &self.session_id)?;
+            st.raw_bind_parameter(at + 3, s.frame)?;
+            st.raw_bind_parameter(at + 4, s.point)?;
+            st.raw_bind_parameter(at + 5, &s.joints)?;
+            st.raw_bind_parameter(at + 6, &s.position)?;
+            st.raw_bind_parameter(at + 7, &s.image)?;
+            st.raw_bind_parameter(at + 8, s.depth)
+        })?;
+        insert_many(c, &POINTS_SQL, &after_batch, |st, at, _, (p, state, bp)| {
+            st.raw_bind_parameter(at, &self.session_id)?;
+            st.raw_bind_parameter(at + 1, p)?;
+            st.raw_bind_parameter(at + 2, state.original)?;
+            st.raw_bind_parameter(at + 3, state.current)?;
+            st.raw_bind_parameter(at + 4, state.current_image)?;
+            st.raw_bind_parameter(at + 5, bp.original_idx.map(|_| seq))?;
+            st.raw_bind_parameter(at + 6, bp.original_idx)?;
+            st.raw_bind_parameter(at + 7, bp.current_idx.map(|_| seq))?;
+            st.raw_bind_parameter(at + 8, bp.current_idx)
+        })?;
         Ok(BatchOutcome::Stored(response))
     }
+}
+
+/// A multi-row `INSERT`: `head`, then `VALUES` with `cols` parameters a
+/// row, then `tail`; its statement texts for 1, 2, 4, … [`MOST_ROWS`] rows,
+/// made once.
+struct MultiInsert {
+    cols: usize,
+    /// `sql[k]`: the statement for `2^k` rows.
+    sql: Vec<String>,
+}
+
+/// Most rows in one statement (9 parameters a row: 288 of SQLite's 32,766).
+const MOST_ROWS: usize = 32;
+
+impl MultiInsert {
+    fn new(head: &str, cols: usize, tail: &str) -> MultiInsert {
+        let row = format!("({})", vec!["?"; cols].join(", "));
+        let sql = (0..=MOST_ROWS.trailing_zeros())
+            .map(|k| {
+                format!(
+                    "{head} VALUES {} {tail}",
+                    vec![row.as_str(); 1 << k].join(", ")
+                )
+            })
+            .collect();
+        MultiInsert { cols, sql }
+    }
+}
+
+static SAMPLES_SQL: std::sync::LazyLock<MultiInsert> = std::sync::LazyLock::new(|| {
+    MultiInsert::new(
+        "INSERT INTO samples (batch_seq, idx, session_id, frame, point, joints, position, image, depth)",
+        9,
+        "",
+    )
+});
+
+static POINTS_SQL: std::sync::LazyLock<MultiInsert> = std::sync::LazyLock::new(|| {
+    MultiInsert::new(
+        "INSERT INTO session_points (session_id, point, original, current, current_image,
+                                     original_seq, original_idx, current_seq, current_idx)",
+        9,
+        // `WHERE true` is not needed after VALUES; the upsert keeps the
+        // pointers of a frame the batch has no sample in.
+        "ON CONFLICT (session_id, point) DO UPDATE SET
+             original = excluded.original,
+             current = excluded.current,
+             current_image = excluded.current_image,
+             original_seq = coalesce(excluded.original_seq, original_seq),
+             original_idx = coalesce(excluded.original_idx, original_idx),
+             current_seq = coalesce(excluded.current_seq, current_seq),
+             current_idx = coalesce(excluded.current_idx, current_idx)",
+    )
+});
+
+/// Inserts `rows` with `m`'s statements: as many rows a statement as the
+/// largest power of two not above what is left (at most [`MOST_ROWS`]), so
+/// an 18-sample batch takes two statements (16 + 2 rows) and a few cached
+/// statements serve every batch size. `bind(statement, first parameter,
+/// index of the row in rows, row)` binds one row's parameters.
+fn insert_many<R>(
+    c: &rusqlite::Connection,
+    m: &MultiInsert,
+    rows: &[R],
+    bind: impl Fn(&mut rusqlite::Statement<'_>, usize, usize, &R) -> rusqlite::Result<()>,
+) -> rusqlite::Result<()> {
+    let mut done = 0;
+    while done < rows.len() {
+        let left = rows.len() - done;
+        let k = (left.min(MOST_ROWS)).ilog2() as usize;
+        let n = 1 << k;
+        let mut st = c.prepare_cached(&m.sql[k])?;
+        for (j, row) in rows[done..done + n].iter().enumerate() {
+            bind(&mut st, j * m.cols + 1, done + j, row)?;
+        }
+        st.raw_execute()?;
+        done += n;
+    }
+    Ok(())
 }
 
 impl Db {

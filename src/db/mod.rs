@@ -4,10 +4,12 @@
 //!
 //! Every connection runs in WAL mode with `synchronous=FULL`, foreign keys
 //! on and a busy timeout (the pragmas are set by the connect options, so on
-//! every connection). All writes go through the single [`writer::Writer`]:
-//! one task owning the only write connection, which commits every write
-//! waiting in one transaction (group commit, each write in its own
-//! savepoint) and answers each once the commit is on disk; see
+//! every connection), except the write connection's commits, which leave
+//! the sync of the WAL to the writer's sync thread. All writes go through
+//! the single [`writer::Writer`]: one task owning the only write
+//! connection, which commits every write waiting in one transaction (group
+//! commit, each write in its own savepoint) and answers each once its WAL
+//! frames are synced to disk; see
 //! [`writer`] for how to add a write. Reads use a separate pool of
 //! read-only connections and, with WAL, never wait for the writer.
 //!
@@ -206,6 +208,17 @@ pub struct Db {
     checkpointer: std::sync::Arc<checkpoint::Checkpointer>,
 }
 
+/// Syncs the directory holding the database file at `path` (its entries:
+/// the database, its WAL).
+fn sync_dir_of(path: &Path) -> Result<()> {
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    std::fs::File::open(dir)?.sync_all()?;
+    Ok(())
+}
+
 fn json_vec(v: &Option<Vec<f64>>) -> Option<String> {
     v.as_ref()
         .map(|v| serde_json::to_string(v).unwrap_or_default())
@@ -241,15 +254,26 @@ impl Db {
         // profile), and a 64 MiB page cache (the default 2 MiB holds ~500
         // pages; a group of hundreds of batches dirties more) so a large
         // group's pages need not spill into the WAL before its commit.
+        // Its commits do not wait for the disk (`synchronous = NORMAL`):
+        // the writer's sync thread syncs the WAL after each group, while
+        // the next one runs, and answers a write only then (see
+        // [`writer`]).
+        // When the WAL starts over (see [`checkpoint`]), a file grown past
+        // 64 MiB in a burst is truncated to that.
         sqlx::query(
-            "PRAGMA wal_autocheckpoint = 0; PRAGMA temp_store = MEMORY; PRAGMA cache_size = -65536",
+            "PRAGMA wal_autocheckpoint = 0; PRAGMA temp_store = MEMORY; PRAGMA cache_size = -65536;
+             PRAGMA synchronous = NORMAL; PRAGMA journal_size_limit = 67108864",
         )
         .execute(&mut conn)
         .await?;
-        let writer = Writer::start(conn)?;
+        // The WAL file was made by the migrations: its directory entry is
+        // made durable once, before any write is acknowledged.
+        sync_dir_of(path)?;
+        let writer = Writer::start(conn, writer::sync_wal_of(path))?;
         let checkpointer = std::sync::Arc::new(checkpoint::Checkpointer::start(
             opts.connect().await?,
             writer.committed(),
+            writer.wal_restart(),
         ));
         let pool = SqlitePoolOptions::new()
             .max_connections(READERS)

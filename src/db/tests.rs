@@ -283,8 +283,8 @@ async fn a_failing_job_does_not_fail_its_group() {
 }
 
 #[tokio::test]
-async fn the_writer_commits_in_wal_with_synchronous_full() {
-    let (_d, db) = open().await;
+async fn the_writer_commits_in_wal_and_leaves_the_sync_to_its_thread() {
+    let (dir, db) = open().await;
     let (journal, sync): (String, i64) = db
         .writer()
         .write(|c| {
@@ -301,7 +301,131 @@ async fn the_writer_commits_in_wal_with_synchronous_full() {
         .await
         .unwrap();
     assert_eq!(journal, "wal");
-    assert_eq!(sync, 2, "synchronous=FULL");
+    assert_eq!(sync, 1, "synchronous=NORMAL: the sync thread syncs the WAL");
+    assert!(
+        dir.path().join("t.db-wal").is_file(),
+        "the WAL the sync thread syncs"
+    );
+    // The readers keep FULL (they never commit).
+    let s: i64 = sqlx::query_scalar("PRAGMA synchronous")
+        .fetch_one(&db.pool)
+        .await
+        .unwrap();
+    assert_eq!(s, 2);
+}
+
+/// A writer on a fresh WAL database in `dir` with `sync` as its sync.
+async fn writer_with(dir: &std::path::Path, sync: writer::SyncFn) -> (Writer, SqlitePool) {
+    let opts = SqliteConnectOptions::from_str("sqlite:")
+        .unwrap()
+        .filename(dir.join("w.db"))
+        .create_if_missing(true)
+        .journal_mode(SqliteJournalMode::Wal)
+        .synchronous(SqliteSynchronous::Normal);
+    let mut conn = opts.clone().connect().await.unwrap();
+    sqlx::query("CREATE TABLE t (x INTEGER)")
+        .execute(&mut conn)
+        .await
+        .unwrap();
+    let readers = SqlitePoolOptions::new()
+        .connect_with(opts.read_only(true))
+        .await
+        .unwrap();
+    (Writer::start(conn, sync).unwrap(), readers)
+}
+
+fn insert(w: &Writer, x: i64) -> impl std::future::Future<Output = Result<()>> + '_ {
+    w.write(move |c| {
+        Box::pin(async move {
+            sqlx::query("INSERT INTO t (x) VALUES (?)")
+                .bind(x)
+                .execute(&mut *c)
+                .await?;
+            Ok(())
+        })
+    })
+}
+
+#[tokio::test]
+async fn a_write_is_answered_only_after_its_group_is_synced() {
+    let dir = tempfile::tempdir().unwrap();
+    let (gate, gate_rx) = std::sync::mpsc::channel::<()>();
+    let syncs = Arc::new(std::sync::atomic::AtomicUsize::new(0));
+    let counted = syncs.clone();
+    let sync: writer::SyncFn = Box::new(move || {
+        counted.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+        gate_rx
+            .recv()
+            .map_err(|_| std::io::Error::other("gate closed"))
+    });
+    let (w, readers) = writer_with(dir.path(), sync).await;
+    let w2 = w.clone();
+    let mut first = tokio::spawn(async move { insert(&w2, 1).await });
+    // Committed (a reader sees it) and being synced, but not answered.
+    let mut seen = 0;
+    for _ in 0..200 {
+        seen = sqlx::query_scalar::<_, i64>("SELECT COUNT(*) FROM t")
+            .fetch_one(&readers)
+            .await
+            .unwrap();
+        if seen == 1 && syncs.load(std::sync::atomic::Ordering::SeqCst) == 1 {
+            break;
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(5)).await;
+    }
+    assert_eq!(seen, 1, "the group is committed before its sync");
+    assert!(
+        tokio::time::timeout(std::time::Duration::from_millis(100), &mut first)
+            .await
+            .is_err(),
+        "answered before the sync returned"
+    );
+    // The writer goes on with the next group meanwhile: it is committed
+    // too, and waits for the next sync.
+    let w3 = w.clone();
+    let second = tokio::spawn(async move { insert(&w3, 2).await });
+    for _ in 0..200 {
+        seen = sqlx::query_scalar::<_, i64>("SELECT COUNT(*) FROM t")
+            .fetch_one(&readers)
+            .await
+            .unwrap();
+        if seen == 2 {
+            break;
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(5)).await;
+    }
+    assert_eq!(seen, 2, "the next group runs while the first is synced");
+    gate.send(()).unwrap();
+    first.await.unwrap().unwrap();
+    gate.send(()).unwrap();
+    second.await.unwrap().unwrap();
+    assert_eq!(syncs.load(std::sync::atomic::Ordering::SeqCst), 2);
+    assert_eq!(w.stats().groups, 2);
+}
+
+#[tokio::test]
+async fn after_a_failed_sync_no_write_is_acknowledged() {
+    let dir = tempfile::tempdir().unwrap();
+    let syncs = Arc::new(std::sync::atomic::AtomicUsize::new(0));
+    let counted = syncs.clone();
+    let sync: writer::SyncFn = Box::new(move || {
+        counted.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+        Err(std::io::Error::other("the disk went away"))
+    });
+    let (w, _readers) = writer_with(dir.path(), sync).await;
+    for x in 0..3 {
+        match insert(&w, x).await {
+            Err(sqlx::Error::Io(e)) => assert!(e.to_string().contains("the disk went away"), "{e}"),
+            other => panic!("write {x}: {other:?}"),
+        }
+    }
+    assert_eq!(
+        syncs.load(std::sync::atomic::Ordering::SeqCst),
+        1,
+        "no sync after a failed one"
+    );
+    assert_eq!(w.stats().groups, 0);
+    w.close().await;
 }
 
 #[tokio::test]

@@ -7,14 +7,29 @@
 //! a bounded channel and waits for its acknowledgement. The writer task
 //! takes every job waiting (up to [`MAX_GROUP`]), opens `BEGIN IMMEDIATE`,
 //! runs each job inside its own `SAVEPOINT` (released together with the
-//! opening of the next job's, in one round trip), and `COMMIT`s once. The
-//! connection runs in WAL mode with `synchronous=FULL`, so when `COMMIT`
-//! returns the whole group is on disk; only then is each job answered. A
+//! opening of the next job's, in one round trip), and `COMMIT`s once. A
 //! job that fails is rolled back to its savepoint and answered with its
 //! error; the other jobs of the group are kept. If the commit itself fails
-//! nothing of the group is acknowledged. While one group is being synced,
-//! the next one collects in the channel, so the fsync is shared by everyone
-//! who arrived during the previous one.
+//! nothing of the group is acknowledged.
+//!
+//! # Durability: the WAL is synced off the writer's thread
+//!
+//! The write connection runs in WAL mode with `synchronous=NORMAL`: its
+//! `COMMIT` writes the group's WAL frames (to the operating system) without
+//! waiting for the disk. The committed group then goes to a sync thread of
+//! its own, which `fdatasync`s the WAL file and only then answers the
+//! group's jobs; meanwhile the writer already runs the next group. What
+//! `synchronous=FULL` would do inside `COMMIT` (one sync of the WAL after
+//! each transaction) happens once for every group committed since the last
+//! sync, and a write is answered only once its frames, and every frame
+//! before them, are on disk. SQLite itself still syncs around checkpoints
+//! and WAL restarts as with `FULL`. Readers may see a group in the moment
+//! between its commit and its sync; a crash of the machine in that moment
+//! loses it, but nobody was told it was stored, and no later write can be
+//! acknowledged without it (the WAL is synced in order). If a sync fails,
+//! the writer cannot know what reached the disk: from then on every write
+//! is answered with an I/O error (503) until the service is restarted and
+//! SQLite recovers the database from what is on disk.
 //!
 //! Measurement batches ([`Writer::write_bulk`]) wait in a lane of their
 //! own: a group takes every other write waiting and, while there are any,
@@ -71,14 +86,15 @@
 //! as one query string (sqlx runs every statement of it); return `Err` to
 //! undo everything the job did; keep CPU work (parsing, estimation) out of
 //! the job, it holds up the whole group; the value returned (`T`) reaches
-//! the caller only after the group is durable.
+//! the caller only after the group is durable (its WAL frames synced).
 
 use std::any::Any;
 use std::future::Future;
 use std::panic::AssertUnwindSafe;
+use std::path::PathBuf;
 use std::pin::Pin;
-use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{mpsc as std_mpsc, Arc};
 
 use futures_util::FutureExt;
 use sqlx::sqlite::SqliteConnection;
@@ -104,6 +120,21 @@ type RunFn = Box<dyn for<'c> FnOnce(&'c mut SqliteConnection) -> WriteFuture<'c,
 /// A bulk job: synchronous, on the write connection's handle.
 type BulkFn = Box<dyn FnOnce(&rusqlite::Connection) -> Result<Output> + Send>;
 type Reply = oneshot::Sender<Result<Output>>;
+/// The answers of a committed group, waiting for the sync.
+type Answers = Vec<(Reply, Result<Output>)>;
+/// Makes every WAL frame written so far durable (`fdatasync` of the WAL
+/// file; a test puts its own in).
+pub type SyncFn = Box<dyn FnMut() -> std::io::Result<()> + Send>;
+
+/// The [`SyncFn`] of the database at `db_path`: `fdatasync` of its WAL
+/// file (`<db_path>-wal`), opened for each sync so that it is always the
+/// file SQLite writes.
+pub fn sync_wal_of(db_path: &std::path::Path) -> SyncFn {
+    let mut wal = db_path.as_os_str().to_owned();
+    wal.push("-wal");
+    let wal = PathBuf::from(wal);
+    Box::new(move || std::fs::File::open(&wal)?.sync_data())
+}
 
 struct Job {
     run: RunFn,
@@ -136,12 +167,15 @@ struct Counters {
     jobs: AtomicU64,
     /// Notified after every committed group.
     committed: Arc<tokio::sync::Notify>,
+    /// Set by the checkpointer when the WAL should start over (see
+    /// [`restart_wal`]).
+    wal_restart: Arc<AtomicBool>,
 }
 
 /// What the writer has committed since it started.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct WriterStats {
-    /// Transactions committed.
+    /// Transactions committed and synced.
     pub groups: u64,
     /// Jobs in them (acknowledged, successful or not).
     pub jobs: u64,
@@ -153,13 +187,23 @@ fn closed() -> sqlx::Error {
 
 impl Writer {
     /// Starts the writer task on `conn` (already migrated, in WAL mode with
-    /// `synchronous=FULL`).
-    pub fn start(conn: SqliteConnection) -> Result<Writer> {
+    /// `synchronous=NORMAL`), and its sync thread, which runs `sync` after
+    /// every group committed (see the module doc) before answering it.
+    pub fn start(conn: SqliteConnection, sync: SyncFn) -> Result<Writer> {
         let (tx, rx) = mpsc::channel(QUEUE);
         let (bulk, bulk_rx) = mpsc::channel(QUEUE);
         let stats = Arc::new(Counters::default());
         let committed = stats.committed.clone();
         let counters = stats.clone();
+        let (synced_tx, synced_rx) = std_mpsc::channel::<Answers>();
+        let sync_stats = stats.clone();
+        let syncer = std::thread::Builder::new()
+            .name("recal-sync".into())
+            .spawn(move || sync_loop(synced_rx, sync, &sync_stats))?;
+        let syncer = Syncer {
+            tx: Some(synced_tx),
+            thread: Some(syncer),
+        };
         // The writer runs on a thread of its own (with its own
         // single-threaded runtime), not as a task among the request
         // handlers: each of its statements is a round trip to the
@@ -170,7 +214,7 @@ impl Writer {
             .build()?;
         std::thread::Builder::new()
             .name("recal-writer".into())
-            .spawn(move || runtime.block_on(run(conn, rx, bulk_rx, counters)))?;
+            .spawn(move || runtime.block_on(run(conn, rx, bulk_rx, syncer, counters)))?;
         Ok(Writer {
             tx,
             bulk,
@@ -183,6 +227,12 @@ impl Writer {
     /// committed.
     pub fn committed(&self) -> Arc<tokio::sync::Notify> {
         self.committed.clone()
+    }
+
+    /// The flag by which the checkpointer asks the writer to let the WAL
+    /// start over (see [`super::checkpoint`]).
+    pub fn wal_restart(&self) -> Arc<AtomicBool> {
+        self.stats.wal_restart.clone()
     }
 
     /// Groups and jobs committed so far.
@@ -279,10 +329,90 @@ fn take_waiting<M>(rx: &mut mpsc::Receiver<M>, into: &mut Vec<M>, most: usize) {
     }
 }
 
+/// The writer's end of the sync thread.
+struct Syncer {
+    tx: Option<std_mpsc::Sender<Answers>>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Syncer {
+    /// Hands a committed group's answers to the sync thread.
+    fn send(&self, answers: Answers) {
+        let Some(tx) = &self.tx else {
+            return answer_unsynced(answers, "the sync thread has stopped");
+        };
+        if let Err(std_mpsc::SendError(answers)) = tx.send(answers) {
+            answer_unsynced(answers, "the sync thread has stopped");
+        }
+    }
+
+    /// Lets the sync thread answer every group sent, and waits for it.
+    fn finish(&mut self) {
+        self.tx = None;
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+impl Drop for Syncer {
+    fn drop(&mut self) {
+        self.finish();
+    }
+}
+
+/// Answers a group that was committed but cannot be known to be on disk:
+/// its successful jobs with an I/O error (503), the failed ones with their
+/// own error.
+fn answer_unsynced(answers: Answers, why: &str) {
+    for (reply, res) in answers {
+        let _ = reply.send(match res {
+            Ok(_) => Err(sqlx::Error::Io(std::io::Error::other(format!(
+                "the write was committed but not synced to disk: {why}"
+            )))),
+            Err(own) => Err(own),
+        });
+    }
+}
+
+/// The sync thread: for every group committed since the last sync (all
+/// that wait, at once), one sync of the WAL, then their answers. After a
+/// failed sync nothing is acknowledged any more (see the module doc).
+fn sync_loop(rx: std_mpsc::Receiver<Answers>, mut sync: SyncFn, stats: &Counters) {
+    let mut failed: Option<String> = None;
+    while let Ok(first) = rx.recv() {
+        let mut groups = vec![first];
+        groups.extend(rx.try_iter());
+        if failed.is_none() {
+            if let Err(e) = sync() {
+                tracing::error!(error = %e, "syncing the WAL failed: no write is acknowledged until the service restarts");
+                failed = Some(format!("syncing the WAL failed ({e}); restart the service"));
+            }
+        }
+        if let Some(why) = &failed {
+            for g in groups {
+                answer_unsynced(g, why);
+            }
+            continue;
+        }
+        // Counted before anyone is answered.
+        let jobs: usize = groups.iter().map(Vec::len).sum();
+        stats.jobs.fetch_add(jobs as u64, Ordering::Relaxed);
+        stats
+            .groups
+            .fetch_add(groups.len() as u64, Ordering::Relaxed);
+        stats.committed.notify_one();
+        for (reply, res) in groups.into_iter().flatten() {
+            let _ = reply.send(res);
+        }
+    }
+}
+
 async fn run(
     mut conn: SqliteConnection,
     mut rx: mpsc::Receiver<Msg>,
     mut bulk_rx: mpsc::Receiver<BulkJob>,
+    mut syncer: Syncer,
     stats: Arc<Counters>,
 ) {
     // The write connection's handle as `rusqlite` sees it, for the bulk
@@ -304,6 +434,7 @@ async fn run(
         };
         if !open {
             // Every handle was dropped: the connection goes with the task.
+            syncer.finish();
             release_direct(&mut conn, &mut direct).await;
             break;
         }
@@ -332,7 +463,10 @@ async fn run(
             }
         }
         if !group.is_empty() || !bulk.is_empty() {
-            commit_group(&mut conn, &mut direct, &mut bulk, &mut group, &stats).await;
+            commit_group(&mut conn, &mut direct, &mut bulk, &mut group, &syncer).await;
+            if stats.wal_restart.swap(false, Ordering::Relaxed) {
+                restart_wal(&mut conn).await;
+            }
         }
         if let Some(tx) = close {
             rx.close();
@@ -345,6 +479,9 @@ async fn run(
             while let Ok(j) = bulk_rx.try_recv() {
                 let _ = j.reply.send(Err(closed()));
             }
+            // Every group committed is synced and answered before the
+            // connection closes.
+            syncer.finish();
             release_direct(&mut conn, &mut direct).await;
             if let Err(e) = conn.close().await {
                 tracing::warn!(error = %e, "closing the write connection");
@@ -352,6 +489,35 @@ async fn run(
             let _ = tx.send(());
             return;
         }
+    }
+}
+
+/// Copies into the database what is left of the WAL, on the write
+/// connection between two groups, so that the next group writes the WAL
+/// from its start instead of appending to it.
+///
+/// SQLite starts the WAL over only when a write transaction begins while
+/// every frame of it has been copied into the database (and no reader
+/// needs one). The checkpointer's passive checkpoints run while the writer
+/// goes on appending, so under steady writes that moment never comes and
+/// the WAL file grows without end (2.5 GB in one run of the load bench),
+/// every commit extending it. The checkpointer therefore copies the WAL
+/// until little is left and then asks (through the flag) for this short
+/// checkpoint, which copies the rest while no group is running.
+async fn restart_wal(conn: &mut SqliteConnection) {
+    match sqlx::query_as::<_, (i64, i64, i64)>("PRAGMA wal_checkpoint(PASSIVE)")
+        .fetch_one(&mut *conn)
+        .await
+    {
+        Ok((busy, log, copied)) => {
+            tracing::debug!(
+                busy,
+                log,
+                copied,
+                "writer: checkpoint before the WAL starts over"
+            );
+        }
+        Err(e) => tracing::warn!(error = %e, "writer: checkpoint before the WAL starts over"),
     }
 }
 
@@ -363,8 +529,9 @@ fn failed(what: &str, e: &sqlx::Error) -> sqlx::Error {
     sqlx::Error::Protocol(format!("group commit: {what}: {e}"))
 }
 
-/// Runs the group (`bulk` jobs first, then `group`) in one transaction and
-/// answers every job; whether it committed.
+/// Runs the group (`bulk` jobs first, then `group`) in one transaction;
+/// once committed, its answers go to the sync thread (a group that fails
+/// is answered here). Whether it committed.
 ///
 /// Each job runs in a savepoint of its own. For the async jobs the release
 /// of the previous job's savepoint and the opening of the next one go to
@@ -376,9 +543,9 @@ async fn commit_group(
     direct: &mut Option<rusqlite::Connection>,
     bulk: &mut Vec<BulkJob>,
     group: &mut Vec<Job>,
-    stats: &Counters,
+    syncer: &Syncer,
 ) -> bool {
-    let n = (bulk.len() + group.len()) as u64;
+    let n = bulk.len() + group.len();
     let abort_all = |bulk: &mut Vec<BulkJob>, group: &mut Vec<Job>, e: &sqlx::Error, what: &str| {
         for j in bulk.drain(..) {
             let _ = j.reply.send(Err(failed(what, e)));
@@ -392,7 +559,7 @@ async fn commit_group(
         abort_all(bulk, group, &e, "begin");
         return false;
     }
-    let mut done: Vec<(Reply, Result<Output>)> = Vec::with_capacity(n as usize);
+    let mut done: Answers = Vec::with_capacity(n);
     let mut broken = if bulk.is_empty() {
         None
     } else {
@@ -443,13 +610,7 @@ async fn commit_group(
     }
     match exec(conn, "COMMIT").await {
         Ok(()) => {
-            // Counted before anyone is answered.
-            stats.jobs.fetch_add(n, Ordering::Relaxed);
-            stats.groups.fetch_add(1, Ordering::Relaxed);
-            stats.committed.notify_one();
-            for (reply, res) in done {
-                let _ = reply.send(res);
-            }
+            syncer.send(done);
             true
         }
         Err(e) => {
@@ -493,7 +654,7 @@ async fn run_bulk(
     conn: &mut SqliteConnection,
     direct: &mut Option<rusqlite::Connection>,
     bulk: &mut Vec<BulkJob>,
-    done: &mut Vec<(Reply, Result<Output>)>,
+    done: &mut Answers,
 ) -> Result<()> {
     let mut handle = conn.lock_handle().await?;
     let direct = match direct {
@@ -509,13 +670,20 @@ async fn run_bulk(
             // the writer's only thread.
             let d = unsafe { rusqlite::Connection::from_handle(handle.as_raw_handle().as_ptr()) }
                 .map_err(sqlite_error)?;
+            // Room for every statement of the bulk jobs (the multi-row
+            // inserts come in several sizes).
+            d.set_prepared_statement_cache_capacity(64);
             direct.insert(d)
         }
     };
     let mut jobs = std::mem::take(bulk).into_iter();
     let mut broken = None;
     for job in jobs.by_ref() {
-        if let Err(e) = direct.execute_batch("SAVEPOINT job") {
+        // The two statements every job runs are cached like the jobs'.
+        if let Err(e) = direct
+            .prepare_cached("SAVEPOINT job")
+            .and_then(|mut s| s.execute([]))
+        {
             let e = sqlite_error(e);
             let _ = job.reply.send(Err(failed("savepoint", &e)));
             broken = Some(e);
@@ -523,12 +691,13 @@ async fn run_bulk(
         }
         let res = std::panic::catch_unwind(AssertUnwindSafe(|| (job.run)(direct)))
             .unwrap_or_else(|_| Err(sqlx::Error::Protocol("a write job panicked".into())));
-        let end = if res.is_ok() {
-            "RELEASE job"
+        let step = if res.is_ok() {
+            direct
+                .prepare_cached("RELEASE job")
+                .and_then(|mut s| s.execute([]).map(|_| ()))
         } else {
-            "ROLLBACK TO job; RELEASE job"
+            direct.execute_batch("ROLLBACK TO job; RELEASE job")
         };
-        let step = direct.execute_batch(end);
         done.push((job.reply, res));
         if let Err(e) = step {
             broken = Some(sqlite_error(e));
