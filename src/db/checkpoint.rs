@@ -28,11 +28,11 @@ use tokio::task::JoinHandle;
 
 /// Least time between two checkpoints.
 pub const PAUSE: Duration = Duration::from_millis(100);
-/// WAL frames (pages of 4 KiB: 32 MiB) from which the WAL should start
+/// WAL frames (pages of 4 KiB: 64 MiB) from which the WAL should start
 /// over.
-pub const RESTART_FRAMES: i64 = 8192;
+pub const RESTART_FRAMES: i64 = 16384;
 /// Frames left to copy under which the writer is asked to copy them.
-pub const TAIL_FRAMES: i64 = 1024;
+pub const TAIL_FRAMES: i64 = 256;
 
 /// The checkpoint task.
 #[derive(Debug)]

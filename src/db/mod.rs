@@ -259,10 +259,10 @@ impl Db {
         // the next one runs, and answers a write only then (see
         // [`writer`]).
         // When the WAL starts over (see [`checkpoint`]), a file grown past
-        // 64 MiB in a burst is truncated to that.
+        // 128 MiB in a burst is truncated to that.
         sqlx::query(
             "PRAGMA wal_autocheckpoint = 0; PRAGMA temp_store = MEMORY; PRAGMA cache_size = -65536;
-             PRAGMA synchronous = NORMAL; PRAGMA journal_size_limit = 67108864",
+             PRAGMA synchronous = NORMAL; PRAGMA journal_size_limit = 134217728",
         )
         .execute(&mut conn)
         .await?;
