@@ -12,7 +12,7 @@
 //!
 //! A passive checkpoint alone never lets the WAL start over under steady
 //! writes (see [`super::writer`]'s `restart_wal`): once the WAL holds
-//! [`RESTART_FRAMES`], this task checkpoints without pausing until fewer
+//! [`RESTART_FRAMES`] (by default), this task checkpoints without pausing until fewer
 //! than [`TAIL_FRAMES`] are left to copy, then asks the writer to copy
 //! those between two groups, after which the WAL is written from its start
 //! again (and, past `journal_size_limit`, truncated).
@@ -28,11 +28,32 @@ use tokio::task::JoinHandle;
 
 /// Least time between two checkpoints.
 pub const PAUSE: Duration = Duration::from_millis(100);
-/// WAL frames (pages of 4 KiB: 64 MiB) from which the WAL should start
-/// over.
-pub const RESTART_FRAMES: i64 = 16384;
+/// When the WAL should start over.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct WalLimits {
+    /// WAL frames from which the WAL should start over.
+    pub restart_frames: i64,
+    /// Frames left to copy under which the writer is asked to copy them.
+    pub tail_frames: i64,
+}
+
+/// WAL frames (pages of 4 KiB: 1 GiB) from which the WAL should start over
+/// under steady writes. Large on purpose: the writer's short checkpoint
+/// holds up one group (two syncs and the tail), measured at +13 ms on the
+/// 64-client upload p99 when it came every 32 MiB (about twice a second
+/// at full load); at 1 GiB it comes every ~20 s of full load.
+pub const RESTART_FRAMES: i64 = 262_144;
 /// Frames left to copy under which the writer is asked to copy them.
 pub const TAIL_FRAMES: i64 = 256;
+
+impl Default for WalLimits {
+    fn default() -> WalLimits {
+        WalLimits {
+            restart_frames: RESTART_FRAMES,
+            tail_frames: TAIL_FRAMES,
+        }
+    }
+}
 
 /// The checkpoint task.
 #[derive(Debug)]
@@ -48,9 +69,10 @@ impl Checkpointer {
         conn: SqliteConnection,
         committed: Arc<Notify>,
         wal_restart: Arc<AtomicBool>,
+        limits: WalLimits,
     ) -> Checkpointer {
         let stop = Arc::new(Notify::new());
-        let task = tokio::spawn(run(conn, committed, wal_restart, stop.clone()));
+        let task = tokio::spawn(run(conn, committed, wal_restart, limits, stop.clone()));
         Checkpointer {
             stop,
             task: Mutex::new(Some(task)),
@@ -71,6 +93,7 @@ async fn run(
     mut conn: SqliteConnection,
     committed: Arc<Notify>,
     wal_restart: Arc<AtomicBool>,
+    limits: WalLimits,
     stop: Arc<Notify>,
 ) {
     loop {
@@ -82,8 +105,8 @@ async fn run(
             .fetch_one(&mut conn)
             .await
         {
-            Ok((_busy, log, copied)) if log >= RESTART_FRAMES => {
-                if log - copied < TAIL_FRAMES {
+            Ok((_busy, log, copied)) if log >= limits.restart_frames => {
+                if log - copied < limits.tail_frames {
                     wal_restart.store(true, Ordering::Relaxed);
                 } else {
                     // Catch up without pausing.

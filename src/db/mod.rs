@@ -238,6 +238,11 @@ impl Db {
     /// migrations on the write connection, starts the writer and opens the
     /// read pool.
     pub async fn open(path: &Path) -> Result<Db> {
+        Db::open_with(path, checkpoint::WalLimits::default()).await
+    }
+
+    /// [`Db::open`] with other limits on the WAL (tests).
+    pub(crate) async fn open_with(path: &Path, wal: checkpoint::WalLimits) -> Result<Db> {
         let opts = SqliteConnectOptions::from_str("sqlite:")?
             .filename(path)
             .create_if_missing(true)
@@ -274,6 +279,7 @@ impl Db {
             opts.connect().await?,
             writer.committed(),
             writer.wal_restart(),
+            wal,
         ));
         let pool = SqlitePoolOptions::new()
             .max_connections(READERS)

@@ -678,3 +678,62 @@ async fn close_finishes_the_writes_sent() {
     let c = db.counts("s").await.unwrap();
     assert_eq!(r.is_ok(), c.batches == 1, "{r:?} {c:?}");
 }
+
+/// Frames in the WAL of the database at `path` (from a checkpoint on a
+/// connection of its own, which itself may let the WAL start over at the
+/// next write: call it once, at the end).
+async fn wal_frames(path: &std::path::Path) -> i64 {
+    let mut c = SqliteConnectOptions::from_str("sqlite:")
+        .unwrap()
+        .filename(path)
+        .connect()
+        .await
+        .unwrap();
+    let (_, log, _): (i64, i64, i64) = sqlx::query_as("PRAGMA wal_checkpoint(PASSIVE)")
+        .fetch_one(&mut c)
+        .await
+        .unwrap();
+    c.close().await.unwrap();
+    log
+}
+
+#[tokio::test]
+async fn asked_to_the_writer_lets_the_wal_start_over() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("t.db");
+    // The checkpointer never asks; the test does.
+    let never = checkpoint::WalLimits {
+        restart_frames: i64::MAX,
+        tail_frames: 0,
+    };
+    let db = Db::open_with(&path, never).await.unwrap();
+    db.insert_session(&session("s", "internal", None))
+        .await
+        .unwrap();
+    let batch = || {
+        (0..18)
+            .map(|p| sample(Frame::Current, p, false))
+            .collect::<Vec<_>>()
+    };
+    for b in 0..60 {
+        store(&db, "s", None, &format!("a{b}"), batch())
+            .await
+            .unwrap();
+    }
+    db.writer()
+        .wal_restart()
+        .store(true, std::sync::atomic::Ordering::Relaxed);
+    // The group after which the writer copies the rest of the WAL, then
+    // one that writes the WAL from its start.
+    store(&db, "s", None, "b0", batch()).await.unwrap();
+    assert!(!db
+        .writer()
+        .wal_restart()
+        .load(std::sync::atomic::Ordering::Relaxed));
+    store(&db, "s", None, "b1", batch()).await.unwrap();
+    let after = wal_frames(&path).await;
+    // 62 batches of a few pages each if the WAL had not started over.
+    assert!(after < 20, "{after} frames after the WAL started over");
+    assert_eq!(db.counts("s").await.unwrap().batches, 62);
+    db.close().await;
+}
