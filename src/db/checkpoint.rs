@@ -41,7 +41,8 @@ pub struct WalLimits {
 /// under steady writes. Large on purpose: the writer's short checkpoint
 /// holds up one group (two syncs and the tail), measured at +13 ms on the
 /// 64-client upload p99 when it came every 32 MiB (about twice a second
-/// at full load); at 1 GiB it comes every ~20 s of full load.
+/// at full load); at 1 GiB, by the WAL growth measured (2.5 GB in ~30 s of
+/// full load), about every 13 s.
 pub const RESTART_FRAMES: i64 = 262_144;
 /// Frames left to copy under which the writer is asked to copy them.
 pub const TAIL_FRAMES: i64 = 256;
