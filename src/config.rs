@@ -24,6 +24,11 @@ pub struct Config {
     /// request finding the queue full is answered 503 `overloaded` at once.
     #[arg(long, env = "RECAL_QUEUE")]
     pub queue: Option<usize>,
+    /// Measurement uploads in work at once; the others wait their turn
+    /// (bodies unread), the most urgent first (`Priority: u=0..7`, RFC
+    /// 9218), then fairly by session.
+    #[arg(long, env = "RECAL_INGEST_CONCURRENCY", default_value_t = DEFAULT_INGEST_CONCURRENCY)]
+    pub ingest_concurrency: usize,
     /// Longest a request may take, body upload included (seconds); then it
     /// is answered 408 `request_timeout`.
     #[arg(long, env = "RECAL_REQUEST_TIMEOUT", default_value_t = DEFAULT_REQUEST_TIMEOUT_SECS)]
@@ -39,6 +44,9 @@ pub struct Config {
     #[arg(skip)]
     pub admin_token: Option<Secret>,
 }
+
+/// Default of [`Config::ingest_concurrency`].
+pub const DEFAULT_INGEST_CONCURRENCY: usize = 32;
 
 /// Default request timeout (s).
 pub const DEFAULT_REQUEST_TIMEOUT_SECS: u64 = 60;
@@ -111,6 +119,7 @@ impl Config {
             max_body_bytes: DEFAULT_MAX_BODY_BYTES,
             cpu_workers: default_workers(),
             queue: None,
+            ingest_concurrency: DEFAULT_INGEST_CONCURRENCY,
             request_timeout: DEFAULT_REQUEST_TIMEOUT_SECS,
             admin_token_file: None,
             admin_token: None,

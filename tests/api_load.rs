@@ -281,3 +281,52 @@ async fn a_stalled_request_times_out_with_a_problem() {
     assert!(answer.contains("application/problem+json"), "{answer}");
     assert!(answer.contains("\"request_timeout\""), "{answer}");
 }
+
+/// Uploads wait for one of `--ingest-concurrency` turns (API.md "Load"): a
+/// burst from four sessions through a single turn, a third of it marked
+/// urgent (`Priority: u=0`) and some with a priority the server cannot read
+/// (ignored, RFC 9218), is stored in full, every batch once, and the
+/// counts agree.
+#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+async fn a_burst_of_uploads_through_one_turn_is_stored_in_full() {
+    let srv = std::sync::Arc::new(Server::start_with(&["--ingest-concurrency", "1"]));
+    let z = reference("zebra_zero.json");
+    let mut sessions = Vec::new();
+    for _ in 0..4 {
+        sessions.push(
+            srv.create_session(
+                &json!({"robot": "zebra-zero", "method": "internal", "grid": z["grid"]}),
+            )
+            .await,
+        );
+    }
+    let labels: Vec<i64> = (0..18).collect();
+    let batch = std::sync::Arc::new(joint_batch("current", &z["joints_current"], &labels));
+    let priorities = ["u=0", "u=9", "i, u=2", "garbage", ""];
+    let jobs: Vec<_> = (0..60)
+        .map(|k| {
+            let (srv, batch, id) = (srv.clone(), batch.clone(), sessions[k % 4].clone());
+            let priority = priorities[k % priorities.len()];
+            tokio::spawn(async move {
+                let key = format!("burst-{k}");
+                let mut headers = vec![("Idempotency-Key", key.as_str())];
+                if !priority.is_empty() {
+                    headers.push(("Priority", priority));
+                }
+                let path = format!("/v1/sessions/{id}/measurements");
+                srv.post_with(&path, &batch, &headers).await
+            })
+        })
+        .collect();
+    for j in jobs {
+        let r = j.await.unwrap();
+        let v = expect_json(&r, 201);
+        assert_eq!(v["accepted"], 18, "{v}");
+    }
+    for id in &sessions {
+        assert_eq!(
+            srv.counts(id).await,
+            json!({"batches": 15, "original": 0, "current": 270, "pairs": 18})
+        );
+    }
+}

@@ -196,6 +196,68 @@ pub async fn admit(
     }
 }
 
+// ------------------------------------------------------- upload turns
+
+/// Uploads that may wait for a turn ([`IngestTurn`]); one more is refused
+/// with 503 `overloaded` at once.
+pub const INGEST_MAX_WAITING: usize = 4096;
+/// Cost, in bytes, of an upload that does not say its length.
+pub const INGEST_UNKNOWN_COST: u64 = 64 * 1024;
+
+/// Extractor: a measurement upload's turn ([`super::fair`]), taken after
+/// the token check and before the body is read; held until the answer.
+/// The flow is the request's path (one per session), the cost its
+/// `Content-Length`, the urgency the `u` of its `Priority` header.
+#[derive(Debug)]
+pub struct IngestTurn {
+    _turn: super::fair::Turn,
+    urgency: u8,
+}
+
+impl IngestTurn {
+    /// The writer's lane for the upload: ahead of the other batches when
+    /// it is more urgent than the default.
+    pub fn lane(&self) -> crate::db::writer::Lane {
+        if self.urgency < super::fair::DEFAULT_URGENCY {
+            crate::db::writer::Lane::Short
+        } else {
+            crate::db::writer::Lane::Bulk
+        }
+    }
+}
+
+impl axum::extract::FromRequestParts<super::AppState> for IngestTurn {
+    type Rejection = ApiError;
+
+    async fn from_request_parts(
+        parts: &mut axum::http::request::Parts,
+        state: &super::AppState,
+    ) -> Result<Self, Self::Rejection> {
+        let header = |name: &str| parts.headers.get(name).and_then(|v| v.to_str().ok());
+        let cost = header("content-length")
+            .and_then(|v| v.trim().parse::<u64>().ok())
+            .unwrap_or(INGEST_UNKNOWN_COST);
+        let urgency = super::fair::urgency_of(header("priority"));
+        state
+            .ingest
+            .turn(parts.uri.path(), cost, urgency)
+            .await
+            .map(|turn| IngestTurn {
+                _turn: turn,
+                urgency,
+            })
+            .map_err(|super::fair::LineFull| {
+                tracing::warn!(
+                    waiting = INGEST_MAX_WAITING,
+                    "upload line full: answered 503 overloaded"
+                );
+                ApiError::Overloaded {
+                    retry_after: RETRY_AFTER_SECS,
+                }
+            })
+    }
+}
+
 // ------------------------------------------------------------ unread bodies
 
 /// Most bytes of a request body read and thrown away after its answer.

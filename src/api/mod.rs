@@ -29,6 +29,7 @@ pub mod error;
 pub mod estimates;
 pub mod exports;
 pub mod extract;
+pub mod fair;
 pub mod kinematics;
 pub mod load;
 pub mod openapi;
@@ -50,6 +51,8 @@ pub struct AppState {
     pub config: Arc<Config>,
     /// The CPU workers and their bounded queue.
     pub cpu: Arc<load::CpuQueue>,
+    /// Turns for measurement uploads (see [`fair`]).
+    pub ingest: Arc<fair::FairGate>,
     /// The admin token's hash (auth on) or open mode.
     pub auth: Arc<auth::Auth>,
     /// Parsed specs of recently used sessions (for uploads).
@@ -61,10 +64,12 @@ impl AppState {
     pub fn new(db: Db, config: Config) -> Self {
         let cpu = load::CpuQueue::new(config.cpu_workers, config.queue_len());
         let auth = auth::Auth::new(config.admin_token.as_ref().map(|s| s.0.as_str()));
+        let ingest = fair::FairGate::new(config.ingest_concurrency, load::INGEST_MAX_WAITING);
         AppState {
             db,
             config: Arc::new(config),
             cpu: Arc::new(cpu),
+            ingest,
             auth: Arc::new(auth),
             specs: Arc::default(),
         }

@@ -215,10 +215,15 @@ fn statuses(path: &str, method: &str, op: &mut Operation) {
                 .build(),
         );
     }
+    let shed = if path.ends_with("/measurements") {
+        "The line of uploads waiting for a turn is full"
+    } else {
+        "The CPU queue is full"
+    };
     add(
         op,
         "503",
-        problem("The CPU queue is full (`overloaded`, retry after `Retry-After` s) or the database does not answer (`service_unavailable`)")
+        problem(&format!("{shed} (`overloaded`, retry after `Retry-After` s) or the database does not answer (`service_unavailable`)"))
             .header("Retry-After", integer_header("Seconds to wait before retrying (`overloaded`)"))
             .build(),
     );

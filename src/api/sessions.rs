@@ -11,6 +11,7 @@ use super::convert::estimate_out;
 use super::dto::*;
 use super::dto_estimate::*;
 use super::extract::{ApiJson, ApiJsonOrEmpty, IdempotencyKey};
+use super::load::IngestTurn;
 use super::responses::{InvalidInput, UnknownRobot, UnknownSession};
 use super::{rfc3339, robots, ApiError, AppState, Problem};
 use crate::core::calib::camera::Camera;
@@ -332,9 +333,15 @@ async fn session_json(state: &AppState, id: &str) -> Result<String, ApiError> {
 /// With `Idempotency-Key`, a retry with the same key and body returns the
 /// first answer (status 201, header `Idempotent-Replayed: true`) and stores
 /// nothing; the same key with another body is 422 `idempotency_conflict`.
+///
+/// A few uploads are in work at once; the others wait their turn, the most
+/// urgent first (`Priority: u=0`…`7`, RFC 9218; default 3), then by
+/// session in turn, a session's share in bytes. When too many wait, 503
+/// `overloaded` with `Retry-After`.
 #[utoipa::path(post, path = "/v1/sessions/{id}/measurements", tag = "sessions", request_body = MeasurementBatch,
     params(("id" = String, Path, description = "Session id"),
-           ("Idempotency-Key" = Option<String>, Header, description = "Structured-field string (\"batch-0001\") or bare token, at most 255 characters, scoped to the session")),
+           ("Idempotency-Key" = Option<String>, Header, description = "Structured-field string (\"batch-0001\") or bare token, at most 255 characters, scoped to the session"),
+           ("Priority" = Option<String>, Header, description = "RFC 9218 priority; its urgency `u` (0 most urgent … 7, default 3) orders the uploads waiting for a turn, e.g. `u=1` for a control loop's")),
     responses((status = 201, description = "Stored (or replayed)", body = BatchResponse),
               (status = 400, description = "Malformed JSON or header", body = Problem, content_type = "application/problem+json"),
               (status = 404, description = "Unknown session", body = Problem, content_type = "application/problem+json"),
@@ -345,6 +352,7 @@ pub async fn measurements(
     caller: Caller,
     Path(id): Path<String>,
     IdempotencyKey(key): IdempotencyKey,
+    turn: IngestTurn,
     ApiJson(batch): ApiJson<MeasurementBatch>,
 ) -> Result<Response, ApiError> {
     let spec = spec_of(&state, &id).await?;
@@ -383,6 +391,7 @@ pub async fn measurements(
     let outcome = state
         .db
         .store_batch(
+            turn.lane(),
             &id,
             key.as_deref(),
             &fingerprint,

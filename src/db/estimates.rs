@@ -12,6 +12,7 @@
 use nalgebra::{Matrix3, Matrix6, Vector3};
 use sqlx::Row;
 
+use super::writer::{sqlite_error, Lane};
 use super::{Db, Result};
 use crate::core::calib::velocity::VelocityProfile;
 use crate::core::pose::Pose;
@@ -201,6 +202,15 @@ const ESTIMATE_COLUMNS: &str = "id, session_id, created_at, created_by, request,
     condition_number, accepted, rejections, velocity_dt, velocity_linear, velocity_angular,
     underdetermined";
 
+/// The estimate's row, one `?` per column of [`ESTIMATE_COLUMNS`].
+static INSERT_ESTIMATE: std::sync::LazyLock<String> = std::sync::LazyLock::new(|| {
+    let n = ESTIMATE_COLUMNS.split(',').count();
+    format!(
+        "INSERT INTO estimates ({ESTIMATE_COLUMNS}) VALUES ({})",
+        vec!["?"; n].join(", ")
+    )
+});
+
 fn estimate_row(r: sqlx::sqlite::SqliteRow) -> Result<EstimateRecord> {
     let method: String = required("method", r.try_get(6)?)?;
     let m: [[f64; 4]; 4] = required(
@@ -295,60 +305,59 @@ impl Db {
     /// Stores an estimate.
     pub async fn insert_estimate(&self, e: &EstimateRecord) -> Result<()> {
         let e = e.clone();
+        // A short direct job: the caller waits on it (see `writer`).
         self.writer
-            .write(move |c| {
-                Box::pin(async move {
-                    let s = &e.estimate;
-                    let rejections: Vec<RejectionRow> = s
-                        .rejections
-                        .iter()
-                        .map(|x| RejectionRow {
-                            criterion: x.criterion.to_string(),
-                            limit: x.limit,
-                            value: x.value,
-                        })
-                        .collect();
-                    sqlx::query(&format!(
-                        "INSERT INTO estimates ({ESTIMATE_COLUMNS})
-                         VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?,
-                                 ?, ?, ?, ?)"
-                    ))
-                    .bind(&e.id)
-                    .bind(&e.session_id)
-                    .bind(e.created_at)
-                    .bind(&e.created_by)
-                    .bind(&e.request)
-                    .bind(&e.answer)
-                    .bind(s.method.as_str())
-                    .bind(&s.solver)
-                    .bind(&s.parameterization)
-                    .bind(&s.estimator)
-                    .bind(to_json(&s.base_from_current.matrix_rows()))
-                    .bind(to_json(&s.points))
-                    .bind(s.iterations as i64)
-                    .bind(s.converged as i64)
-                    .bind(s.residual_rms)
-                    .bind(to_json(&s.residuals))
-                    .bind(s.covariance.as_ref().map(|c| {
-                        to_json(
-                            &(0..6)
-                                .map(|i| (0..6).map(|j| c[(i, j)]).collect::<Vec<_>>())
-                                .collect::<Vec<_>>(),
-                        )
-                    }))
-                    .bind(s.std_position.as_ref().map(to_json))
-                    .bind(s.std_rotation.as_ref().map(to_json))
-                    .bind(s.condition_number)
-                    .bind(s.accepted.map(i64::from))
-                    .bind(to_json(&rejections))
-                    .bind(s.velocity.as_ref().map(|v| v.dt))
-                    .bind(s.velocity.as_ref().map(|v| to_json(&rows3(&v.linear))))
-                    .bind(s.velocity.as_ref().map(|v| to_json(&rows3(&v.angular))))
-                    .bind(s.underdetermined as i64)
-                    .execute(&mut *c)
-                    .await?;
-                    Ok(())
-                })
+            .write_direct(Lane::Short, move |c| {
+                let s = &e.estimate;
+                let rejections: Vec<RejectionRow> = s
+                    .rejections
+                    .iter()
+                    .map(|x| RejectionRow {
+                        criterion: x.criterion.to_string(),
+                        limit: x.limit,
+                        value: x.value,
+                    })
+                    .collect();
+                let covariance = s.covariance.as_ref().map(|c| {
+                    to_json(
+                        &(0..6)
+                            .map(|i| (0..6).map(|j| c[(i, j)]).collect::<Vec<_>>())
+                            .collect::<Vec<_>>(),
+                    )
+                });
+                c.prepare_cached(&INSERT_ESTIMATE)
+                    .and_then(|mut st| {
+                        st.execute(rusqlite::params![
+                            e.id,
+                            e.session_id,
+                            e.created_at,
+                            e.created_by,
+                            e.request,
+                            e.answer,
+                            s.method.as_str(),
+                            s.solver,
+                            s.parameterization,
+                            s.estimator,
+                            to_json(&s.base_from_current.matrix_rows()),
+                            to_json(&s.points),
+                            s.iterations as i64,
+                            s.converged as i64,
+                            s.residual_rms,
+                            to_json(&s.residuals),
+                            covariance,
+                            s.std_position.as_ref().map(to_json),
+                            s.std_rotation.as_ref().map(to_json),
+                            s.condition_number,
+                            s.accepted.map(i64::from),
+                            to_json(&rejections),
+                            s.velocity.as_ref().map(|v| v.dt),
+                            s.velocity.as_ref().map(|v| to_json(&rows3(&v.linear))),
+                            s.velocity.as_ref().map(|v| to_json(&rows3(&v.angular))),
+                            s.underdetermined as i64,
+                        ])
+                    })
+                    .map(|_| ())
+                    .map_err(sqlite_error)
             })
             .await
     }
@@ -399,33 +408,35 @@ impl Db {
     /// Stores a replan.
     pub async fn insert_replan(&self, r: &ReplanRecord) -> Result<()> {
         let r = r.clone();
+        // A short direct job: the caller waits on it (see `writer`).
         self.writer
-            .write(move |c| {
-                Box::pin(async move {
-                    let s = &r.summary;
-                    sqlx::query(
-                        "INSERT INTO replans (id, session_id, estimate_id, created_at, created_by,
-                                              dt, samples, joints, max_position_error,
-                                              max_orientation_error, position_sigma,
-                                              max_position_sigma)
-                         VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                    )
-                    .bind(&s.id)
-                    .bind(&s.session_id)
-                    .bind(&s.estimate_id)
-                    .bind(s.created_at)
-                    .bind(&r.created_by)
-                    .bind(s.dt)
-                    .bind(s.samples as i64)
-                    .bind(to_json(&r.joints))
-                    .bind(s.max_position_error)
-                    .bind(s.max_orientation_error)
-                    .bind(to_json(&r.position_sigma))
-                    .bind(r.max_position_sigma)
-                    .execute(&mut *c)
-                    .await?;
-                    Ok(())
+            .write_direct(Lane::Short, move |c| {
+                let s = &r.summary;
+                c.prepare_cached(
+                    "INSERT INTO replans (id, session_id, estimate_id, created_at, created_by,
+                                          dt, samples, joints, max_position_error,
+                                          max_orientation_error, position_sigma,
+                                          max_position_sigma)
+                     VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                )
+                .and_then(|mut st| {
+                    st.execute(rusqlite::params![
+                        s.id,
+                        s.session_id,
+                        s.estimate_id,
+                        s.created_at,
+                        r.created_by,
+                        s.dt,
+                        s.samples as i64,
+                        to_json(&r.joints),
+                        s.max_position_error,
+                        s.max_orientation_error,
+                        to_json(&r.position_sigma),
+                        r.max_position_sigma,
+                    ])
                 })
+                .map(|_| ())
+                .map_err(sqlite_error)
             })
             .await
     }

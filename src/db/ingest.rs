@@ -343,10 +343,12 @@ impl Db {
     /// already stored under the same key is replayed (same `fingerprint`)
     /// or refused (another fingerprint), and nothing is written.
     /// `respond(batch_id, counts after the batch)` makes the JSON answer,
-    /// stored with the batch; the counts' `pairs` follow `pairing`.
+    /// stored with the batch; the counts' `pairs` follow `pairing`. `lane`
+    /// says whether it waits with the other batches or ahead of them.
     #[allow(clippy::too_many_arguments)]
     pub async fn store_batch(
         &self,
+        lane: super::writer::Lane,
         session_id: &str,
         key: Option<&str>,
         fingerprint: &str,
@@ -382,7 +384,9 @@ impl Db {
             created_by,
         };
         self.writer
-            .write_bulk(move |c| job.run(c, respond).map_err(super::writer::sqlite_error))
+            .write_direct(lane, move |c| {
+                job.run(c, respond).map_err(super::writer::sqlite_error)
+            })
             .await
     }
 }

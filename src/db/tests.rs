@@ -6,6 +6,7 @@ use std::sync::Arc;
 use rand::{Rng, SeedableRng};
 use sqlx::Connection;
 
+use super::writer::Lane;
 use super::*;
 use crate::session::{Method, SessionSpec};
 
@@ -56,9 +57,17 @@ async fn store_paired(
     pairing: Pairing,
 ) -> Result<BatchOutcome> {
     let frame = samples[0].frame;
-    db.store_batch(sid, key, fp, frame, &samples, pairing, None, |b, c| {
-        format!("{b} {} {} {} {}", c.batches, c.original, c.current, c.pairs)
-    })
+    db.store_batch(
+        Lane::Bulk,
+        sid,
+        key,
+        fp,
+        frame,
+        &samples,
+        pairing,
+        None,
+        |b, c| format!("{b} {} {} {} {}", c.batches, c.original, c.current, c.pairs),
+    )
     .await
 }
 
@@ -401,6 +410,129 @@ async fn a_write_is_answered_only_after_its_group_is_synced() {
     second.await.unwrap().unwrap();
     assert_eq!(syncs.load(std::sync::atomic::Ordering::SeqCst), 2);
     assert_eq!(w.stats().groups, 2);
+}
+
+/// A direct job inserting `x`; it first says it started (`started`) and
+/// waits for `hold`, if given.
+fn insert_direct(
+    w: &Writer,
+    lane: Lane,
+    x: i64,
+    started: Option<std::sync::mpsc::Sender<()>>,
+    hold: Option<std::sync::mpsc::Receiver<()>>,
+) -> impl std::future::Future<Output = Result<()>> + '_ {
+    w.write_direct(lane, move |c| {
+        if let Some(s) = started {
+            let _ = s.send(());
+        }
+        if let Some(h) = hold {
+            let _ = h.recv();
+        }
+        c.execute("INSERT INTO t (x) VALUES (?)", [x])
+            .map(|_| ())
+            .map_err(writer::sqlite_error)
+    })
+}
+
+/// Waits (without blocking the runtime) for a job to say it started.
+async fn arrived(rx: &std::sync::mpsc::Receiver<()>) {
+    for _ in 0..5000 {
+        if rx.try_recv().is_ok() {
+            return;
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(2)).await;
+    }
+    panic!("the job never started");
+}
+
+/// A short write (`short_direct`: a direct job in the short lane, else an
+/// async job) sent while a group of nine batches runs cuts the group after
+/// the batch running: it commits in the next group, with at most
+/// `BULK_WITH_SHORT` batches, before the last batches. Returns the order in
+/// which the rows were written.
+async fn cut_by_a_short_write(short_direct: bool) -> Vec<i64> {
+    use std::sync::mpsc::channel;
+    let dir = tempfile::tempdir().unwrap();
+    let (w, readers) = writer_with(dir.path(), Box::new(|| Ok(()))).await;
+    let wait_for = |what: &'static str, w: Writer, f: fn((usize, usize, usize)) -> bool| async move {
+        for _ in 0..1000 {
+            if f(w.queued()) {
+                return;
+            }
+            tokio::time::sleep(std::time::Duration::from_millis(2)).await;
+        }
+        panic!("never {what}: {:?}", w.queued());
+    };
+    // Batch 0 holds the writer while batches 1..=9 queue up.
+    let (release0, hold0) = channel();
+    let (started0, running0) = channel();
+    let w0 = w.clone();
+    let b0 = tokio::spawn(async move {
+        insert_direct(&w0, Lane::Bulk, 0, Some(started0), Some(hold0)).await
+    });
+    arrived(&running0).await;
+    let (release1, hold1) = channel();
+    let (started1, running1) = channel();
+    let mut batches = Vec::new();
+    let mut hold1 = Some(hold1);
+    let mut started1 = Some(started1);
+    for x in 1..=9 {
+        let (wx, started, hold) = (w.clone(), started1.take(), hold1.take());
+        batches.push(tokio::spawn(async move {
+            insert_direct(&wx, Lane::Bulk, x, started, hold).await
+        }));
+        let n = x as usize;
+        for _ in 0..1000 {
+            if w.queued().2 == n {
+                break;
+            }
+            tokio::time::sleep(std::time::Duration::from_millis(2)).await;
+        }
+        assert_eq!(w.queued().2, n);
+    }
+    // Batch 0's group commits; the next takes all nine, and batch 1 holds.
+    release0.send(()).unwrap();
+    arrived(&running1).await;
+    assert_eq!(w.queued(), (0, 0, 0), "the nine batches are one group");
+    // Answered once synced, and counted before it is answered.
+    b0.await.unwrap().unwrap();
+    let groups_before = w.stats().groups;
+    let ws = w.clone();
+    let short = tokio::spawn(async move {
+        if short_direct {
+            insert_direct(&ws, Lane::Short, 100, None, None).await
+        } else {
+            insert(&ws, 100).await
+        }
+    });
+    wait_for("the short write queued", w.clone(), |(a, s, _)| a + s == 1).await;
+    release1.send(()).unwrap();
+    short.await.unwrap().unwrap();
+    for b in batches {
+        b.await.unwrap().unwrap();
+    }
+    // Batch 0's group, then: batch 1; the short write with batches 2..=5;
+    // batches 6..=9.
+    assert_eq!(w.stats().groups - groups_before, 3);
+    sqlx::query_scalar::<_, i64>("SELECT x FROM t ORDER BY rowid")
+        .fetch_all(&readers)
+        .await
+        .unwrap()
+}
+
+#[tokio::test]
+async fn a_short_write_cuts_a_long_group_of_batches() {
+    for short_direct in [false, true] {
+        let order = cut_by_a_short_write(short_direct).await;
+        let at = |x: i64| order.iter().position(|v| *v == x).unwrap();
+        assert_eq!(order.len(), 11, "{order:?}");
+        // Without the cut it would come after batch 9.
+        assert!(
+            at(100) > at(1) && at(100) < at(6),
+            "{short_direct}: {order:?}"
+        );
+        assert_eq!(order[..2], [0, 1], "{order:?}");
+    }
 }
 
 #[tokio::test]

@@ -31,10 +31,17 @@
 //! is answered with an I/O error (503) until the service is restarted and
 //! SQLite recovers the database from what is on disk.
 //!
-//! Measurement batches ([`Writer::write_bulk`]) wait in a lane of their
-//! own: a group takes every other write waiting and, while there are any,
-//! only [`BULK_WITH_SHORT`] batches, so a short write (an estimate, a
-//! replan, a token) never waits for a group of hundreds of uploads.
+//! Measurement batches ([`Writer::write_direct`] in [`Lane::Bulk`]) wait
+//! in a lane of their own: a group takes every short write waiting and,
+//! while there are any, only [`BULK_WITH_SHORT`] batches, so a short write
+//! never waits for a group of hundreds of uploads. Short writes are the
+//! async jobs ([`Writer::write`]: sessions, tokens, ...) and the direct
+//! jobs in [`Lane::Short`]: the rows of an estimate or a replan, and the
+//! batches a control loop marks urgent. A short write that arrives while a
+//! long group runs cuts it short: the group stops taking batches (those
+//! not run yet go first into the next group) and commits, and the next
+//! group is the short one. So a short write waits for at most one batch,
+//! two commits and the syncs, not for the batches of 63 clients.
 //!
 //! A bulk job is synchronous and runs on the writer's own thread, on the
 //! write connection's SQLite handle itself (through `rusqlite`, while
@@ -106,9 +113,9 @@ use super::Result;
 /// Most jobs committed in one transaction.
 pub const MAX_GROUP: usize = 512;
 /// Jobs that may wait for the writer before callers wait to enqueue (per
-/// lane).
+/// channel).
 pub const QUEUE: usize = 4096;
-/// Most bulk jobs ([`Writer::write_bulk`]) in a group that holds other
+/// Most bulk jobs ([`Writer::write_direct`]) in a group that holds other
 /// jobs: while short writes wait, groups stay short.
 pub const BULK_WITH_SHORT: usize = 4;
 
@@ -146,6 +153,33 @@ struct BulkJob {
     reply: Reply,
 }
 
+/// Which line a direct job ([`Writer::write_direct`]) waits in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Lane {
+    /// With the measurement batches, in order; groups as large as what
+    /// waits.
+    Bulk,
+    /// Ahead of the batches, as a short write: in the next group, which
+    /// stays short. For the single rows a client waits on (an estimate, a
+    /// replan) and a control loop's urgent batches.
+    Short,
+}
+
+/// The writer's receiving ends.
+struct Inbox {
+    msgs: mpsc::Receiver<Msg>,
+    urgent: mpsc::Receiver<BulkJob>,
+    bulk: mpsc::Receiver<BulkJob>,
+}
+
+impl Inbox {
+    /// Whether a short write or an urgent batch waits (a long group then
+    /// stops taking batches, see the module doc).
+    fn short_waiting(&self) -> bool {
+        !self.msgs.is_empty() || !self.urgent.is_empty()
+    }
+}
+
 enum Msg {
     Job(Job),
     /// Finish the jobs sent before, close the connection, answer.
@@ -157,6 +191,7 @@ enum Msg {
 pub struct Writer {
     tx: mpsc::Sender<Msg>,
     bulk: mpsc::Sender<BulkJob>,
+    short: mpsc::Sender<BulkJob>,
     stats: Arc<Counters>,
     committed: Arc<tokio::sync::Notify>,
 }
@@ -192,6 +227,12 @@ impl Writer {
     pub fn start(conn: SqliteConnection, sync: SyncFn) -> Result<Writer> {
         let (tx, rx) = mpsc::channel(QUEUE);
         let (bulk, bulk_rx) = mpsc::channel(QUEUE);
+        let (short, urgent_rx) = mpsc::channel(QUEUE);
+        let inbox = Inbox {
+            msgs: rx,
+            urgent: urgent_rx,
+            bulk: bulk_rx,
+        };
         let stats = Arc::new(Counters::default());
         let committed = stats.committed.clone();
         let counters = stats.clone();
@@ -214,10 +255,11 @@ impl Writer {
             .build()?;
         std::thread::Builder::new()
             .name("recal-writer".into())
-            .spawn(move || runtime.block_on(run(conn, rx, bulk_rx, syncer, counters)))?;
+            .spawn(move || runtime.block_on(run(conn, inbox, syncer, counters)))?;
         Ok(Writer {
             tx,
             bulk,
+            short,
             stats,
             committed,
         })
@@ -254,14 +296,14 @@ impl Writer {
         send(&self.tx, job).await
     }
 
-    /// Like [`Writer::write`], for the many writes of one kind that make
-    /// up the load (measurement batches): they wait in a lane of their
-    /// own, and a group that holds other writes takes at most
-    /// [`BULK_WITH_SHORT`] of them, so an estimate stored among hundreds of
-    /// uploads waits for one short group, not for a long one. The job is
-    /// synchronous: it runs on the writer's thread, directly on the write
-    /// connection (same transaction, same rules as [`Writer::write`]).
-    pub async fn write_bulk<T, F>(&self, job: F) -> Result<T>
+    /// Like [`Writer::write`], for a synchronous job that runs on the
+    /// writer's thread, directly on the write connection's handle (same
+    /// transaction, same rules as [`Writer::write`]): no round trip to
+    /// sqlx's connection thread per statement. In [`Lane::Bulk`] (the
+    /// measurement batches that make up the load) it waits with the other
+    /// batches, and a group that holds short writes takes at most
+    /// [`BULK_WITH_SHORT`] of them; in [`Lane::Short`] it is a short write.
+    pub async fn write_direct<T, F>(&self, lane: Lane, job: F) -> Result<T>
     where
         T: Send + 'static,
         F: FnOnce(&rusqlite::Connection) -> Result<T> + Send + 'static,
@@ -269,11 +311,25 @@ impl Writer {
         let run: BulkFn =
             Box::new(move |c: &rusqlite::Connection| job(c).map(|v| Box::new(v) as Output));
         let (reply, answer) = oneshot::channel();
-        self.bulk
-            .send(BulkJob { run, reply })
+        let tx = match lane {
+            Lane::Bulk => &self.bulk,
+            Lane::Short => &self.short,
+        };
+        tx.send(BulkJob { run, reply })
             .await
             .map_err(|_| closed())?;
         downcast(answer.await.map_err(|_| closed())??)
+    }
+
+    /// Jobs sent and not yet taken by the writer: (async, direct short,
+    /// direct bulk).
+    #[cfg(test)]
+    pub(crate) fn queued(&self) -> (usize, usize, usize) {
+        (
+            QUEUE - self.tx.capacity(),
+            QUEUE - self.short.capacity(),
+            QUEUE - self.bulk.capacity(),
+        )
     }
 
     /// Lets the jobs already sent finish, then closes the write connection.
@@ -410,8 +466,7 @@ fn sync_loop(rx: std_mpsc::Receiver<Answers>, mut sync: SyncFn, stats: &Counters
 
 async fn run(
     mut conn: SqliteConnection,
-    mut rx: mpsc::Receiver<Msg>,
-    mut bulk_rx: mpsc::Receiver<BulkJob>,
+    mut inbox: Inbox,
     mut syncer: Syncer,
     stats: Arc<Counters>,
 ) {
@@ -421,37 +476,56 @@ async fn run(
     // connection closes.
     let mut direct: Option<rusqlite::Connection> = None;
     let mut msgs = Vec::with_capacity(MAX_GROUP);
+    let mut urgent = Vec::new();
+    // Batches received and not yet run, oldest first (a group cut short
+    // leaves some here).
+    let mut pending: Vec<BulkJob> = Vec::with_capacity(MAX_GROUP);
     let mut bulk = Vec::with_capacity(MAX_GROUP);
     let mut group = Vec::with_capacity(MAX_GROUP);
     loop {
-        // The first message of either lane (other writes first), then what
-        // else waits: every other write, and bulk jobs up to the group's
-        // size, or only a few when other writes are in the group.
-        let open = tokio::select! {
-            biased;
-            n = rx.recv_many(&mut msgs, MAX_GROUP) => n > 0,
-            n = bulk_rx.recv_many(&mut bulk, MAX_GROUP) => n > 0,
-        };
-        if !open {
-            // Every handle was dropped: the connection goes with the task.
-            syncer.finish();
-            release_direct(&mut conn, &mut direct).await;
-            break;
+        // With nothing left over: the first message of any lane (short
+        // writes first, then urgent batches), then what else waits: every
+        // short write and urgent batch, and other batches up to the
+        // group's size, or only a few when short writes are in the group.
+        if pending.is_empty() {
+            let open = tokio::select! {
+                biased;
+                n = inbox.msgs.recv_many(&mut msgs, MAX_GROUP) => n > 0,
+                n = inbox.urgent.recv_many(&mut urgent, MAX_GROUP) => n > 0,
+                n = inbox.bulk.recv_many(&mut pending, MAX_GROUP) => n > 0,
+            };
+            if !open {
+                // Every handle was dropped: the connection goes with the
+                // task.
+                syncer.finish();
+                release_direct(&mut conn, &mut direct).await;
+                break;
+            }
         }
-        take_waiting(&mut rx, &mut msgs, MAX_GROUP);
-        let room = if msgs.is_empty() {
+        take_waiting(&mut inbox.msgs, &mut msgs, MAX_GROUP);
+        take_waiting(&mut inbox.urgent, &mut urgent, MAX_GROUP);
+        let room = if msgs.is_empty() && urgent.is_empty() {
             MAX_GROUP
         } else {
             BULK_WITH_SHORT
         };
-        if bulk.len() < room {
-            take_waiting(&mut bulk_rx, &mut bulk, room);
+        if pending.len() < room {
+            take_waiting(&mut inbox.bulk, &mut pending, room);
         }
         let closing = msgs.iter().any(|m| matches!(m, Msg::Close(_)));
         if closing {
-            // The bulk jobs sent before the close are finished too.
-            take_waiting(&mut bulk_rx, &mut bulk, usize::MAX);
+            // The batches sent before the close are finished too.
+            take_waiting(&mut inbox.urgent, &mut urgent, usize::MAX);
+            take_waiting(&mut inbox.bulk, &mut pending, usize::MAX);
         }
+        // Urgent batches first, then the oldest others.
+        let take = if closing {
+            pending.len()
+        } else {
+            room.min(pending.len())
+        };
+        bulk.append(&mut urgent);
+        bulk.extend(pending.drain(..take));
         let mut close = None;
         for m in msgs.drain(..) {
             match m {
@@ -463,20 +537,35 @@ async fn run(
             }
         }
         if !group.is_empty() || !bulk.is_empty() {
-            commit_group(&mut conn, &mut direct, &mut bulk, &mut group, &syncer).await;
+            let cut = (!closing).then_some(&inbox);
+            commit_group(&mut conn, &mut direct, &mut bulk, &mut group, &syncer, cut).await;
+            // Batches a cut left unrun go first into the next group.
+            if !bulk.is_empty() {
+                bulk.append(&mut pending);
+                std::mem::swap(&mut bulk, &mut pending);
+            }
             if stats.wal_restart.swap(false, Ordering::Relaxed) {
                 restart_wal(&mut conn).await;
             }
         }
         if let Some(tx) = close {
+            let Inbox {
+                msgs: rx,
+                urgent: urgent_rx,
+                bulk: bulk_rx,
+            } = &mut inbox;
             rx.close();
+            urgent_rx.close();
             bulk_rx.close();
             while let Ok(m) = rx.try_recv() {
                 if let Msg::Job(j) = m {
                     let _ = j.reply.send(Err(closed()));
                 }
             }
-            while let Ok(j) = bulk_rx.try_recv() {
+            for j in std::iter::from_fn(|| urgent_rx.try_recv().ok())
+                .chain(std::iter::from_fn(|| bulk_rx.try_recv().ok()))
+                .chain(pending.drain(..))
+            {
                 let _ = j.reply.send(Err(closed()));
             }
             // Every group committed is synced and answered before the
@@ -531,47 +620,113 @@ fn failed(what: &str, e: &sqlx::Error) -> sqlx::Error {
 
 /// Runs the group (`bulk` jobs first, then `group`) in one transaction;
 /// once committed, its answers go to the sync thread (a group that fails
-/// is answered here). Whether it committed.
+/// is answered here). Whether it committed. With `cut`, the group stops
+/// taking bulk jobs once a short write waits (after at least one); those
+/// not run stay in `bulk`.
 ///
 /// Each job runs in a savepoint of its own. For the async jobs the release
 /// of the previous job's savepoint and the opening of the next one go to
 /// the connection as one round trip (`COMMIT` ends the last); the bulk jobs
-/// run under one lock of the handle (see the module doc). A job that fails
-/// is rolled back to its savepoint, which undoes only what it did.
+/// run under one lock of the handle (see the module doc). A group of bulk
+/// jobs only is begun and committed under that lock too, so it costs one
+/// round trip to sqlx's connection thread (the lock), not three: on a busy
+/// machine each is a wait for that thread's turn on a core. A job that
+/// fails is rolled back to its savepoint, which undoes only what it did.
 async fn commit_group(
     conn: &mut SqliteConnection,
     direct: &mut Option<rusqlite::Connection>,
     bulk: &mut Vec<BulkJob>,
     group: &mut Vec<Job>,
     syncer: &Syncer,
+    cut: Option<&Inbox>,
 ) -> bool {
-    let n = bulk.len() + group.len();
-    let abort_all = |bulk: &mut Vec<BulkJob>, group: &mut Vec<Job>, e: &sqlx::Error, what: &str| {
-        for j in bulk.drain(..) {
-            let _ = j.reply.send(Err(failed(what, e)));
+    let whole = group.is_empty();
+    let mut done: Answers = Vec::with_capacity(bulk.len() + group.len());
+    let failure = match run_group(conn, direct, bulk, group, &mut done, cut, whole).await {
+        Ok(()) => {
+            syncer.send(done);
+            return true;
         }
-        for j in group.drain(..) {
-            let _ = j.reply.send(Err(failed(what, e)));
-        }
+        Err(f) => f,
     };
-    if let Err(e) = exec(conn, "BEGIN IMMEDIATE").await {
-        tracing::error!(error = %e, "group commit: BEGIN failed");
-        abort_all(bulk, group, &e, "begin");
-        return false;
+    let answer_all =
+        |bulk: &mut Vec<BulkJob>, group: &mut Vec<Job>, e: &sqlx::Error, what: &str| {
+            for j in bulk.drain(..) {
+                let _ = j.reply.send(Err(failed(what, e)));
+            }
+            for j in group.drain(..) {
+                let _ = j.reply.send(Err(failed(what, e)));
+            }
+        };
+    if !matches!(failure, Failure::Begin(_)) && !whole {
+        // (A whole group was rolled back under its lock.)
+        let _ = exec(conn, "ROLLBACK").await;
     }
-    let mut done: Answers = Vec::with_capacity(n);
-    let mut broken = if bulk.is_empty() {
-        None
-    } else {
-        run_bulk(conn, direct, bulk, &mut done).await.err()
-    };
+    match failure {
+        Failure::Begin(e) => {
+            tracing::error!(error = %e, "group commit: BEGIN failed");
+            answer_all(bulk, group, &e, "begin");
+        }
+        Failure::Broken(e) => {
+            // The transaction was in an unknown state: all of it is undone
+            // and nothing acknowledged.
+            tracing::error!(error = %e, "group commit aborted");
+            for (reply, _) in done {
+                let _ = reply.send(Err(failed("aborted", &e)));
+            }
+            answer_all(bulk, group, &e, "aborted");
+        }
+        Failure::Commit(e) => {
+            // Jobs a cut left unrun were not in it: they stay in `bulk`.
+            tracing::error!(error = %e, "group commit: COMMIT failed");
+            for (reply, res) in done {
+                let _ = reply.send(match res {
+                    Ok(_) => Err(failed("commit", &e)),
+                    Err(own) => Err(own),
+                });
+            }
+        }
+    }
+    false
+}
+
+/// How a group failed.
+enum Failure {
+    /// Nothing was run.
+    Begin(sqlx::Error),
+    /// A savepoint could not be opened or undone: the transaction is in
+    /// doubt.
+    Broken(sqlx::Error),
+    Commit(sqlx::Error),
+}
+
+/// The transaction of [`commit_group`]: `whole` when there are bulk jobs
+/// only (begun and committed under the handle's lock). On a failure after
+/// `BEGIN` the transaction is rolled back here if `whole`, else by the
+/// caller.
+async fn run_group(
+    conn: &mut SqliteConnection,
+    direct: &mut Option<rusqlite::Connection>,
+    bulk: &mut Vec<BulkJob>,
+    group: &mut Vec<Job>,
+    done: &mut Answers,
+    cut: Option<&Inbox>,
+    whole: bool,
+) -> std::result::Result<(), Failure> {
+    if whole {
+        return run_bulk(conn, direct, bulk, done, cut, true).await;
+    }
+    exec(conn, "BEGIN IMMEDIATE")
+        .await
+        .map_err(Failure::Begin)?;
+    if !bulk.is_empty() {
+        run_bulk(conn, direct, bulk, done, cut, false).await?;
+    }
     // Whether the savepoint of the job before is still open.
     let mut open = false;
     let mut jobs = std::mem::take(group).into_iter();
-    while broken.is_none() {
-        let Some(job) = jobs.next() else {
-            break;
-        };
+    let mut broken = None;
+    for job in jobs.by_ref() {
         let begin = if open {
             "RELEASE job; SAVEPOINT job"
         } else {
@@ -594,37 +749,14 @@ async fn commit_group(
         done.push((job.reply, res));
         if let Err(e) = step {
             broken = Some(failed("savepoint", &e));
+            break;
         }
     }
     group.extend(jobs);
     if let Some(e) = broken {
-        // The transaction is in an unknown state: undo all of it and
-        // acknowledge nothing.
-        tracing::error!(error = %e, "group commit aborted");
-        let _ = exec(conn, "ROLLBACK").await;
-        for (reply, _) in done {
-            let _ = reply.send(Err(failed("aborted", &e)));
-        }
-        abort_all(bulk, group, &e, "aborted");
-        return false;
+        return Err(Failure::Broken(e));
     }
-    match exec(conn, "COMMIT").await {
-        Ok(()) => {
-            syncer.send(done);
-            true
-        }
-        Err(e) => {
-            tracing::error!(error = %e, "group commit: COMMIT failed");
-            let _ = exec(conn, "ROLLBACK").await;
-            for (reply, res) in done {
-                let _ = reply.send(match res {
-                    Ok(_) => Err(failed("commit", &e)),
-                    Err(own) => Err(own),
-                });
-            }
-            false
-        }
-    }
+    exec(conn, "COMMIT").await.map_err(Failure::Commit)
 }
 
 /// Drops the `rusqlite` view of the handle (finalizing its statements)
@@ -645,8 +777,11 @@ async fn release_direct(conn: &mut SqliteConnection, direct: &mut Option<rusqlit
 
 /// Runs the bulk jobs, each in its own savepoint, on the write connection's
 /// handle while sqlx's connection thread is held off; their answers go to
-/// `done`. On an error that leaves the transaction in doubt (a savepoint
-/// that cannot be opened or undone) the jobs not run stay in `bulk`.
+/// `done`. With `whole`, the transaction is begun and committed (or
+/// rolled back) here too, under the same lock. On an error that leaves the
+/// transaction in doubt (a savepoint that cannot be opened or undone), or
+/// when `cut` says a short write waits (checked before each job after the
+/// first), the jobs not run stay in `bulk`.
 ///
 /// `direct` is the handle wrapped by `rusqlite`, kept from one group to the
 /// next so that its prepared statements are prepared once.
@@ -655,8 +790,17 @@ async fn run_bulk(
     direct: &mut Option<rusqlite::Connection>,
     bulk: &mut Vec<BulkJob>,
     done: &mut Answers,
-) -> Result<()> {
-    let mut handle = conn.lock_handle().await?;
+    cut: Option<&Inbox>,
+    whole: bool,
+) -> std::result::Result<(), Failure> {
+    let broken = |e| Failure::Broken(failed("savepoint", &sqlite_error(e)));
+    let mut handle = conn.lock_handle().await.map_err(|e| {
+        if whole {
+            Failure::Begin(e)
+        } else {
+            Failure::Broken(e)
+        }
+    })?;
     let direct = match direct {
         Some(d) => d,
         None => {
@@ -669,42 +813,57 @@ async fn run_bulk(
             // for the connection's life, and nothing else uses it: this is
             // the writer's only thread.
             let d = unsafe { rusqlite::Connection::from_handle(handle.as_raw_handle().as_ptr()) }
-                .map_err(sqlite_error)?;
+                .map_err(|e| Failure::Begin(sqlite_error(e)))?;
             // Room for every statement of the bulk jobs (the multi-row
             // inserts come in several sizes).
             d.set_prepared_statement_cache_capacity(64);
             direct.insert(d)
         }
     };
-    let mut jobs = std::mem::take(bulk).into_iter();
-    let mut broken = None;
-    for job in jobs.by_ref() {
+    let cached = |sql: &str| {
+        direct
+            .prepare_cached(sql)
+            .and_then(|mut s| s.execute([]).map(|_| ()))
+    };
+    if whole {
+        cached("BEGIN IMMEDIATE").map_err(|e| Failure::Begin(sqlite_error(e)))?;
+    }
+    let mut jobs = std::mem::take(bulk).into_iter().peekable();
+    let mut failure = None;
+    let mut ran = 0usize;
+    while let Some(job) = jobs.next_if(|_| ran == 0 || !cut.is_some_and(Inbox::short_waiting)) {
+        ran += 1;
         // The two statements every job runs are cached like the jobs'.
-        if let Err(e) = direct
-            .prepare_cached("SAVEPOINT job")
-            .and_then(|mut s| s.execute([]))
-        {
+        if let Err(e) = cached("SAVEPOINT job") {
             let e = sqlite_error(e);
             let _ = job.reply.send(Err(failed("savepoint", &e)));
-            broken = Some(e);
+            failure = Some(Failure::Broken(failed("savepoint", &e)));
             break;
         }
         let res = std::panic::catch_unwind(AssertUnwindSafe(|| (job.run)(direct)))
             .unwrap_or_else(|_| Err(sqlx::Error::Protocol("a write job panicked".into())));
         let step = if res.is_ok() {
-            direct
-                .prepare_cached("RELEASE job")
-                .and_then(|mut s| s.execute([]).map(|_| ()))
+            cached("RELEASE job")
         } else {
             direct.execute_batch("ROLLBACK TO job; RELEASE job")
         };
         done.push((job.reply, res));
         if let Err(e) = step {
-            broken = Some(sqlite_error(e));
+            failure = Some(broken(e));
             break;
         }
     }
     bulk.extend(jobs);
+    if whole {
+        if failure.is_none() {
+            if let Err(e) = cached("COMMIT") {
+                failure = Some(Failure::Commit(sqlite_error(e)));
+            }
+        }
+        if failure.is_some() && !direct.is_autocommit() {
+            let _ = direct.execute_batch("ROLLBACK");
+        }
+    }
     drop(handle);
-    broken.map_or(Ok(()), |e| Err(failed("savepoint", &e)))
+    failure.map_or(Ok(()), Err)
 }
