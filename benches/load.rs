@@ -268,6 +268,88 @@ async fn upload(ctx: &Ctx, sid: &str, body: &bytes::Bytes, key: String) -> bool 
     }
 }
 
+/// Upload → estimate → replan round trips of one cell for `length`, on a
+/// connection of its own; each trip's time and its legs' (µs).
+async fn round_trips(
+    base: String,
+    cell: String,
+    body: bytes::Bytes,
+    replan: Value,
+    urgency: Option<u8>,
+    length: Duration,
+) -> (Stats, [Stats; 3]) {
+    let client = reqwest::Client::new();
+    let post = |path: String, body: bytes::Bytes, key: Option<String>| {
+        let mut r = client
+            .post(format!("{base}{path}"))
+            .header("content-type", "application/json")
+            .body(body);
+        if let Some(u) = urgency {
+            r = r.header("priority", format!("u={u}"));
+        }
+        if let Some(k) = key {
+            r = r.header("idempotency-key", k);
+        }
+        async move {
+            match r.send().await {
+                Ok(r) => {
+                    let status = r.status().as_u16();
+                    let _ = r.bytes().await;
+                    status
+                }
+                Err(_) => 0,
+            }
+        }
+    };
+    let replan = bytes::Bytes::from(serde_json::to_vec(&replan).unwrap());
+    let empty = bytes::Bytes::from_static(b"{}");
+    let (mut trips, mut legs, mut errors) = (Vec::new(), [vec![], vec![], vec![]], 0usize);
+    let t0 = Instant::now();
+    let mut n = 0u64;
+    while t0.elapsed() < length {
+        n += 1;
+        let t = Instant::now();
+        let mut times = [0u64; 3];
+        let mut ok = true;
+        for (k, (path, body, key, want)) in [
+            ("measurements", body.clone(), Some(format!("rt-{n}")), 201),
+            ("estimate", empty.clone(), None, 200),
+            ("replan", replan.clone(), None, 200),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            let l = Instant::now();
+            ok = post(format!("/v1/sessions/{cell}/{path}"), body, key).await == want;
+            times[k] = l.elapsed().as_micros() as u64;
+            if !ok {
+                break;
+            }
+        }
+        if ok {
+            trips.push(t.elapsed().as_micros() as u64);
+            for k in 0..3 {
+                legs[k].push(times[k]);
+            }
+        } else {
+            errors += 1;
+        }
+    }
+    let seconds = t0.elapsed().as_secs_f64();
+    let stats = |mut micros: Vec<u64>| {
+        micros.sort_unstable();
+        Stats {
+            count: micros.len(),
+            errors,
+            seconds,
+            micros,
+            cpu: None,
+        }
+    };
+    let [a, b, c] = legs;
+    (stats(trips), [stats(a), stats(b), stats(c)])
+}
+
 async fn get_ok(ctx: &Ctx, path: &str) -> bool {
     match ctx.client.get(format!("{}{path}", ctx.base)).send().await {
         Ok(r) => {
@@ -402,115 +484,54 @@ async fn bench() {
                 .collect()
         })
         .collect();
-    let replan = Arc::new(json!({"trajectory": {"dt": 0.01, "joints": trajectory}}));
-    let rt = {
-        let stats = Arc::new(std::sync::Mutex::new(Vec::new()));
-        let background = Arc::new(std::sync::Mutex::new(Vec::new()));
-        let (ctx2, fresh2, body2, cell2, replan2, st2, bg2) = (
-            ctx.clone(),
-            fresh.clone(),
-            body.clone(),
-            ctx.session(&cell).await,
-            replan.clone(),
-            stats.clone(),
-            background.clone(),
-        );
-        let step: Step = Arc::new(move |i, n| {
-            let (ctx, fresh, body, cell, replan, st, bg) = (
-                ctx2.clone(),
-                fresh2.clone(),
-                body2.clone(),
-                cell2.clone(),
-                replan2.clone(),
-                st2.clone(),
-                bg2.clone(),
-            );
-            Box::pin(async move {
-                if i > 0 {
-                    let t = Instant::now();
-                    let ok = upload(&ctx, &fresh[i], &body, format!("bg2-{i}-{n}")).await;
-                    if ok {
-                        bg.lock().unwrap().push(t.elapsed().as_micros() as u64);
-                    }
-                    return ok;
-                }
-                // Each leg's time, then the whole round trip's.
-                let t = Instant::now();
-                let mut legs = [0u64; 3];
-                let mut ok = upload(&ctx, &cell, &body, format!("rt2-{n}")).await;
-                legs[0] = t.elapsed().as_micros() as u64;
-                if ok {
-                    let l = Instant::now();
-                    ok = ctx
-                        .post(&format!("/v1/sessions/{cell}/estimate"), &json!({}))
-                        .await
-                        .0
-                        == 200;
-                    legs[1] = l.elapsed().as_micros() as u64;
-                }
-                if ok {
-                    let l = Instant::now();
-                    ok = ctx
-                        .post(&format!("/v1/sessions/{cell}/replan"), &replan)
-                        .await
-                        .0
-                        == 200;
-                    legs[2] = l.elapsed().as_micros() as u64;
-                }
-                if ok {
-                    st.lock()
-                        .unwrap()
-                        .push((t.elapsed().as_micros() as u64, legs));
-                }
-                ok
-            })
+    let replan = json!({"trajectory": {"dt": 0.01, "joints": trajectory}});
+    // Twice: at the default urgency, then marked `Priority: u=1` as a
+    // control loop would mark its requests (RFC 9218).
+    let mut trips = Vec::new();
+    for urgency in [None, Some(1u8)] {
+        let cell = ctx.session(&cell).await;
+        let (body2, replan2, base) = (body.clone(), replan.clone(), ctx.base.clone());
+        let length = Duration::from_secs_f64(secs * 1.6);
+        // The cell is a client of its own (its own thread, runtime and
+        // connection), as a control loop is another process than the 63
+        // other clients; it starts once they are all uploading.
+        let cell_loop = std::thread::spawn(move || {
+            std::thread::sleep(Duration::from_millis(200));
+            tokio::runtime::Builder::new_current_thread()
+                .enable_all()
+                .build()
+                .expect("runtime")
+                .block_on(round_trips(base, cell, body2, replan2, urgency, length))
         });
-        let all = drive(64, secs * 1.6, step).await;
-        let trips = std::mem::take(&mut *stats.lock().unwrap());
-        let leg = |k: usize| {
-            let mut m: Vec<u64> = trips.iter().map(|(_, l)| l[k]).collect();
-            m.sort_unstable();
-            Stats {
-                count: m.len(),
-                errors: 0,
-                seconds: all.seconds,
-                micros: m,
-                cpu: None,
-            }
+        let bg = drive(
+            63,
+            secs * 1.6 + 0.4,
+            uploads(
+                Arc::new(fresh[1..].to_vec()),
+                if urgency.is_none() { "bg2" } else { "bg3" },
+            ),
+        )
+        .await;
+        let (rt, legs) = cell_loop.join().expect("round trips");
+        let tag = match urgency {
+            None => "default urgency".to_string(),
+            Some(u) => format!("Priority: u={u}"),
         };
-        let legs = [leg(0), leg(1), leg(2)];
-        let mut micros: Vec<u64> = trips.iter().map(|(t, _)| *t).collect();
-        micros.sort_unstable();
-        let rt = Stats {
-            count: micros.len(),
-            errors: 0,
-            seconds: all.seconds,
-            micros,
-            cpu: None,
-        };
-        let mut bg = std::mem::take(&mut *background.lock().unwrap());
-        bg.sort_unstable();
         say(
             &mut out,
-            Stats {
-                count: bg.len(),
-                errors: all.errors,
-                seconds: all.seconds,
-                micros: bg,
-                cpu: None,
-            }
-            .line("  background uploads meanwhile, 63 clients"),
+            bg.line(&format!(
+                "  background uploads meanwhile, 63 clients ({tag})"
+            )),
         );
-        (rt, legs)
-    };
-    say(
-        &mut out,
-        rt.0.line("upload->estimate->replan(200), 1 cell, 63 uploading"),
-    );
-    for (what, l) in ["upload", "estimate", "replan(200)"].iter().zip(&rt.1) {
-        say(&mut out, l.line(&format!("  of which {what}")));
+        say(
+            &mut out,
+            rt.line(&format!("upload->estimate->replan(200), 1 cell, {tag}")),
+        );
+        for (what, l) in ["upload", "estimate", "replan(200)"].iter().zip(&legs) {
+            say(&mut out, l.line(&format!("  of which {what}")));
+        }
+        trips.push((tag, rt));
     }
-    let rt = rt.0;
 
     // GET session (50,000 samples, an estimate, a replan) vs /health.
     let (s, v) = ctx
@@ -587,16 +608,18 @@ async fn bench() {
             r3 >= 0.5,
         ),
     );
-    let p = rt.pct(0.99);
-    say(
-        &mut out,
-        ratio(
-            "upload->estimate->replan p99 under load (ms)",
-            p,
-            "< 20",
-            p < 20.0,
-        ),
-    );
+    for (tag, rt) in &trips {
+        let p = rt.pct(0.99);
+        say(
+            &mut out,
+            ratio(
+                &format!("upload->estimate->replan p99 under load, {tag} (ms)"),
+                p,
+                "< 20",
+                p < 20.0,
+            ),
+        );
+    }
     drop(server);
     let _ = std::fs::remove_dir_all(&dir);
 }
