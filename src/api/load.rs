@@ -40,10 +40,46 @@ pub struct CpuQueue {
     workers: Arc<Semaphore>,
     worker_count: usize,
     queue_len: usize,
+    refusals: Refusals,
+}
+
+/// Refusals counted and told in the log at most once per
+/// [`WARN_EVERY_MS`], with their count: a burst of hundreds of refusals is
+/// one line, not hundreds.
+#[derive(Debug, Default)]
+pub struct Refusals {
     /// Requests refused since the last warning in the log.
     refused: AtomicU64,
     /// When that warning was written (ms since the Unix epoch).
     warned_at_ms: AtomicU64,
+}
+
+impl Refusals {
+    /// None yet.
+    pub const fn new() -> Self {
+        Refusals {
+            refused: AtomicU64::new(0),
+            warned_at_ms: AtomicU64::new(0),
+        }
+    }
+
+    /// Counts a refusal; `warn(refused since the last warning)` writes the
+    /// warning when one is due.
+    pub fn note(&self, warn: impl FnOnce(u64)) {
+        self.refused.fetch_add(1, Ordering::Relaxed);
+        let now = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| u64::try_from(d.as_millis()).unwrap_or(u64::MAX));
+        let last = self.warned_at_ms.load(Ordering::Relaxed);
+        if now.saturating_sub(last) >= WARN_EVERY_MS
+            && self
+                .warned_at_ms
+                .compare_exchange(last, now, Ordering::Relaxed, Ordering::Relaxed)
+                .is_ok()
+        {
+            warn(self.refused.swap(0, Ordering::Relaxed));
+        }
+    }
 }
 
 /// At most one "queue full" warning per this many ms: a burst of hundreds
@@ -59,8 +95,7 @@ impl CpuQueue {
             workers: Arc::new(Semaphore::new(workers)),
             worker_count: workers,
             queue_len: queue,
-            refused: AtomicU64::new(0),
-            warned_at_ms: AtomicU64::new(0),
+            refusals: Refusals::new(),
         }
     }
 
@@ -88,25 +123,14 @@ impl CpuQueue {
     /// Counts a refusal and, at most once per [`WARN_EVERY_MS`], says in
     /// the log how many requests were refused since the last warning.
     fn note_refusal(&self) {
-        self.refused.fetch_add(1, Ordering::Relaxed);
-        let now = std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map_or(0, |d| u64::try_from(d.as_millis()).unwrap_or(u64::MAX));
-        let last = self.warned_at_ms.load(Ordering::Relaxed);
-        if now.saturating_sub(last) >= WARN_EVERY_MS
-            && self
-                .warned_at_ms
-                .compare_exchange(last, now, Ordering::Relaxed, Ordering::Relaxed)
-                .is_ok()
-        {
-            let refused = self.refused.swap(0, Ordering::Relaxed);
+        self.refusals.note(|refused| {
             tracing::warn!(
                 refused_since_last_warning = refused,
                 workers = self.worker_count,
                 queue = self.queue_len,
                 "CPU queue full: requests answered 503 overloaded"
-            );
-        }
+            )
+        });
     }
 
     /// Runs `f` on the blocking pool once a worker is free. The caller
@@ -201,6 +225,8 @@ pub async fn admit(
 /// Uploads that may wait for a turn ([`IngestTurn`]); one more is refused
 /// with 503 `overloaded` at once.
 pub const INGEST_MAX_WAITING: usize = 4096;
+/// Uploads refused because the line was full (see [`Refusals`]).
+static INGEST_REFUSALS: Refusals = Refusals::new();
 /// Cost, in bytes, of an upload that does not say its length.
 pub const INGEST_UNKNOWN_COST: u64 = 64 * 1024;
 
@@ -247,10 +273,13 @@ impl axum::extract::FromRequestParts<super::AppState> for IngestTurn {
                 urgency,
             })
             .map_err(|super::fair::LineFull| {
-                tracing::warn!(
-                    waiting = INGEST_MAX_WAITING,
-                    "upload line full: answered 503 overloaded"
-                );
+                INGEST_REFUSALS.note(|refused| {
+                    tracing::warn!(
+                        refused_since_last_warning = refused,
+                        waiting = INGEST_MAX_WAITING,
+                        "upload line full: uploads answered 503 overloaded"
+                    )
+                });
                 ApiError::Overloaded {
                     retry_after: RETRY_AFTER_SECS,
                 }

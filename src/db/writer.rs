@@ -794,13 +794,16 @@ async fn run_bulk(
     whole: bool,
 ) -> std::result::Result<(), Failure> {
     let broken = |e| Failure::Broken(failed("savepoint", &sqlite_error(e)));
-    let mut handle = conn.lock_handle().await.map_err(|e| {
+    // Before any job ran: with `whole` nothing is begun yet; without, the
+    // caller's transaction is open and must be rolled back.
+    let early = |e| {
         if whole {
             Failure::Begin(e)
         } else {
             Failure::Broken(e)
         }
-    })?;
+    };
+    let mut handle = conn.lock_handle().await.map_err(early)?;
     let direct = match direct {
         Some(d) => d,
         None => {
@@ -813,7 +816,7 @@ async fn run_bulk(
             // for the connection's life, and nothing else uses it: this is
             // the writer's only thread.
             let d = unsafe { rusqlite::Connection::from_handle(handle.as_raw_handle().as_ptr()) }
-                .map_err(|e| Failure::Begin(sqlite_error(e)))?;
+                .map_err(|e| early(sqlite_error(e)))?;
             // Room for every statement of the bulk jobs (the multi-row
             // inserts come in several sizes).
             d.set_prepared_statement_cache_capacity(64);
