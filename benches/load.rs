@@ -92,7 +92,6 @@ fn thesis() -> Value {
 
 /// Latencies of one phase.
 struct Stats {
-    count: usize,
     errors: usize,
     seconds: f64,
     micros: Vec<u64>,
@@ -101,8 +100,21 @@ struct Stats {
 }
 
 impl Stats {
+    /// The latencies (µs, any order) of `seconds` of requests.
+    fn of(mut micros: Vec<u64>, errors: usize, seconds: f64) -> Stats {
+        micros.sort_unstable();
+        Stats {
+            errors,
+            seconds,
+            micros,
+            cpu: None,
+        }
+    }
+    fn count(&self) -> usize {
+        self.micros.len()
+    }
     fn rate(&self) -> f64 {
-        self.count as f64 / self.seconds
+        self.count() as f64 / self.seconds
     }
     fn pct(&self, p: f64) -> f64 {
         if self.micros.is_empty() {
@@ -120,8 +132,8 @@ impl Stats {
             }
         };
         let cpu = match self.cpu {
-            Some(c) if self.count > 0 => {
-                format!(", server CPU {:.0} us/req", c * 1e6 / self.count as f64)
+            Some(c) if self.count() > 0 => {
+                format!(", server CPU {:.0} us/req", c * 1e6 / self.count() as f64)
             }
             _ => String::new(),
         };
@@ -130,7 +142,7 @@ impl Stats {
             self.rate(),
             p(self.pct(0.5)),
             p(self.pct(0.99)),
-            self.count,
+            self.count(),
             self.errors
         )
     }
@@ -167,15 +179,7 @@ async fn drive(clients: usize, secs: f64, step: Step) -> Stats {
         micros.extend(l);
         errors += e;
     }
-    let seconds = t0.elapsed().as_secs_f64();
-    micros.sort_unstable();
-    Stats {
-        count: micros.len(),
-        errors,
-        seconds,
-        micros,
-        cpu: None,
-    }
+    Stats::of(micros, errors, t0.elapsed().as_secs_f64())
 }
 
 /// [`drive`], with the server CPU used during the phase.
@@ -214,15 +218,7 @@ async fn raw_commits(dir: &Path, secs: f64) -> Stats {
             .unwrap();
         micros.push(t.elapsed().as_micros() as u64);
     }
-    let seconds = t0.elapsed().as_secs_f64();
-    micros.sort_unstable();
-    Stats {
-        count: micros.len(),
-        errors: 0,
-        seconds,
-        micros,
-        cpu: None,
-    }
+    Stats::of(micros, 0, t0.elapsed().as_secs_f64())
 }
 
 struct Ctx {
@@ -336,16 +332,7 @@ async fn round_trips(
         }
     }
     let seconds = t0.elapsed().as_secs_f64();
-    let stats = |mut micros: Vec<u64>| {
-        micros.sort_unstable();
-        Stats {
-            count: micros.len(),
-            errors,
-            seconds,
-            micros,
-            cpu: None,
-        }
-    };
+    let stats = |micros: Vec<u64>| Stats::of(micros, errors, seconds);
     let [a, b, c] = legs;
     (stats(trips), [stats(a), stats(b), stats(c)])
 }

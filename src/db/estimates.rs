@@ -202,6 +202,14 @@ const ESTIMATE_COLUMNS: &str = "id, session_id, created_at, created_by, request,
     condition_number, accepted, rejections, velocity_dt, velocity_linear, velocity_angular,
     underdetermined";
 
+/// One row by a cached statement, on the write connection's handle.
+fn insert_row(c: &rusqlite::Connection, sql: &str, row: impl rusqlite::Params) -> Result<()> {
+    c.prepare_cached(sql)
+        .and_then(|mut st| st.execute(row))
+        .map(|_| ())
+        .map_err(sqlite_error)
+}
+
 /// The estimate's row, one `?` per column of [`ESTIMATE_COLUMNS`].
 static INSERT_ESTIMATE: std::sync::LazyLock<String> = std::sync::LazyLock::new(|| {
     let n = ESTIMATE_COLUMNS.split(',').count();
@@ -325,39 +333,38 @@ impl Db {
                             .collect::<Vec<_>>(),
                     )
                 });
-                c.prepare_cached(&INSERT_ESTIMATE)
-                    .and_then(|mut st| {
-                        st.execute(rusqlite::params![
-                            e.id,
-                            e.session_id,
-                            e.created_at,
-                            e.created_by,
-                            e.request,
-                            e.answer,
-                            s.method.as_str(),
-                            s.solver,
-                            s.parameterization,
-                            s.estimator,
-                            to_json(&s.base_from_current.matrix_rows()),
-                            to_json(&s.points),
-                            s.iterations as i64,
-                            s.converged as i64,
-                            s.residual_rms,
-                            to_json(&s.residuals),
-                            covariance,
-                            s.std_position.as_ref().map(to_json),
-                            s.std_rotation.as_ref().map(to_json),
-                            s.condition_number,
-                            s.accepted.map(i64::from),
-                            to_json(&rejections),
-                            s.velocity.as_ref().map(|v| v.dt),
-                            s.velocity.as_ref().map(|v| to_json(&rows3(&v.linear))),
-                            s.velocity.as_ref().map(|v| to_json(&rows3(&v.angular))),
-                            s.underdetermined as i64,
-                        ])
-                    })
-                    .map(|_| ())
-                    .map_err(sqlite_error)
+                insert_row(
+                    c,
+                    &INSERT_ESTIMATE,
+                    rusqlite::params![
+                        e.id,
+                        e.session_id,
+                        e.created_at,
+                        e.created_by,
+                        e.request,
+                        e.answer,
+                        s.method.as_str(),
+                        s.solver,
+                        s.parameterization,
+                        s.estimator,
+                        to_json(&s.base_from_current.matrix_rows()),
+                        to_json(&s.points),
+                        s.iterations as i64,
+                        s.converged as i64,
+                        s.residual_rms,
+                        to_json(&s.residuals),
+                        covariance,
+                        s.std_position.as_ref().map(to_json),
+                        s.std_rotation.as_ref().map(to_json),
+                        s.condition_number,
+                        s.accepted.map(i64::from),
+                        to_json(&rejections),
+                        s.velocity.as_ref().map(|v| v.dt),
+                        s.velocity.as_ref().map(|v| to_json(&rows3(&v.linear))),
+                        s.velocity.as_ref().map(|v| to_json(&rows3(&v.angular))),
+                        s.underdetermined as i64,
+                    ],
+                )
             })
             .await
     }
@@ -412,15 +419,14 @@ impl Db {
         self.writer
             .write_direct(Lane::Short, move |c| {
                 let s = &r.summary;
-                c.prepare_cached(
+                insert_row(
+                    c,
                     "INSERT INTO replans (id, session_id, estimate_id, created_at, created_by,
                                           dt, samples, joints, max_position_error,
                                           max_orientation_error, position_sigma,
                                           max_position_sigma)
                      VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                )
-                .and_then(|mut st| {
-                    st.execute(rusqlite::params![
+                    rusqlite::params![
                         s.id,
                         s.session_id,
                         s.estimate_id,
@@ -433,10 +439,8 @@ impl Db {
                         s.max_orientation_error,
                         to_json(&r.position_sigma),
                         r.max_position_sigma,
-                    ])
-                })
-                .map(|_| ())
-                .map_err(sqlite_error)
+                    ],
+                )
             })
             .await
     }

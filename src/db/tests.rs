@@ -445,6 +445,17 @@ async fn arrived(rx: &std::sync::mpsc::Receiver<()>) {
     panic!("the job never started");
 }
 
+/// Waits until what the writer has queued ([`Writer::queued`]) passes `f`.
+async fn until_queued(w: &Writer, what: &str, f: impl Fn((usize, usize, usize)) -> bool) {
+    for _ in 0..1000 {
+        if f(w.queued()) {
+            return;
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(2)).await;
+    }
+    panic!("never {what}: {:?}", w.queued());
+}
+
 /// A short write (`short_direct`: a direct job in the short lane, else an
 /// async job) sent while a group of nine batches runs cuts the group after
 /// the batch running: it commits in the next group, with at most
@@ -454,15 +465,6 @@ async fn cut_by_a_short_write(short_direct: bool) -> Vec<i64> {
     use std::sync::mpsc::channel;
     let dir = tempfile::tempdir().unwrap();
     let (w, readers) = writer_with(dir.path(), Box::new(|| Ok(()))).await;
-    let wait_for = |what: &'static str, w: Writer, f: fn((usize, usize, usize)) -> bool| async move {
-        for _ in 0..1000 {
-            if f(w.queued()) {
-                return;
-            }
-            tokio::time::sleep(std::time::Duration::from_millis(2)).await;
-        }
-        panic!("never {what}: {:?}", w.queued());
-    };
     // Batch 0 holds the writer while batches 1..=9 queue up.
     let (release0, hold0) = channel();
     let (started0, running0) = channel();
@@ -482,13 +484,7 @@ async fn cut_by_a_short_write(short_direct: bool) -> Vec<i64> {
             insert_direct(&wx, Lane::Bulk, x, started, hold).await
         }));
         let n = x as usize;
-        for _ in 0..1000 {
-            if w.queued().2 == n {
-                break;
-            }
-            tokio::time::sleep(std::time::Duration::from_millis(2)).await;
-        }
-        assert_eq!(w.queued().2, n);
+        until_queued(&w, "the batch queued", |(_, _, b)| b == n).await;
     }
     // Batch 0's group commits; the next takes all nine, and batch 1 holds.
     release0.send(()).unwrap();
@@ -505,7 +501,7 @@ async fn cut_by_a_short_write(short_direct: bool) -> Vec<i64> {
             insert(&ws, 100).await
         }
     });
-    wait_for("the short write queued", w.clone(), |(a, s, _)| a + s == 1).await;
+    until_queued(&w, "the short write queued", |(a, s, _)| a + s == 1).await;
     release1.send(()).unwrap();
     short.await.unwrap().unwrap();
     for b in batches {

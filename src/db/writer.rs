@@ -168,15 +168,15 @@ pub enum Lane {
 /// The writer's receiving ends.
 struct Inbox {
     msgs: mpsc::Receiver<Msg>,
-    urgent: mpsc::Receiver<BulkJob>,
+    short: mpsc::Receiver<BulkJob>,
     bulk: mpsc::Receiver<BulkJob>,
 }
 
 impl Inbox {
-    /// Whether a short write or an urgent batch waits (a long group then
-    /// stops taking batches, see the module doc).
+    /// Whether a short write (async, or direct in [`Lane::Short`]) waits:
+    /// a long group then stops taking batches (see the module doc).
     fn short_waiting(&self) -> bool {
-        !self.msgs.is_empty() || !self.urgent.is_empty()
+        !self.msgs.is_empty() || !self.short.is_empty()
     }
 }
 
@@ -227,10 +227,10 @@ impl Writer {
     pub fn start(conn: SqliteConnection, sync: SyncFn) -> Result<Writer> {
         let (tx, rx) = mpsc::channel(QUEUE);
         let (bulk, bulk_rx) = mpsc::channel(QUEUE);
-        let (short, urgent_rx) = mpsc::channel(QUEUE);
+        let (short, short_rx) = mpsc::channel(QUEUE);
         let inbox = Inbox {
             msgs: rx,
-            urgent: urgent_rx,
+            short: short_rx,
             bulk: bulk_rx,
         };
         let stats = Arc::new(Counters::default());
@@ -476,22 +476,22 @@ async fn run(
     // connection closes.
     let mut direct: Option<rusqlite::Connection> = None;
     let mut msgs = Vec::with_capacity(MAX_GROUP);
-    let mut urgent = Vec::new();
+    let mut short = Vec::new();
     // Batches received and not yet run, oldest first (a group cut short
     // leaves some here).
     let mut pending: Vec<BulkJob> = Vec::with_capacity(MAX_GROUP);
     let mut bulk = Vec::with_capacity(MAX_GROUP);
     let mut group = Vec::with_capacity(MAX_GROUP);
     loop {
-        // With nothing left over: the first message of any lane (short
-        // writes first, then urgent batches), then what else waits: every
-        // short write and urgent batch, and other batches up to the
-        // group's size, or only a few when short writes are in the group.
+        // With nothing left over: the first message of any lane (async
+        // short writes first, then direct short jobs), then what else
+        // waits: every short write, and batches up to the group's size, or
+        // only a few when short writes are in the group.
         if pending.is_empty() {
             let open = tokio::select! {
                 biased;
                 n = inbox.msgs.recv_many(&mut msgs, MAX_GROUP) => n > 0,
-                n = inbox.urgent.recv_many(&mut urgent, MAX_GROUP) => n > 0,
+                n = inbox.short.recv_many(&mut short, MAX_GROUP) => n > 0,
                 n = inbox.bulk.recv_many(&mut pending, MAX_GROUP) => n > 0,
             };
             if !open {
@@ -503,8 +503,8 @@ async fn run(
             }
         }
         take_waiting(&mut inbox.msgs, &mut msgs, MAX_GROUP);
-        take_waiting(&mut inbox.urgent, &mut urgent, MAX_GROUP);
-        let room = if msgs.is_empty() && urgent.is_empty() {
+        take_waiting(&mut inbox.short, &mut short, MAX_GROUP);
+        let room = if msgs.is_empty() && short.is_empty() {
             MAX_GROUP
         } else {
             BULK_WITH_SHORT
@@ -515,16 +515,16 @@ async fn run(
         let closing = msgs.iter().any(|m| matches!(m, Msg::Close(_)));
         if closing {
             // The batches sent before the close are finished too.
-            take_waiting(&mut inbox.urgent, &mut urgent, usize::MAX);
+            take_waiting(&mut inbox.short, &mut short, usize::MAX);
             take_waiting(&mut inbox.bulk, &mut pending, usize::MAX);
         }
-        // Urgent batches first, then the oldest others.
+        // Direct short jobs first, then the oldest batches.
         let take = if closing {
             pending.len()
         } else {
             room.min(pending.len())
         };
-        bulk.append(&mut urgent);
+        bulk.append(&mut short);
         bulk.extend(pending.drain(..take));
         let mut close = None;
         for m in msgs.drain(..) {
@@ -551,18 +551,18 @@ async fn run(
         if let Some(tx) = close {
             let Inbox {
                 msgs: rx,
-                urgent: urgent_rx,
+                short: short_rx,
                 bulk: bulk_rx,
             } = &mut inbox;
             rx.close();
-            urgent_rx.close();
+            short_rx.close();
             bulk_rx.close();
             while let Ok(m) = rx.try_recv() {
                 if let Msg::Job(j) = m {
                     let _ = j.reply.send(Err(closed()));
                 }
             }
-            for j in std::iter::from_fn(|| urgent_rx.try_recv().ok())
+            for j in std::iter::from_fn(|| short_rx.try_recv().ok())
                 .chain(std::iter::from_fn(|| bulk_rx.try_recv().ok()))
                 .chain(pending.drain(..))
             {
