@@ -461,7 +461,8 @@ async fn until_queued(w: &Writer, what: &str, f: impl Fn((usize, usize, usize)) 
 /// the batch running: it commits in the next group, with at most
 /// `BULK_WITH_SHORT` batches, before the last batches. Returns the order in
 /// which the rows were written.
-async fn cut_by_a_short_write(short_direct: bool) -> Vec<i64> {
+/// The order of the rows, and the groups committed after batch 0's.
+async fn cut_by_a_short_write(short_direct: bool) -> (Vec<i64>, u64) {
     use std::sync::mpsc::channel;
     let dir = tempfile::tempdir().unwrap();
     let (w, readers) = writer_with(dir.path(), Box::new(|| Ok(()))).await;
@@ -507,19 +508,18 @@ async fn cut_by_a_short_write(short_direct: bool) -> Vec<i64> {
     for b in batches {
         b.await.unwrap().unwrap();
     }
-    // Batch 0's group, then: batch 1; the short write with batches 2..=5;
-    // batches 6..=9.
-    assert_eq!(w.stats().groups - groups_before, 3);
-    sqlx::query_scalar::<_, i64>("SELECT x FROM t ORDER BY rowid")
+    let groups = w.stats().groups - groups_before;
+    let order = sqlx::query_scalar::<_, i64>("SELECT x FROM t ORDER BY rowid")
         .fetch_all(&readers)
         .await
-        .unwrap()
+        .unwrap();
+    (order, groups)
 }
 
 #[tokio::test]
 async fn a_short_write_cuts_a_long_group_of_batches() {
     for short_direct in [false, true] {
-        let order = cut_by_a_short_write(short_direct).await;
+        let (order, groups) = cut_by_a_short_write(short_direct).await;
         let at = |x: i64| order.iter().position(|v| *v == x).unwrap();
         assert_eq!(order.len(), 11, "{order:?}");
         // Without the cut it would come after batch 9.
@@ -528,6 +528,15 @@ async fn a_short_write_cuts_a_long_group_of_batches() {
             "{short_direct}: {order:?}"
         );
         assert_eq!(order[..2], [0, 1], "{order:?}");
+        if short_direct {
+            // It joins batch 1's group, right after it; batches 2..=9 are
+            // the next group.
+            assert_eq!(at(100), 2, "{order:?}");
+            assert_eq!(groups, 2, "{order:?}");
+        } else {
+            // Batch 1; the short write with batches 2..=5; batches 6..=9.
+            assert_eq!(groups, 3, "{order:?}");
+        }
     }
 }
 

@@ -39,9 +39,11 @@
 //! jobs in [`Lane::Short`]: the rows of an estimate or a replan, and the
 //! batches a control loop marks urgent. A short write that arrives while a
 //! long group runs cuts it short: the group stops taking batches (those
-//! not run yet go first into the next group) and commits, and the next
-//! group is the short one. So a short write waits for at most one batch,
-//! two commits and the syncs, not for the batches of 63 clients.
+//! not run yet go first into the next group) and commits. A direct short
+//! write joins the group it cut, as its last jobs, so it waits for at most
+//! one batch, one commit and the syncs, not for the batches of 63 clients;
+//! an async one needs the connection's own thread, so the next group is
+//! the short one (one batch, two commits).
 //!
 //! A bulk job is synchronous and runs on the writer's own thread, on the
 //! write connection's SQLite handle itself (through `rusqlite`, while
@@ -96,6 +98,7 @@
 //! the caller only after the group is durable (its WAL frames synced).
 
 use std::any::Any;
+use std::collections::VecDeque;
 use std::future::Future;
 use std::panic::AssertUnwindSafe;
 use std::path::PathBuf;
@@ -537,7 +540,7 @@ async fn run(
             }
         }
         if !group.is_empty() || !bulk.is_empty() {
-            let cut = (!closing).then_some(&inbox);
+            let cut = (!closing).then_some(&mut inbox);
             commit_group(&mut conn, &mut direct, &mut bulk, &mut group, &syncer, cut).await;
             // Batches a cut left unrun go first into the next group.
             if !bulk.is_empty() {
@@ -621,8 +624,9 @@ fn failed(what: &str, e: &sqlx::Error) -> sqlx::Error {
 /// Runs the group (`bulk` jobs first, then `group`) in one transaction;
 /// once committed, its answers go to the sync thread (a group that fails
 /// is answered here). Whether it committed. With `cut`, the group stops
-/// taking bulk jobs once a short write waits (after at least one); those
-/// not run stay in `bulk`.
+/// taking bulk jobs once a short write waits (after at least one), after
+/// the direct short writes waiting, which join it; the jobs not run stay
+/// in `bulk`.
 ///
 /// Each job runs in a savepoint of its own. For the async jobs the release
 /// of the previous job's savepoint and the opening of the next one go to
@@ -638,7 +642,7 @@ async fn commit_group(
     bulk: &mut Vec<BulkJob>,
     group: &mut Vec<Job>,
     syncer: &Syncer,
-    cut: Option<&Inbox>,
+    cut: Option<&mut Inbox>,
 ) -> bool {
     let whole = group.is_empty();
     let mut done: Answers = Vec::with_capacity(bulk.len() + group.len());
@@ -710,7 +714,7 @@ async fn run_group(
     bulk: &mut Vec<BulkJob>,
     group: &mut Vec<Job>,
     done: &mut Answers,
-    cut: Option<&Inbox>,
+    cut: Option<&mut Inbox>,
     whole: bool,
 ) -> std::result::Result<(), Failure> {
     if whole {
@@ -781,7 +785,8 @@ async fn release_direct(conn: &mut SqliteConnection, direct: &mut Option<rusqlit
 /// rolled back) here too, under the same lock. On an error that leaves the
 /// transaction in doubt (a savepoint that cannot be opened or undone), or
 /// when `cut` says a short write waits (checked before each job after the
-/// first), the jobs not run stay in `bulk`.
+/// first), the jobs not run stay in `bulk`. On such a cut the direct short
+/// writes waiting join the group: they run next, and then the group ends.
 ///
 /// `direct` is the handle wrapped by `rusqlite`, kept from one group to the
 /// next so that its prepared statements are prepared once.
@@ -790,7 +795,7 @@ async fn run_bulk(
     direct: &mut Option<rusqlite::Connection>,
     bulk: &mut Vec<BulkJob>,
     done: &mut Answers,
-    cut: Option<&Inbox>,
+    mut cut: Option<&mut Inbox>,
     whole: bool,
 ) -> std::result::Result<(), Failure> {
     let broken = |e| Failure::Broken(failed("savepoint", &sqlite_error(e)));
@@ -831,10 +836,32 @@ async fn run_bulk(
     if whole {
         cached("BEGIN IMMEDIATE").map_err(|e| Failure::Begin(sqlite_error(e)))?;
     }
-    let mut jobs = std::mem::take(bulk).into_iter().peekable();
+    let mut jobs: VecDeque<BulkJob> = std::mem::take(bulk).into();
     let mut failure = None;
     let mut ran = 0usize;
-    while let Some(job) = jobs.next_if(|_| ran == 0 || !cut.is_some_and(Inbox::short_waiting)) {
+    // Once the group is cut: how many jobs it still runs (the direct short
+    // writes that joined it).
+    let mut left: Option<usize> = None;
+    loop {
+        if left.is_none() && ran > 0 {
+            if let Some(inbox) = cut.as_deref_mut().filter(|i| i.short_waiting()) {
+                let mut short = Vec::new();
+                take_waiting(&mut inbox.short, &mut short, MAX_GROUP);
+                left = Some(short.len());
+                for j in short.into_iter().rev() {
+                    jobs.push_front(j);
+                }
+            }
+        }
+        if left == Some(0) {
+            break;
+        }
+        let Some(job) = jobs.pop_front() else {
+            break;
+        };
+        if let Some(n) = &mut left {
+            *n -= 1;
+        }
         ran += 1;
         // The two statements every job runs are cached like the jobs'.
         if let Err(e) = cached("SAVEPOINT job") {
