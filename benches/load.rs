@@ -14,7 +14,9 @@
 //! - `GET /v1/sessions/{id}` (the 50,000-sample session, with an estimate
 //!   and a replan) against `GET /health`, 64 clients;
 //! - upload → estimate → replan (a 200-sample joint trajectory) round trips
-//!   of one cell while 63 other clients upload;
+//!   of one cell while 63 other clients upload: at the default urgency,
+//!   with `Priority: u=1`, and on the control listener (`--control-listen`,
+//!   skipped for a build without one);
 //!
 //! and prints each figure with the ratios the issue sets as targets.
 //! `LOAD_SECONDS` scales the length of each phase (default 5 s; one full
@@ -35,6 +37,8 @@ use sqlx::ConnectOptions;
 struct Server {
     child: Child,
     base: String,
+    /// The control listener's base URL (when the build has one).
+    control: Option<String>,
 }
 
 impl Server {
@@ -62,25 +66,43 @@ impl Drop for Server {
 
 fn start_server(db: &Path) -> Server {
     let bin = std::env::var("RECAL_BIN").unwrap_or_else(|_| env!("CARGO_BIN_EXE_recal").into());
+    // An older build (`RECAL_BIN`) may have no control listener.
+    let help = Command::new(&bin)
+        .args(["serve", "--help"])
+        .output()
+        .map(|o| String::from_utf8_lossy(&o.stdout).into_owned())
+        .unwrap_or_default();
+    let control = help.contains("--control-listen");
     let mut child = Command::new(&bin)
         .args(["serve", "--listen", "127.0.0.1:0", "--database"])
         .arg(db)
+        .args(
+            control
+                .then_some(["--control-listen", "127.0.0.1:0"])
+                .into_iter()
+                .flatten(),
+        )
         .env("RECAL_LOG", "warn")
         .stdout(Stdio::piped())
         .stderr(Stdio::inherit())
         .spawn()
         .unwrap_or_else(|e| panic!("cannot start {bin}: {e}"));
-    let mut line = String::new();
-    let stdout = child.stdout.take().expect("stdout");
-    BufReader::new(stdout).read_line(&mut line).expect("read");
-    let addr = line
-        .trim()
-        .strip_prefix("listening on ")
-        .unwrap_or_else(|| panic!("unexpected first line {line:?}"))
-        .to_string();
+    let mut stdout = BufReader::new(child.stdout.take().expect("stdout"));
+    let mut address = |prefix: &str| {
+        let mut line = String::new();
+        stdout.read_line(&mut line).expect("read");
+        let addr = line
+            .trim()
+            .strip_prefix(prefix)
+            .unwrap_or_else(|| panic!("expected {prefix:?}, got {line:?}"));
+        format!("http://{addr}")
+    };
+    let base = address("listening on ");
+    let control = control.then(|| address("control listening on "));
     Server {
         child,
-        base: format!("http://{addr}"),
+        base,
+        control,
     }
 }
 
@@ -472,12 +494,25 @@ async fn bench() {
         })
         .collect();
     let replan = json!({"trajectory": {"dt": 0.01, "joints": trajectory}});
-    // Twice: at the default urgency, then marked `Priority: u=1` as a
-    // control loop would mark its requests (RFC 9218).
+    // Three times: at the default urgency, marked `Priority: u=1` as a
+    // control loop would mark its requests (RFC 9218), and on the control
+    // listener (urgent there by default), all while 63 clients upload to
+    // the main one.
     let mut trips = Vec::new();
-    for urgency in [None, Some(1u8)] {
+    let ways = [
+        (None, None),
+        (Some(1u8), None),
+        (None, server.control.clone()),
+    ];
+    for (urgency, control) in ways {
+        if control.is_none() && trips.len() == 2 {
+            say(&mut out, "(this build has no control listener)".into());
+            break;
+        }
+        let on_control = control.is_some();
         let cell = ctx.session(&cell).await;
-        let (body2, replan2, base) = (body.clone(), replan.clone(), ctx.base.clone());
+        let base = control.unwrap_or_else(|| ctx.base.clone());
+        let (body2, replan2) = (body.clone(), replan.clone());
         let length = Duration::from_secs_f64(secs * 1.6);
         // The cell is a client of its own (its own thread, runtime and
         // connection), as a control loop is another process than the 63
@@ -495,14 +530,15 @@ async fn bench() {
             secs * 1.6 + 0.4,
             uploads(
                 Arc::new(fresh[1..].to_vec()),
-                if urgency.is_none() { "bg2" } else { "bg3" },
+                ["bg2", "bg3", "bg4"][trips.len()],
             ),
         )
         .await;
         let (rt, legs) = cell_loop.join().expect("round trips");
-        let tag = match urgency {
-            None => "default urgency".to_string(),
-            Some(u) => format!("Priority: u={u}"),
+        let tag = match (urgency, on_control) {
+            (_, true) => "control listener".to_string(),
+            (None, false) => "default urgency".to_string(),
+            (Some(u), false) => format!("Priority: u={u}"),
         };
         say(
             &mut out,

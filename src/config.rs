@@ -11,6 +11,13 @@ pub struct Config {
     /// Address to listen on (`host:port`; port 0 picks a free one).
     #[arg(long, env = "RECAL_LISTEN", default_value = "127.0.0.1:8080")]
     pub listen: String,
+    /// A second address (`host:port`), for a cell's control loop: its
+    /// connections are served by a thread of their own, away from the
+    /// load of the other clients, and its uploads are urgent (as with
+    /// `Priority: u=1`) unless their `Priority` says otherwise. Same API,
+    /// same tokens.
+    #[arg(long, env = "RECAL_CONTROL_LISTEN")]
+    pub control_listen: Option<String>,
     /// SQLite database file, created if missing.
     #[arg(long, env = "RECAL_DATABASE", default_value = "./recal.db")]
     pub database: PathBuf,
@@ -115,6 +122,7 @@ impl Config {
     pub fn for_database(database: PathBuf) -> Self {
         Config {
             listen: "127.0.0.1:0".into(),
+            control_listen: None,
             database,
             max_body_bytes: DEFAULT_MAX_BODY_BYTES,
             cpu_workers: default_workers(),

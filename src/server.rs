@@ -44,25 +44,28 @@ pub async fn check_exposure(config: &Config) -> Result<(), ServeError> {
     if config.admin_token.is_some() {
         return Ok(());
     }
-    // An address that does not resolve is left to `bind` to report.
-    let Ok(addrs) = tokio::net::lookup_host(&config.listen).await else {
-        return Ok(());
-    };
-    let addrs: Vec<_> = addrs.collect();
-    if let Some(open) = addrs.iter().find(|a| !a.ip().is_loopback()) {
-        return Err(ServeError::Config(format!(
-            "refusing to listen on {} ({}) without an admin token: anyone who can reach the port could read and write every cell's data. \
-             Set RECAL_ADMIN_TOKEN (or RECAL_ADMIN_TOKEN_FILE / --admin-token-file PATH, e.g. a container secret) to a long random string \
-             (`openssl rand -hex 32`), or listen on a loopback address such as 127.0.0.1:8080",
-            config.listen,
-            open.ip()
-        )));
+    for listen in std::iter::once(&config.listen).chain(&config.control_listen) {
+        // An address that does not resolve is left to `bind` to report.
+        let Ok(addrs) = tokio::net::lookup_host(listen).await else {
+            continue;
+        };
+        let addrs: Vec<_> = addrs.collect();
+        if let Some(open) = addrs.iter().find(|a| !a.ip().is_loopback()) {
+            return Err(ServeError::Config(format!(
+                "refusing to listen on {} ({}) without an admin token: anyone who can reach the port could read and write every cell's data. \
+                 Set RECAL_ADMIN_TOKEN (or RECAL_ADMIN_TOKEN_FILE / --admin-token-file PATH, e.g. a container secret) to a long random string \
+                 (`openssl rand -hex 32`), or listen on a loopback address such as 127.0.0.1:8080",
+                listen,
+                open.ip()
+            )));
+        }
     }
     Ok(())
 }
 
 /// Opens and migrates the database, binds, prints `listening on ADDR` on
-/// stdout, and serves until `shutdown` resolves; in-flight requests finish.
+/// stdout (then `control listening on ADDR` with a control listener), and
+/// serves until `shutdown` resolves; in-flight requests finish.
 pub async fn serve(
     config: Config,
     shutdown: impl Future<Output = ()> + Send + 'static,
@@ -80,18 +83,80 @@ pub async fn serve(
             addr: config.listen.clone(),
             source,
         })?;
+    let control = match &config.control_listen {
+        Some(c) => Some(bind(c).await.map_err(|source| ServeError::Bind {
+            addr: c.clone(),
+            source,
+        })?),
+        None => None,
+    };
     let addr = listener.local_addr()?;
     tracing::info!(%addr, database = %config.database.display(),
         auth = if config.admin_token.is_some() { "tokens" } else { "open (loopback only)" },
         "recal listening");
     println!("listening on {addr}");
     let state = AppState::new(db.clone(), config);
-    axum::serve(listener, api::router(state))
-        .with_graceful_shutdown(shutdown)
-        .await?;
+    let (stop, stopped) = tokio::sync::watch::channel(false);
+    let control = match control {
+        Some(l) => {
+            let addr = l.local_addr()?;
+            tracing::info!(%addr, "recal listening for a control loop");
+            println!("control listening on {addr}");
+            Some(spawn_control(
+                l.into_std()?,
+                api::control_router(state.clone()),
+                stopped,
+            )?)
+        }
+        None => None,
+    };
+    let served = axum::serve(listener, api::router(state))
+        .with_graceful_shutdown(async move {
+            shutdown.await;
+            let _ = stop.send(true);
+        })
+        .await;
+    if let Some(control) = control {
+        // Its requests in flight finish too, before the database closes.
+        match tokio::task::spawn_blocking(move || control.join()).await {
+            Ok(Ok(Ok(()))) => {}
+            Ok(Ok(Err(e))) => tracing::error!(error = %e, "control listener"),
+            _ => tracing::error!("the control listener's thread panicked"),
+        }
+    }
     db.close().await;
+    served?;
     tracing::info!("recal stopped");
     Ok(())
+}
+
+/// Serves the control listener on a thread of its own, with a runtime of
+/// one thread, until `stop` turns true. A control loop's requests then do
+/// not wait in the run queue of the main runtime's workers behind the
+/// requests of every other client: this thread is idle most of the time,
+/// so it gets a core soon after its socket wakes it. The work they share
+/// with the others (the writer, whose short lane takes their writes ahead
+/// of the batches, and the read pool) is the same.
+fn spawn_control(
+    listener: std::net::TcpListener,
+    router: axum::Router,
+    mut stop: tokio::sync::watch::Receiver<bool>,
+) -> std::io::Result<std::thread::JoinHandle<std::io::Result<()>>> {
+    std::thread::Builder::new()
+        .name("recal-control".into())
+        .spawn(move || {
+            let rt = tokio::runtime::Builder::new_current_thread()
+                .enable_all()
+                .build()?;
+            rt.block_on(async move {
+                let listener = tokio::net::TcpListener::from_std(listener)?;
+                axum::serve(listener, router)
+                    .with_graceful_shutdown(async move {
+                        let _ = stop.wait_for(|s| *s).await;
+                    })
+                    .await
+            })
+        })
 }
 
 /// Connections the kernel holds for `accept`. The standard library's (and

@@ -568,6 +568,17 @@ fn open_mode_refuses_a_non_loopback_address() {
     );
     assert!(!msg.contains("listening on"), "{msg}");
     assert!(!db_made, "refused before opening the database");
+    // The control listener's address too.
+    let (code, msg, db_made) = run_serve(
+        &["--listen", "127.0.0.1:0", "--control-listen", "0.0.0.0:0"],
+        &[],
+    );
+    assert_eq!(code, Some(2), "{msg}");
+    assert!(
+        msg.contains("0.0.0.0:0") && msg.contains("RECAL_ADMIN_TOKEN"),
+        "names the address and the fix: {msg}"
+    );
+    assert!(!db_made, "refused before opening the database");
     // A short admin token is refused too, with the fix.
     let (code, msg, _) = run_serve(
         &["--listen", "0.0.0.0:0"],
@@ -575,4 +586,33 @@ fn open_mode_refuses_a_non_loopback_address() {
     );
     assert_eq!(code, Some(2), "{msg}");
     assert!(msg.contains("16 characters"), "{msg}");
+}
+
+#[tokio::test]
+async fn the_control_listener_asks_for_the_same_tokens() {
+    let store = Store::new();
+    let token_file = store.db().with_file_name("admin-token");
+    std::fs::write(&token_file, format!("{ADMIN}\n")).unwrap();
+    let srv = Server::start_on(
+        store,
+        &[
+            "--admin-token-file",
+            token_file.to_str().unwrap(),
+            "--control-listen",
+            "127.0.0.1:0",
+        ],
+    );
+    let control = srv.control.clone().expect("the control listener's address");
+    let cells = format!("{control}/v1/cells");
+    let r = srv.client.get(&cells).send().await.unwrap();
+    assert_eq!(r.status(), 401);
+    assert!(r.headers().contains_key("www-authenticate"));
+    let r = srv
+        .client
+        .get(&cells)
+        .bearer_auth(ADMIN)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 200);
 }

@@ -330,3 +330,60 @@ async fn a_burst_of_uploads_through_one_turn_is_stored_in_full() {
         );
     }
 }
+
+#[tokio::test]
+async fn the_control_listener_serves_the_same_api_and_stops_with_the_server() {
+    let srv = Server::start_with(&["--control-listen", "127.0.0.1:0"]);
+    let control = srv.control.clone().expect("the control listener's address");
+    assert_ne!(control, srv.base);
+    let z = reference("zebra_zero.json");
+    let id = srv
+        .create_session(&json!({"robot": "zebra-zero", "method": "internal", "grid": z["grid"]}))
+        .await;
+    let labels: Vec<i64> = (0..18).collect();
+    let batch = joint_batch("current", &z["joints_current"], &labels);
+    let url = format!("{control}/v1/sessions/{id}/measurements");
+    // Without a Priority header (urgent there by default), and with one.
+    for priority in [None, Some("u=5")] {
+        let mut req = srv.client.post(&url).json(&batch);
+        if let Some(p) = priority {
+            req = req.header("priority", p);
+        }
+        let r = req.send().await.unwrap();
+        assert_eq!(r.status(), 201, "{priority:?}");
+        let v: serde_json::Value = r.json().await.unwrap();
+        assert_eq!(v["accepted"], 18, "{v}");
+    }
+    // Its refusals are the same problems.
+    let r = srv
+        .client
+        .post(&url)
+        .header("content-type", "application/json")
+        .body("{")
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 400);
+    assert_eq!(
+        r.headers()["content-type"].to_str().unwrap(),
+        "application/problem+json"
+    );
+    // What it stored is what the main listener reads, and the reverse.
+    let counts = srv.counts(&id).await;
+    assert_eq!(counts["batches"], 2, "{counts}");
+    assert_eq!(counts["current"], 36, "{counts}");
+    let r = srv
+        .client
+        .get(format!("{control}/v1/sessions/{id}"))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 200);
+    let v: serde_json::Value = r.json().await.unwrap();
+    assert_eq!(v["measurements"], counts);
+    // SIGTERM stops both listeners; the exit status is 0.
+    srv.signal_term();
+    let store = srv.wait_stopped();
+    let log = std::fs::read_to_string(store.log()).unwrap_or_default();
+    assert!(!log.contains("control listener"), "{log}");
+}

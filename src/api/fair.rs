@@ -48,6 +48,16 @@ pub const LOWEST_URGENCY: u8 = 7;
 /// dictionary): its `u` member if it is an integer 0–7, else the default
 /// (the RFC asks to ignore what cannot be understood).
 pub fn urgency_of(priority: Option<&str>) -> u8 {
+    urgency_or(priority, DEFAULT_URGENCY)
+}
+
+/// Urgency of the uploads of the control listener that say none: more
+/// urgent than the default, so they go in the writer's short lane.
+pub const CONTROL_URGENCY: u8 = 1;
+
+/// [`urgency_of`], with `default` where the header says none (or nothing
+/// that can be understood).
+pub fn urgency_or(priority: Option<&str>, default: u8) -> u8 {
     priority
         .into_iter()
         .flat_map(|v| v.split(','))
@@ -57,7 +67,7 @@ pub fn urgency_of(priority: Option<&str>) -> u8 {
         })
         .next_back()
         .filter(|u| *u <= LOWEST_URGENCY)
-        .unwrap_or(DEFAULT_URGENCY)
+        .unwrap_or(default)
 }
 
 /// The gate's answer when its waiting line is full.

@@ -233,7 +233,8 @@ pub const INGEST_UNKNOWN_COST: u64 = 64 * 1024;
 /// Extractor: a measurement upload's turn ([`super::fair`]), taken after
 /// the token check and before the body is read; held until the answer.
 /// The flow is the request's path (one per session), the cost its
-/// `Content-Length`, the urgency the `u` of its `Priority` header.
+/// `Content-Length`, the urgency the `u` of its `Priority` header (by
+/// default 3, or 1 on the control listener).
 #[derive(Debug)]
 pub struct IngestTurn {
     _turn: super::fair::Turn,
@@ -252,6 +253,18 @@ impl IngestTurn {
     }
 }
 
+/// An upload's urgency: the `u` of its `Priority` header, else 1 on the
+/// control listener and 3 on the main one.
+fn upload_urgency(parts: &axum::http::request::Parts) -> u8 {
+    let default = if parts.extensions.get::<super::ControlListener>().is_some() {
+        super::fair::CONTROL_URGENCY
+    } else {
+        super::fair::DEFAULT_URGENCY
+    };
+    let priority = parts.headers.get("priority").and_then(|v| v.to_str().ok());
+    super::fair::urgency_or(priority, default)
+}
+
 impl axum::extract::FromRequestParts<super::AppState> for IngestTurn {
     type Rejection = ApiError;
 
@@ -263,7 +276,7 @@ impl axum::extract::FromRequestParts<super::AppState> for IngestTurn {
         let cost = header("content-length")
             .and_then(|v| v.trim().parse::<u64>().ok())
             .unwrap_or(INGEST_UNKNOWN_COST);
-        let urgency = super::fair::urgency_of(header("priority"));
+        let urgency = upload_urgency(parts);
         state
             .ingest
             .turn(parts.uri.path(), cost, urgency)
@@ -408,6 +421,26 @@ async fn discard(mut body: Body) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn control_listener_uploads_are_urgent_unless_they_say_otherwise() {
+        let parts = |control: bool, priority: Option<&str>| {
+            let mut req = axum::http::Request::builder();
+            if let Some(p) = priority {
+                req = req.header("priority", p);
+            }
+            let (mut parts, ()) = req.body(()).unwrap().into_parts();
+            if control {
+                parts.extensions.insert(super::super::ControlListener);
+            }
+            parts
+        };
+        assert_eq!(upload_urgency(&parts(false, None)), 3);
+        assert_eq!(upload_urgency(&parts(true, None)), 1);
+        assert_eq!(upload_urgency(&parts(true, Some("garbage"))), 1);
+        assert_eq!(upload_urgency(&parts(true, Some("u=5"))), 5);
+        assert_eq!(upload_urgency(&parts(false, Some("u=0"))), 0);
+    }
 
     #[tokio::test]
     async fn a_full_queue_refuses_at_once() {

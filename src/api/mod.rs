@@ -151,6 +151,17 @@ fn panic_response(_: Box<dyn std::any::Any + Send + 'static>) -> Response {
     ApiError::Internal("a handler panicked".into()).into_response()
 }
 
+/// The router of the control listener (`--control-listen`): the same
+/// routes, with requests marked [`ControlListener`].
+pub fn control_router(state: AppState) -> Router {
+    router(state).layer(axum::Extension(ControlListener))
+}
+
+/// Marks a request that came in on the control listener: its uploads are
+/// urgent by default ([`fair::CONTROL_URGENCY`]).
+#[derive(Debug, Clone, Copy)]
+pub struct ControlListener;
+
 /// The application router.
 pub fn router(state: AppState) -> Router {
     let limit = state.config.max_body_bytes;

@@ -74,6 +74,9 @@ pub struct Server {
     store: Option<Store>,
     /// `http://127.0.0.1:PORT`.
     pub base: String,
+    /// The control listener's `http://127.0.0.1:PORT`, when started with
+    /// `--control-listen`.
+    pub control: Option<String>,
     pub client: reqwest::Client,
 }
 
@@ -132,6 +135,7 @@ impl Server {
             .arg(store.db())
             .args(args)
             .env_remove("RECAL_LISTEN")
+            .env_remove("RECAL_CONTROL_LISTEN")
             .env_remove("RECAL_DATABASE")
             .env_remove("RECAL_MAX_BODY_BYTES")
             .env_remove("RECAL_CPU_WORKERS")
@@ -154,6 +158,7 @@ impl Server {
             child: Some(child),
             store: Some(store),
             base: String::new(),
+            control: None,
             client,
         };
         let (tx, rx) = mpsc::channel();
@@ -163,25 +168,37 @@ impl Server {
             let mut line = String::new();
             while reader.read_line(&mut line).map(|n| n > 0).unwrap_or(false) {
                 if let Some(addr) = line.trim().strip_prefix("listening on ") {
-                    let _ = tx.send(addr.to_string());
+                    let _ = tx.send((false, addr.to_string()));
+                }
+                if let Some(addr) = line.trim().strip_prefix("control listening on ") {
+                    let _ = tx.send((true, addr.to_string()));
                 }
                 line.clear();
             }
             let mut rest = Vec::new();
             let _ = reader.read_to_end(&mut rest);
         });
-        let addr = match rx.recv_timeout(START_TIMEOUT) {
-            Ok(a) => a,
-            Err(e) => panic!(
-                "the server did not print `listening on ADDR` ({e:?}); its log:\n{}",
-                server.store().log_tail()
-            ),
-        };
-        assert!(
-            addr.starts_with("127.0.0.1:"),
-            "the server listens on {addr}, expected 127.0.0.1"
-        );
-        server.base = format!("http://{addr}");
+        // The main address, then the control listener's (printed after it).
+        let control = args.contains(&"--control-listen");
+        for want_control in std::iter::once(false).chain(control.then_some(true)) {
+            let (is_control, addr) = match rx.recv_timeout(START_TIMEOUT) {
+                Ok(a) => a,
+                Err(e) => panic!(
+                    "the server did not print `listening on ADDR` ({e:?}); its log:\n{}",
+                    server.store().log_tail()
+                ),
+            };
+            assert_eq!(is_control, want_control, "{addr}");
+            assert!(
+                addr.starts_with("127.0.0.1:"),
+                "the server listens on {addr}, expected 127.0.0.1"
+            );
+            if is_control {
+                server.control = Some(format!("http://{addr}"));
+            } else {
+                server.base = format!("http://{addr}");
+            }
+        }
         server
     }
 
