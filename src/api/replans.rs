@@ -95,7 +95,7 @@ pub async fn replan_session(
     Path(id): Path<String>,
     ApiJson(req): ApiJson<ReplanRequest>,
 ) -> Result<Json<ReplanResponse>, ApiError> {
-    let loaded = sessions::load(&state, &id).await?;
+    let fixed = sessions::fixed_of(&state, &id).await?;
     let stored = match &req.estimate {
         Some(est) => state
             .db
@@ -115,7 +115,7 @@ pub async fn replan_session(
     let force = req.force.unwrap_or(false);
     // refuse before any work: the estimate may not drive the robot
     session::replan::transform_for(&chosen, force)?;
-    let chain = loaded.spec.chain;
+    let chain = fixed.spec.chain.clone();
     let ReplanInput {
         planned,
         member,

@@ -48,40 +48,51 @@ pub struct Loaded {
     pub spec: SessionSpec,
 }
 
-/// Most sessions whose parsed spec [`SpecCache`] keeps.
+/// Most sessions whose fixed part [`SpecCache`] keeps.
 pub const SPEC_CACHE: usize = 4096;
 
-/// The parsed specs of recently used sessions, for the uploads: a session's
-/// method, robot, grid and camera never change once it is created, so an
-/// upload need not read and parse them again.
+/// What of a session never changes once it is created: its parsed spec
+/// (method, robot, grid, camera) and its acceptance criteria.
+#[derive(Debug)]
+pub struct Fixed {
+    pub spec: SessionSpec,
+    pub acceptance: Option<crate::session::acceptance::Acceptance>,
+}
+
+/// The fixed part of recently used sessions, for the uploads, estimates
+/// and replans: they need not read and parse it again.
 #[derive(Debug, Default)]
 pub struct SpecCache {
-    map: std::sync::Mutex<std::collections::HashMap<String, std::sync::Arc<SessionSpec>>>,
+    map: std::sync::Mutex<std::collections::HashMap<String, std::sync::Arc<Fixed>>>,
 }
 
 impl SpecCache {
-    fn get(&self, id: &str) -> Option<std::sync::Arc<SessionSpec>> {
+    fn get(&self, id: &str) -> Option<std::sync::Arc<Fixed>> {
         self.map.lock().ok()?.get(id).cloned()
     }
 
-    fn put(&self, id: &str, spec: std::sync::Arc<SessionSpec>) {
+    fn put(&self, id: &str, fixed: std::sync::Arc<Fixed>) {
         if let Ok(mut map) = self.map.lock() {
             if map.len() >= SPEC_CACHE {
                 map.clear();
             }
-            map.insert(id.to_string(), spec);
+            map.insert(id.to_string(), fixed);
         }
     }
 }
 
-/// The parsed spec of a session, from the cache or the database, or 404.
-pub async fn spec_of(state: &AppState, id: &str) -> Result<std::sync::Arc<SessionSpec>, ApiError> {
-    if let Some(spec) = state.specs.get(id) {
-        return Ok(spec);
+/// The fixed part of a session, from the cache or the database, or 404.
+pub async fn fixed_of(state: &AppState, id: &str) -> Result<std::sync::Arc<Fixed>, ApiError> {
+    if let Some(fixed) = state.specs.get(id) {
+        return Ok(fixed);
     }
-    let spec = std::sync::Arc::new(load(state, id).await?.spec);
-    state.specs.put(id, spec.clone());
-    Ok(spec)
+    let loaded = load(state, id).await?;
+    let fixed = std::sync::Arc::new(Fixed {
+        spec: loaded.spec,
+        acceptance: loaded.record.acceptance,
+    });
+    state.specs.put(id, fixed.clone());
+    Ok(fixed)
 }
 
 /// Loads a session or 404.
@@ -355,7 +366,8 @@ pub async fn measurements(
     turn: IngestTurn,
     ApiJson(batch): ApiJson<MeasurementBatch>,
 ) -> Result<Response, ApiError> {
-    let spec = spec_of(&state, &id).await?;
+    let fixed = fixed_of(&state, &id).await?;
+    let spec = &fixed.spec;
     if batch.samples.is_empty() {
         return Err(ApiError::invalid(
             "samples",
@@ -397,7 +409,7 @@ pub async fn measurements(
             &fingerprint,
             frame,
             &samples,
-            pairing(&spec),
+            pairing(spec),
             caller.created_by(),
             move |batch_id, counts| {
                 serde_json::to_string(&BatchResponse {
@@ -458,16 +470,15 @@ pub async fn estimate(
     Path(id): Path<String>,
     ApiJsonOrEmpty(req): ApiJsonOrEmpty<EstimateRequest>,
 ) -> Result<Json<EstimateResponse>, ApiError> {
-    let loaded = load(&state, &id).await?;
-    let opts = EstimateOptions::try_from((&req, &loaded.spec))?;
-    let acceptance = loaded.record.acceptance.unwrap_or_default();
+    let fixed = fixed_of(&state, &id).await?;
+    let opts = EstimateOptions::try_from((&req, &fixed.spec))?;
+    let acceptance = fixed.acceptance.unwrap_or_default();
     // The estimators use the latest sample of each point and frame
     // (`SessionSpec::latest`): read only those, in one query.
     let samples = state.db.latest_samples(&id).await?;
-    let spec = loaded.spec;
     let (result, rejections) = state
         .compute(move || {
-            let r = session::estimate(&spec, &samples, &opts)?;
+            let r = session::estimate(&fixed.spec, &samples, &opts)?;
             let rejections = acceptance.judge(&r);
             Ok((r, rejections))
         })
