@@ -120,7 +120,7 @@ pub async fn serve(
         // Its requests in flight finish too, before the database closes.
         match tokio::task::spawn_blocking(move || control.join()).await {
             Ok(Ok(Ok(()))) => {}
-            Ok(Ok(Err(e))) => tracing::error!(error = %e, "control listener"),
+            Ok(Ok(Err(_))) => {}
             _ => tracing::error!("the control listener's thread panicked"),
         }
     }
@@ -148,14 +148,21 @@ fn spawn_control(
             let rt = tokio::runtime::Builder::new_current_thread()
                 .enable_all()
                 .build()?;
-            rt.block_on(async move {
+            let served = rt.block_on(async move {
                 let listener = tokio::net::TcpListener::from_std(listener)?;
                 axum::serve(listener, router)
                     .with_graceful_shutdown(async move {
+                        // Also when the main listener's server is gone.
                         let _ = stop.wait_for(|s| *s).await;
                     })
                     .await
-            })
+            });
+            if let Err(e) = &served {
+                // Said at once, not only at shutdown: the main listener
+                // goes on serving.
+                tracing::error!(error = %e, "the control listener stopped");
+            }
+            served
         })
 }
 
