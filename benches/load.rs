@@ -19,6 +19,9 @@
 //!   skipped for a build without one);
 //!
 //! and prints each figure with the ratios the issue sets as targets.
+//! `LOAD_TOKENS=1` runs the server with an admin token and the clients with
+//! a cell's write token (each request then checks the token and the
+//! session's owner), instead of open.
 //! `LOAD_SECONDS` scales the length of each phase (default 5 s; one full
 //! run takes about a minute and a half). The load generator runs in this
 //! process, on the same cores as the server.
@@ -64,6 +67,61 @@ impl Drop for Server {
     }
 }
 
+/// The admin token of a run with `LOAD_TOKENS=1`.
+const ADMIN_TOKEN: &str = "load-bench-admin-token-0123456789";
+
+/// Whether the clients send a cell's write token (`LOAD_TOKENS=1`), as a
+/// deployment with tokens does, instead of running the server open.
+fn tokens() -> bool {
+    std::env::var("LOAD_TOKENS").is_ok_and(|v| v == "1")
+}
+
+/// A client sending `Authorization: Bearer {token}` on every request (none
+/// without a token).
+fn client_with(token: Option<&str>) -> reqwest::Client {
+    let mut headers = reqwest::header::HeaderMap::new();
+    if let Some(t) = token {
+        headers.insert(
+            reqwest::header::AUTHORIZATION,
+            format!("Bearer {t}").parse().expect("header"),
+        );
+    }
+    reqwest::Client::builder()
+        .pool_max_idle_per_host(256)
+        .default_headers(headers)
+        .build()
+        .expect("client")
+}
+
+/// With `LOAD_TOKENS=1`: a new cell and a write token of it, made with the
+/// admin token.
+async fn cell_token(base: &str) -> Option<String> {
+    if !tokens() {
+        return None;
+    }
+    let admin = client_with(Some(ADMIN_TOKEN));
+    let cell: Value = admin
+        .post(format!("{base}/v1/cells"))
+        .json(&json!({"name": "load bench"}))
+        .send()
+        .await
+        .expect("cell")
+        .json()
+        .await
+        .expect("cell json");
+    let id = cell["id"].as_str().expect("cell id");
+    let token: Value = admin
+        .post(format!("{base}/v1/cells/{id}/tokens"))
+        .json(&json!({"scope": "write"}))
+        .send()
+        .await
+        .expect("token")
+        .json()
+        .await
+        .expect("token json");
+    Some(token["token"].as_str().expect("token").to_string())
+}
+
 fn start_server(db: &Path) -> Server {
     let bin = std::env::var("RECAL_BIN").unwrap_or_else(|_| env!("CARGO_BIN_EXE_recal").into());
     // An older build (`RECAL_BIN`) may have no control listener.
@@ -73,7 +131,11 @@ fn start_server(db: &Path) -> Server {
         .map(|o| String::from_utf8_lossy(&o.stdout).into_owned())
         .unwrap_or_default();
     let control = help.contains("--control-listen");
-    let mut child = Command::new(&bin)
+    let mut child = Command::new(&bin);
+    if tokens() {
+        child.env("RECAL_ADMIN_TOKEN", ADMIN_TOKEN);
+    }
+    let mut child = child
         .args(["serve", "--listen", "127.0.0.1:0", "--database"])
         .arg(db)
         .args(
@@ -295,8 +357,9 @@ async fn round_trips(
     replan: Value,
     urgency: Option<u8>,
     length: Duration,
+    token: Option<String>,
 ) -> (Stats, [Stats; 3]) {
-    let client = reqwest::Client::new();
+    let client = client_with(token.as_deref());
     let post = |path: String, body: bytes::Bytes, key: Option<String>| {
         let mut r = client
             .post(format!("{base}{path}"))
@@ -410,11 +473,15 @@ async fn bench() {
     );
 
     let server = start_server(&dir.join("recal.db"));
+    let token = cell_token(&server.base).await;
+    if token.is_some() {
+        say(
+            &mut out,
+            "clients send a cell's write token (LOAD_TOKENS=1)".into(),
+        );
+    }
     let ctx = Arc::new(Ctx {
-        client: reqwest::Client::builder()
-            .pool_max_idle_per_host(256)
-            .build()
-            .unwrap(),
+        client: client_with(token.as_deref()),
         base: server.base.clone(),
     });
     let z = thesis();
@@ -512,7 +579,7 @@ async fn bench() {
         let on_control = control.is_some();
         let cell = ctx.session(&cell).await;
         let base = control.unwrap_or_else(|| ctx.base.clone());
-        let (body2, replan2) = (body.clone(), replan.clone());
+        let (body2, replan2, token2) = (body.clone(), replan.clone(), token.clone());
         let length = Duration::from_secs_f64(secs * 1.6);
         // The cell is a client of its own (its own thread, runtime and
         // connection), as a control loop is another process than the 63
@@ -523,7 +590,9 @@ async fn bench() {
                 .enable_all()
                 .build()
                 .expect("runtime")
-                .block_on(round_trips(base, cell, body2, replan2, urgency, length))
+                .block_on(round_trips(
+                    base, cell, body2, replan2, urgency, length, token2,
+                ))
         });
         let bg = drive(
             63,

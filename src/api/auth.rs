@@ -308,7 +308,7 @@ async fn authorize(
         return Ok(());
     };
     let (what, owner) = match *kind {
-        "sessions" => ("session", state.db.session_owner(id).await?),
+        "sessions" => ("session", super::sessions::owner_of(state, id).await?),
         "robots" => ("robot", state.db.robot_owner(id).await?),
         _ => return Ok(()),
     };

@@ -52,11 +52,13 @@ pub struct Loaded {
 pub const SPEC_CACHE: usize = 4096;
 
 /// What of a session never changes once it is created: its parsed spec
-/// (method, robot, grid, camera) and its acceptance criteria.
+/// (method, robot, grid, camera), its acceptance criteria and its cell.
 #[derive(Debug)]
 pub struct Fixed {
     pub spec: SessionSpec,
     pub acceptance: Option<crate::session::acceptance::Acceptance>,
+    /// The owning cell (`None`: the admin's).
+    pub cell: Option<String>,
 }
 
 /// The fixed part of recently used sessions, for the uploads, estimates
@@ -81,6 +83,17 @@ impl SpecCache {
     }
 }
 
+/// The owner of a session (`Some(cell)`, `cell` `None` for the admin's),
+/// or `None` if there is no such session: from the cache when the session
+/// is in it (as it is once it has been uploaded to or estimated), else one
+/// read.
+pub async fn owner_of(state: &AppState, id: &str) -> Result<Option<Option<String>>, ApiError> {
+    if let Some(fixed) = state.specs.get(id) {
+        return Ok(Some(fixed.cell.clone()));
+    }
+    Ok(state.db.session_owner(id).await?)
+}
+
 /// The fixed part of a session, from the cache or the database, or 404.
 pub async fn fixed_of(state: &AppState, id: &str) -> Result<std::sync::Arc<Fixed>, ApiError> {
     if let Some(fixed) = state.specs.get(id) {
@@ -90,6 +103,7 @@ pub async fn fixed_of(state: &AppState, id: &str) -> Result<std::sync::Arc<Fixed
     let fixed = std::sync::Arc::new(Fixed {
         spec: loaded.spec,
         acceptance: loaded.record.acceptance,
+        cell: loaded.record.cell_id,
     });
     state.specs.put(id, fixed.clone());
     Ok(fixed)
