@@ -2,8 +2,9 @@
 //! lookups the auth layer needs.
 //!
 //! A token is stored only as the hex SHA-256 of its secret; the secret is
-//! never written. Revocation sets `revoked_at`, and every request reads the
-//! token row afresh, so a revoked token is refused from the next request on.
+//! never written. Revocation sets `revoked_at`; the auth layer keeps the
+//! rows of tokens in use and forgets one when it is revoked (see
+//! `api::auth`), so a revoked token is refused from the next request on.
 
 use sqlx::Row;
 
