@@ -100,25 +100,16 @@ async fn cell_token(base: &str) -> Option<String> {
         return None;
     }
     let admin = client_with(Some(ADMIN_TOKEN));
-    let cell: Value = admin
-        .post(format!("{base}/v1/cells"))
-        .json(&json!({"name": "load bench"}))
-        .send()
-        .await
-        .expect("cell")
-        .json()
-        .await
-        .expect("cell json");
+    let post = |path: String, body: Value| {
+        let req = admin.post(format!("{base}{path}")).json(&body);
+        async move {
+            let r = req.send().await.expect("request");
+            r.json::<Value>().await.expect("json answer")
+        }
+    };
+    let cell = post("/v1/cells".into(), json!({"name": "load bench"})).await;
     let id = cell["id"].as_str().expect("cell id");
-    let token: Value = admin
-        .post(format!("{base}/v1/cells/{id}/tokens"))
-        .json(&json!({"scope": "write"}))
-        .send()
-        .await
-        .expect("token")
-        .json()
-        .await
-        .expect("token json");
+    let token = post(format!("/v1/cells/{id}/tokens"), json!({"scope": "write"})).await;
     Some(token["token"].as_str().expect("token").to_string())
 }
 

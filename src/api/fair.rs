@@ -44,19 +44,13 @@ pub const DEFAULT_URGENCY: u8 = 3;
 /// Least urgent level.
 pub const LOWEST_URGENCY: u8 = 7;
 
-/// Urgency of a `Priority` header's value (RFC 9218 structured-field
-/// dictionary): its `u` member if it is an integer 0–7, else the default
-/// (the RFC asks to ignore what cannot be understood).
-pub fn urgency_of(priority: Option<&str>) -> u8 {
-    urgency_or(priority, DEFAULT_URGENCY)
-}
-
 /// Urgency of the uploads of the control listener that say none: more
 /// urgent than the default, so they go in the writer's short lane.
 pub const CONTROL_URGENCY: u8 = 1;
 
-/// [`urgency_of`], with `default` where the header says none (or nothing
-/// that can be understood).
+/// Urgency of a `Priority` header's value (RFC 9218 structured-field
+/// dictionary): its `u` member if it is an integer 0–7, else `default`
+/// (the RFC asks to ignore what cannot be understood).
 pub fn urgency_or(priority: Option<&str>, default: u8) -> u8 {
     priority
         .into_iter()
@@ -271,6 +265,7 @@ mod tests {
 
     #[test]
     fn urgency_from_the_priority_header() {
+        let urgency_of = |p| urgency_or(p, DEFAULT_URGENCY);
         assert_eq!(urgency_of(None), 3);
         assert_eq!(urgency_of(Some("u=0")), 0);
         assert_eq!(urgency_of(Some("u=1, i")), 1);

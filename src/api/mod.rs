@@ -55,8 +55,9 @@ pub struct AppState {
     pub ingest: Arc<fair::FairGate>,
     /// The admin token's hash (auth on) or open mode.
     pub auth: Arc<auth::Auth>,
-    /// Parsed specs of recently used sessions (for uploads).
-    pub specs: Arc<sessions::SpecCache>,
+    /// The fixed part of recently used sessions (uploads, estimates,
+    /// replans, the owner check).
+    pub fixed: Arc<sessions::FixedCache>,
 }
 
 impl AppState {
@@ -71,7 +72,7 @@ impl AppState {
             cpu: Arc::new(cpu),
             ingest,
             auth: Arc::new(auth),
-            specs: Arc::default(),
+            fixed: Arc::default(),
         }
     }
 

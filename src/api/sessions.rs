@@ -48,8 +48,8 @@ pub struct Loaded {
     pub spec: SessionSpec,
 }
 
-/// Most sessions whose fixed part [`SpecCache`] keeps.
-pub const SPEC_CACHE: usize = 4096;
+/// Most sessions whose fixed part [`FixedCache`] keeps.
+pub const FIXED_CACHE: usize = 4096;
 
 /// What of a session never changes once it is created: its parsed spec
 /// (method, robot, grid, camera), its acceptance criteria and its cell.
@@ -64,18 +64,18 @@ pub struct Fixed {
 /// The fixed part of recently used sessions, for the uploads, estimates
 /// and replans: they need not read and parse it again.
 #[derive(Debug, Default)]
-pub struct SpecCache {
+pub struct FixedCache {
     map: std::sync::Mutex<std::collections::HashMap<String, std::sync::Arc<Fixed>>>,
 }
 
-impl SpecCache {
+impl FixedCache {
     fn get(&self, id: &str) -> Option<std::sync::Arc<Fixed>> {
         self.map.lock().ok()?.get(id).cloned()
     }
 
     fn put(&self, id: &str, fixed: std::sync::Arc<Fixed>) {
         if let Ok(mut map) = self.map.lock() {
-            if map.len() >= SPEC_CACHE {
+            if map.len() >= FIXED_CACHE {
                 map.clear();
             }
             map.insert(id.to_string(), fixed);
@@ -88,7 +88,7 @@ impl SpecCache {
 /// is in it (as it is once it has been uploaded to or estimated), else one
 /// read.
 pub async fn owner_of(state: &AppState, id: &str) -> Result<Option<Option<String>>, ApiError> {
-    if let Some(fixed) = state.specs.get(id) {
+    if let Some(fixed) = state.fixed.get(id) {
         return Ok(Some(fixed.cell.clone()));
     }
     Ok(state.db.session_owner(id).await?)
@@ -96,7 +96,7 @@ pub async fn owner_of(state: &AppState, id: &str) -> Result<Option<Option<String
 
 /// The fixed part of a session, from the cache or the database, or 404.
 pub async fn fixed_of(state: &AppState, id: &str) -> Result<std::sync::Arc<Fixed>, ApiError> {
-    if let Some(fixed) = state.specs.get(id) {
+    if let Some(fixed) = state.fixed.get(id) {
         return Ok(fixed);
     }
     let loaded = load(state, id).await?;
@@ -105,7 +105,7 @@ pub async fn fixed_of(state: &AppState, id: &str) -> Result<std::sync::Arc<Fixed
         acceptance: loaded.record.acceptance,
         cell: loaded.record.cell_id,
     });
-    state.specs.put(id, fixed.clone());
+    state.fixed.put(id, fixed.clone());
     Ok(fixed)
 }
 
