@@ -15,7 +15,7 @@
 //! [`RESTART_FRAMES`] (by default), this task checkpoints without pausing until fewer
 //! than [`TAIL_FRAMES`] are left to copy, then asks the writer to copy
 //! those between two groups, after which the WAL is written from its start
-//! again (and, past `journal_size_limit`, truncated).
+//! again (and, past [`WalLimits::kept_bytes`], truncated).
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
@@ -46,6 +46,24 @@ pub struct WalLimits {
 pub const RESTART_FRAMES: i64 = 262_144;
 /// Frames left to copy under which the writer is asked to copy them.
 pub const TAIL_FRAMES: i64 = 256;
+
+/// Bytes of one WAL frame: a 4 KiB page and its 24-byte header.
+const FRAME_BYTES: i64 = 4096 + 24;
+
+impl WalLimits {
+    /// The size in bytes (`journal_size_limit`) past which a WAL that
+    /// starts over is truncated: a quarter more than [`Self::restart_frames`]
+    /// frames, so a WAL that reached the restart size while the checkpointer
+    /// caught up is kept. Truncating it and growing it again had the
+    /// writer's thread in `ftruncate` (3.9 % of the server's CPU in a
+    /// profile of 64 clients uploading) and in the file system's block
+    /// allocation for every frame after it; overwriting frames the file
+    /// already holds costs neither. A WAL grown past this in a burst is
+    /// still cut back to it.
+    pub fn kept_bytes(&self) -> i64 {
+        self.restart_frames.saturating_mul(FRAME_BYTES / 4 * 5)
+    }
+}
 
 impl Default for WalLimits {
     fn default() -> WalLimits {

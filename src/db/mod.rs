@@ -256,19 +256,25 @@ impl Db {
         // The writer keeps the savepoints' sub-journals in memory (each
         // job of a group has one; on disk, every page a job first touches
         // is written to a temporary file: the writer's pwrite calls in a
-        // profile), and a 64 MiB page cache (the default 2 MiB holds ~500
-        // pages; a group of hundreds of batches dirties more) so a large
-        // group's pages need not spill into the WAL before its commit.
+        // profile). Its page cache is SQLite's default of ~2 MiB: with
+        // 64 MiB, 4.8 % of the server's CPU (64 clients uploading) went to
+        // `pcache1TruncateUnsafe` scanning the whole cache at the end of
+        // every transaction (b-tree balancing leaves a page keyed past the
+        // end of the file, so the truncate cannot take its short path), and
+        // 0.3 % with 2 MiB; pages it no longer holds are read back from the
+        // OS's cache, and a group larger than it spills into the WAL before
+        // its commit, which is still one transaction.
         // Its commits do not wait for the disk (`synchronous = NORMAL`):
         // the writer's sync thread syncs the WAL after each group, while
         // the next one runs, and answers a write only then (see
         // [`writer`]).
         // When the WAL starts over (see [`checkpoint`]), a file grown past
-        // 128 MiB in a burst is truncated to that.
-        sqlx::query(
-            "PRAGMA wal_autocheckpoint = 0; PRAGMA temp_store = MEMORY; PRAGMA cache_size = -65536;
-             PRAGMA synchronous = NORMAL; PRAGMA journal_size_limit = 134217728",
-        )
+        // `kept_bytes` in a burst is truncated to that.
+        sqlx::query(&format!(
+            "PRAGMA wal_autocheckpoint = 0; PRAGMA temp_store = MEMORY;
+             PRAGMA synchronous = NORMAL; PRAGMA journal_size_limit = {}",
+            wal.kept_bytes()
+        ))
         .execute(&mut conn)
         .await?;
         // The WAL file was made by the migrations: its directory entry is

@@ -857,6 +857,8 @@ async fn asked_to_the_writer_lets_the_wal_start_over() {
             .await
             .unwrap();
     }
+    let wal_file = path.with_extension("db-wal");
+    let grown = std::fs::metadata(&wal_file).unwrap().len();
     db.writer()
         .wal_restart()
         .store(true, std::sync::atomic::Ordering::Relaxed);
@@ -871,6 +873,22 @@ async fn asked_to_the_writer_lets_the_wal_start_over() {
     let after = wal_frames(&path).await;
     // 62 batches of a few pages each if the WAL had not started over.
     assert!(after < 20, "{after} frames after the WAL started over");
+    // Under `kept_bytes`, the file is kept to be written over, not cut.
+    let kept = std::fs::metadata(&wal_file).unwrap().len();
+    assert!(kept >= grown, "WAL file {grown} bytes, then {kept}");
     assert_eq!(db.counts("s").await.unwrap().batches, 62);
     db.close().await;
+}
+
+#[test]
+fn a_wal_that_reached_the_restart_size_is_kept_when_it_starts_over() {
+    let limits = checkpoint::WalLimits::default();
+    let restart_bytes = limits.restart_frames * (4096 + 24);
+    assert!(limits.kept_bytes() > restart_bytes);
+    assert!(limits.kept_bytes() <= restart_bytes * 2);
+    let never = checkpoint::WalLimits {
+        restart_frames: i64::MAX,
+        tail_frames: 0,
+    };
+    assert_eq!(never.kept_bytes(), i64::MAX);
 }
