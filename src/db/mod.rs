@@ -581,7 +581,14 @@ impl Db {
 #[cfg(test)]
 mod tests;
 
-/// A new random id with a readable prefix, e.g. `ses_3f2a…`.
+/// A new id with a readable prefix, e.g. `ses_0193c1…`: a UUID v7 (RFC
+/// 9562), its first 48 bits the time in milliseconds and 74 random bits
+/// after them. New ids sort after older ones, so the unique index of each
+/// table's ids grows at its end: a measurement batch's id no longer dirties
+/// a page of its own somewhere in the batches' index, and the WAL written
+/// per upload (64 clients) fell from 40–42 kB to 35–37 kB. Ids name
+/// records; nothing secret is made of them (tokens are drawn from the OS's
+/// generator in `api::auth`).
 pub fn new_id(prefix: &str) -> String {
-    format!("{prefix}_{}", uuid::Uuid::new_v4().simple())
+    format!("{prefix}_{}", uuid::Uuid::now_v7().simple())
 }
