@@ -18,6 +18,16 @@ pub struct Config {
     /// same tokens.
     #[arg(long, env = "RECAL_CONTROL_LISTEN")]
     pub control_listen: Option<String>,
+    /// Nice value (-20 to 19) for the threads every durable write and the
+    /// control listener's requests go through: the writer, the WAL's sync
+    /// thread and the control listener's threads (Linux only). A negative
+    /// value runs them ahead of the other clients' request handlers and of
+    /// other programs on busy cores; it needs CAP_SYS_NICE (`docker run
+    /// --cap-add SYS_NICE`), and the server refuses to start (exit 2) when
+    /// the value cannot be set. Unset: the threads keep the process's.
+    #[arg(long, env = "RECAL_CRITICAL_NICE", allow_hyphen_values = true,
+          value_parser = clap::value_parser!(i32).range(-20..=19))]
+    pub critical_nice: Option<i32>,
     /// SQLite database file, created if missing.
     #[arg(long, env = "RECAL_DATABASE", default_value = "./recal.db")]
     pub database: PathBuf,
@@ -123,6 +133,7 @@ impl Config {
         Config {
             listen: "127.0.0.1:0".into(),
             control_listen: None,
+            critical_nice: None,
             database,
             max_body_bytes: DEFAULT_MAX_BODY_BYTES,
             cpu_workers: default_workers(),

@@ -13,6 +13,7 @@ pub mod cli;
 pub mod config;
 pub mod core;
 pub mod db;
+pub mod sched;
 pub mod server;
 pub mod session;
 pub mod sim;

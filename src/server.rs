@@ -71,6 +71,16 @@ pub async fn serve(
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> Result<(), ServeError> {
     check_exposure(&config).await?;
+    if let Some(nice) = config.critical_nice {
+        crate::sched::check(nice).map_err(|e| {
+            ServeError::Config(format!(
+                "--critical-nice {nice} (RECAL_CRITICAL_NICE) cannot be set: {e}. \
+                 A negative value needs CAP_SYS_NICE (docker run --cap-add SYS_NICE); \
+                 or leave it unset"
+            ))
+        })?;
+        crate::sched::set_critical_nice(nice);
+    }
     let db = Db::open(&config.database)
         .await
         .map_err(|source| ServeError::Database {
@@ -145,8 +155,13 @@ fn spawn_control(
     std::thread::Builder::new()
         .name("recal-control".into())
         .spawn(move || {
+            crate::sched::enter_critical_thread();
+            // Its blocking threads (the estimators' and planners' work)
+            // are critical too.
             let rt = tokio::runtime::Builder::new_current_thread()
                 .enable_all()
+                .thread_name("recal-ctl-cpu")
+                .on_thread_start(crate::sched::enter_critical_thread)
                 .build()?;
             let served = rt.block_on(async move {
                 let listener = tokio::net::TcpListener::from_std(listener)?;

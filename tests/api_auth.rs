@@ -522,9 +522,27 @@ async fn cells_see_only_their_own_data() {
 }
 
 fn run_serve(args: &[&str], env: &[(&str, &str)]) -> (Option<i32>, String, bool) {
+    run_serve_via(&[], args, env)
+}
+
+/// [`run_serve`] under a wrapper command (`wrapper[0]` with its
+/// arguments, then the binary), e.g. `setpriv` to drop a capability.
+fn run_serve_via(
+    wrapper: &[&str],
+    args: &[&str],
+    env: &[(&str, &str)],
+) -> (Option<i32>, String, bool) {
     let dir = tempfile::tempdir().unwrap();
     let db = dir.path().join("recal.db");
-    let mut cmd = Command::new(env!("CARGO_BIN_EXE_recal"));
+    let bin = env!("CARGO_BIN_EXE_recal");
+    let mut cmd = match wrapper.split_first() {
+        Some((w, rest)) => {
+            let mut c = Command::new(w);
+            c.args(rest).arg(bin);
+            c
+        }
+        None => Command::new(bin),
+    };
     cmd.arg("serve")
         .args(args)
         .arg("--database")
@@ -586,6 +604,37 @@ fn open_mode_refuses_a_non_loopback_address() {
     );
     assert_eq!(code, Some(2), "{msg}");
     assert!(msg.contains("16 characters"), "{msg}");
+}
+
+#[test]
+fn a_critical_nice_value_that_cannot_be_set_stops_the_server() {
+    // Out of range: refused by the flag's parser.
+    let (code, msg, db_made) = run_serve(&["--critical-nice", "20"], &[]);
+    assert_eq!(code, Some(2), "{msg}");
+    assert!(
+        msg.contains("--critical-nice") && msg.contains("-20..=19"),
+        "{msg}"
+    );
+    assert!(!db_made);
+    // Without CAP_SYS_NICE, lowering it is refused by the OS: as root the
+    // capability is dropped from the bounding set (util-linux's setpriv).
+    let root = Command::new("id")
+        .arg("-u")
+        .output()
+        .is_ok_and(|o| String::from_utf8_lossy(&o.stdout).trim() == "0");
+    let wrapper: &[&str] = if root {
+        &["setpriv", "--bounding-set", "-sys_nice", "--"]
+    } else {
+        &[]
+    };
+    let (code, msg, db_made) = run_serve_via(wrapper, &["--critical-nice", "-5"], &[]);
+    assert_eq!(code, Some(2), "{msg}");
+    assert!(
+        msg.contains("RECAL_CRITICAL_NICE") && msg.contains("CAP_SYS_NICE"),
+        "names the setting and the fix: {msg}"
+    );
+    assert!(!msg.contains("listening on"), "{msg}");
+    assert!(!db_made, "refused before opening the database");
 }
 
 #[tokio::test]

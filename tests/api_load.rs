@@ -387,3 +387,88 @@ async fn the_control_listener_serves_the_same_api_and_stops_with_the_server() {
     let log = std::fs::read_to_string(store.log()).unwrap_or_default();
     assert!(!log.contains("control listener"), "{log}");
 }
+
+/// The nice value of each of the server's threads, by thread name, from
+/// `/proc/<pid>/task/*/stat` (Linux).
+fn thread_nice(pid: u32) -> Vec<(String, i64)> {
+    let mut out = Vec::new();
+    for t in std::fs::read_dir(format!("/proc/{pid}/task")).unwrap() {
+        let Ok(stat) = std::fs::read_to_string(t.unwrap().path().join("stat")) else {
+            continue; // a thread that ended meanwhile
+        };
+        let (head, rest) = stat.rsplit_once(')').unwrap();
+        let name = head.split_once('(').unwrap().1.to_owned();
+        // After the name: state is field 3 of proc(5), nice field 19.
+        let nice = rest.split_whitespace().nth(16).unwrap().parse().unwrap();
+        out.push((name, nice));
+    }
+    out
+}
+
+#[cfg(target_os = "linux")]
+#[tokio::test]
+async fn critical_nice_reaches_the_writer_the_sync_and_the_control_threads_only() {
+    // Raising a nice value needs no privilege, so the test runs anywhere.
+    let srv = Server::start_with(&["--control-listen", "127.0.0.1:0", "--critical-nice", "7"]);
+    // An estimate on the control listener starts its blocking threads.
+    let control = srv.control.clone().unwrap();
+    let z = reference("zebra_zero.json");
+    let id = srv
+        .create_session(&json!({"robot": "zebra-zero", "method": "internal", "grid": z["grid"]}))
+        .await;
+    let labels: Vec<i64> = (0..18).collect();
+    for (frame, key) in [
+        ("original", "joints_original"),
+        ("current", "joints_current"),
+    ] {
+        let r = srv
+            .client
+            .post(format!("{control}/v1/sessions/{id}/measurements"))
+            .json(&joint_batch(frame, &z[key], &labels))
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(r.status(), 201);
+    }
+    let r = srv
+        .client
+        .post(format!("{control}/v1/sessions/{id}/estimate"))
+        .json(&json!({}))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 200, "{}", r.text().await.unwrap());
+    let threads = thread_nice(srv.pid());
+    let main = threads.iter().find(|(n, _)| n == "recal").unwrap().1;
+    assert_ne!(main, 7, "the test needs a parent nice other than 7");
+    let named = |name: &str| -> Vec<i64> {
+        threads
+            .iter()
+            .filter(|(n, _)| n == name)
+            .map(|(_, v)| *v)
+            .collect()
+    };
+    for name in ["recal-writer", "recal-sync", "recal-control"] {
+        assert_eq!(named(name), [7], "{name}: {threads:?}");
+    }
+    // The control runtime's blocking threads ran the estimate.
+    let cpu = named("recal-ctl-cpu");
+    assert!(
+        !cpu.is_empty() && cpu.iter().all(|v| *v == 7),
+        "{threads:?}"
+    );
+    // Every other thread (the main runtime's workers, sqlx's connection
+    // threads) keeps the process's value.
+    for (n, v) in &threads {
+        if ![
+            "recal-writer",
+            "recal-sync",
+            "recal-control",
+            "recal-ctl-cpu",
+        ]
+        .contains(&n.as_str())
+        {
+            assert_eq!(*v, main, "{n}: {threads:?}");
+        }
+    }
+}

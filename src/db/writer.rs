@@ -243,7 +243,10 @@ impl Writer {
         let sync_stats = stats.clone();
         let syncer = std::thread::Builder::new()
             .name("recal-sync".into())
-            .spawn(move || sync_loop(synced_rx, sync, &sync_stats))?;
+            .spawn(move || {
+                crate::sched::enter_critical_thread();
+                sync_loop(synced_rx, sync, &sync_stats)
+            })?;
         let syncer = Syncer {
             tx: Some(synced_tx),
             thread: Some(syncer),
@@ -258,7 +261,10 @@ impl Writer {
             .build()?;
         std::thread::Builder::new()
             .name("recal-writer".into())
-            .spawn(move || runtime.block_on(run(conn, inbox, syncer, counters)))?;
+            .spawn(move || {
+                crate::sched::enter_critical_thread();
+                runtime.block_on(run(conn, inbox, syncer, counters))
+            })?;
         Ok(Writer {
             tx,
             bulk,

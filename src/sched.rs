@@ -1,0 +1,120 @@
+//! Scheduling priority of the threads a cell's latency depends on.
+//!
+//! Every durable write waits for two threads, the writer and the WAL's
+//! sync thread (see [`crate::db::writer`]), and a control loop's requests
+//! are served by the control listener's thread (`--control-listen`). On a
+//! machine whose cores are busy (other clients' requests, other programs),
+//! each hand-over to one of them waits for that thread's turn on a core.
+//! `--critical-nice N` gives these threads the nice value `N` (Linux
+//! counts it per thread): a negative one lets the scheduler run them ahead
+//! of the request handlers and of other programs. Lowering a nice value
+//! needs `CAP_SYS_NICE` (root, or `docker run --cap-add SYS_NICE`);
+//! [`check`] finds out at startup, so a setting that cannot take effect
+//! stops the server instead of being ignored.
+
+use std::sync::OnceLock;
+
+/// The nice value for the critical threads, set once by `serve`.
+static CRITICAL_NICE: OnceLock<i32> = OnceLock::new();
+
+/// Why a nice value could not be set.
+#[derive(Debug, thiserror::Error)]
+pub enum NiceError {
+    /// The OS refused it (typically `EPERM`/`EACCES` without
+    /// `CAP_SYS_NICE`).
+    #[error("setpriority({nice}) failed: {source}")]
+    Refused { nice: i32, source: std::io::Error },
+    /// Not a Linux build: threads have no nice value of their own.
+    #[error("per-thread nice values are only supported on Linux")]
+    Unsupported,
+}
+
+/// Sets the calling thread's nice value.
+#[cfg(target_os = "linux")]
+pub fn set_current_thread_nice(nice: i32) -> Result<(), NiceError> {
+    // SAFETY: `gettid` has no preconditions; `setpriority` on our own
+    // thread id only changes that thread's nice value.
+    let rc = unsafe {
+        let tid = libc::syscall(libc::SYS_gettid) as libc::id_t;
+        libc::setpriority(libc::PRIO_PROCESS as _, tid, nice)
+    };
+    if rc == 0 {
+        Ok(())
+    } else {
+        Err(NiceError::Refused {
+            nice,
+            source: std::io::Error::last_os_error(),
+        })
+    }
+}
+
+/// Sets the calling thread's nice value.
+#[cfg(not(target_os = "linux"))]
+pub fn set_current_thread_nice(_nice: i32) -> Result<(), NiceError> {
+    Err(NiceError::Unsupported)
+}
+
+/// The calling thread's nice value.
+#[cfg(target_os = "linux")]
+pub fn current_thread_nice() -> std::io::Result<i32> {
+    // SAFETY: as above; `getpriority` may return -1 legitimately, so errno
+    // is cleared first and read after.
+    unsafe {
+        let tid = libc::syscall(libc::SYS_gettid) as libc::id_t;
+        *libc::__errno_location() = 0;
+        let n = libc::getpriority(libc::PRIO_PROCESS as _, tid);
+        let err = std::io::Error::last_os_error();
+        if n == -1 && err.raw_os_error() != Some(0) {
+            return Err(err);
+        }
+        Ok(n)
+    }
+}
+
+/// Whether `nice` can be given to a thread of this process: tried on a
+/// thread made for it, which then ends, so no other thread is touched.
+pub fn check(nice: i32) -> Result<(), NiceError> {
+    std::thread::spawn(move || set_current_thread_nice(nice))
+        .join()
+        .unwrap_or(Err(NiceError::Unsupported))
+}
+
+/// Records `nice` for the critical threads started from now on (once per
+/// process; a second call is ignored).
+pub fn set_critical_nice(nice: i32) {
+    let _ = CRITICAL_NICE.set(nice);
+}
+
+/// Called by each critical thread when it starts: takes the nice value
+/// recorded by [`set_critical_nice`], if any. [`check`] ran first, so a
+/// refusal here is unexpected; it is logged, and the thread runs on.
+pub fn enter_critical_thread() {
+    if let Some(&nice) = CRITICAL_NICE.get() {
+        if let Err(e) = set_current_thread_nice(nice) {
+            let thread = std::thread::current();
+            tracing::warn!(thread = thread.name().unwrap_or("?"), error = %e,
+                "the critical thread keeps its nice value");
+        }
+    }
+}
+
+#[cfg(all(test, target_os = "linux"))]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_thread_raises_its_nice_value_without_touching_the_others() {
+        let before = current_thread_nice().unwrap();
+        // Raising a nice value (lowering the priority) needs no privilege.
+        let target = (before + 3).min(19);
+        let seen = std::thread::spawn(move || {
+            set_current_thread_nice(target).unwrap();
+            current_thread_nice().unwrap()
+        })
+        .join()
+        .unwrap();
+        assert_eq!(seen, target);
+        assert_eq!(current_thread_nice().unwrap(), before);
+        assert!(check(target).is_ok());
+    }
+}
