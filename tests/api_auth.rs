@@ -622,10 +622,19 @@ fn a_critical_nice_value_that_cannot_be_set_stops_the_server() {
         .arg("-u")
         .output()
         .is_ok_and(|o| String::from_utf8_lossy(&o.stdout).trim() == "0");
-    let wrapper: &[&str] = if root {
-        &["setpriv", "--bounding-set", "-sys_nice", "--"]
-    } else {
+    let drop_cap: &[&str] = &["setpriv", "--bounding-set", "-sys_nice", "--"];
+    let wrapper: &[&str] = if !root {
         &[]
+    } else if Command::new(drop_cap[0])
+        .args(&drop_cap[1..])
+        .arg("true")
+        .status()
+        .is_ok_and(|s| s.success())
+    {
+        drop_cap
+    } else {
+        eprintln!("skipped the refusal by the OS: root, and setpriv cannot drop CAP_SYS_NICE");
+        return;
     };
     let (code, msg, db_made) = run_serve_via(wrapper, &["--critical-nice", "-5"], &[]);
     assert_eq!(code, Some(2), "{msg}");
