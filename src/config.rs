@@ -22,8 +22,8 @@ pub struct Config {
     /// control listener's requests go through: the writer, the WAL's sync
     /// thread and the control listener's threads (Linux only). A negative
     /// value runs them ahead of the other clients' request handlers and of
-    /// other programs on busy cores; it needs CAP_SYS_NICE (`docker run
-    /// --cap-add SYS_NICE`), and the server refuses to start (exit 2) when
+    /// other programs on busy cores; it needs CAP_SYS_NICE (e.g. root with
+    /// `docker run --cap-add SYS_NICE`), and the server refuses to start (exit 2) when
     /// the value cannot be set. Unset: the threads keep the process's.
     #[arg(long, env = "RECAL_CRITICAL_NICE", allow_hyphen_values = true,
           value_parser = clap::value_parser!(i32).range(-20..=19))]

@@ -8,7 +8,7 @@
 //! `--critical-nice N` gives these threads the nice value `N` (Linux
 //! counts it per thread): a negative one lets the scheduler run them ahead
 //! of the request handlers and of other programs. Lowering a nice value
-//! needs `CAP_SYS_NICE` (root, or `docker run --cap-add SYS_NICE`);
+//! needs `CAP_SYS_NICE` (e.g. root with `docker run --cap-add SYS_NICE`);
 //! [`check`] finds out at startup, so a setting that cannot take effect
 //! stops the server instead of being ignored.
 

@@ -582,14 +582,14 @@ impl Db {
 mod tests;
 
 /// A new id with a readable prefix, e.g. `ses_0193c1…`: a UUID v7 (RFC
-/// 9562): its first 48 bits are the time in milliseconds, the rest random
-/// bits (and the uuid crate's counter within a millisecond). New ids sort
-/// after older ones, so the unique index of each
-/// table's ids grows at its end: a measurement batch's id no longer dirties
-/// a page of its own somewhere in the batches' index, and the WAL written
-/// per upload (64 clients) fell from 40–42 kB to 35–37 kB. Ids name
-/// records; nothing secret is made of them (tokens are drawn from the OS's
-/// generator in `api::auth`).
+/// 9562), whose first 48 bits are the time in milliseconds and the rest
+/// random bits (and the uuid crate's counter within a millisecond). New
+/// ids sort after older ones, so each table's index of ids grows at its
+/// end: a measurement batch's id no longer dirties a page of its own
+/// somewhere in the batches' index, and the WAL written per upload (64
+/// clients) fell from 40–42 kB to 35–37 kB. Ids name records; nothing
+/// secret is made of them (tokens are drawn from the OS's generator in
+/// `api::auth`).
 pub fn new_id(prefix: &str) -> String {
     format!("{prefix}_{}", uuid::Uuid::now_v7().simple())
 }
