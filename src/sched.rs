@@ -54,29 +54,12 @@ pub fn set_current_thread_nice(_nice: i32) -> Result<(), NiceError> {
     Err(NiceError::Unsupported)
 }
 
-/// The calling thread's nice value.
-#[cfg(target_os = "linux")]
-pub fn current_thread_nice() -> std::io::Result<i32> {
-    // SAFETY: as above; `getpriority` may return -1 legitimately, so errno
-    // is cleared first and read after.
-    unsafe {
-        let tid = libc::syscall(libc::SYS_gettid) as libc::id_t;
-        *libc::__errno_location() = 0;
-        let n = libc::getpriority(libc::PRIO_PROCESS as _, tid);
-        let err = std::io::Error::last_os_error();
-        if n == -1 && err.raw_os_error() != Some(0) {
-            return Err(err);
-        }
-        Ok(n)
-    }
-}
-
 /// Whether `nice` can be given to a thread of this process: tried on a
 /// thread made for it, which then ends, so no other thread is touched.
 pub fn check(nice: i32) -> Result<(), NiceError> {
     std::thread::spawn(move || set_current_thread_nice(nice))
         .join()
-        .unwrap_or(Err(NiceError::Unsupported))
+        .unwrap_or_else(|panic| std::panic::resume_unwind(panic))
 }
 
 /// Records `nice` for the critical threads started from now on (once per
@@ -101,6 +84,22 @@ pub fn enter_critical_thread() {
 #[cfg(all(test, target_os = "linux"))]
 mod tests {
     use super::*;
+
+    /// The calling thread's nice value.
+    fn current_thread_nice() -> std::io::Result<i32> {
+        // SAFETY: as above; `getpriority` may return -1 legitimately, so errno
+        // is cleared first and read after.
+        unsafe {
+            let tid = libc::syscall(libc::SYS_gettid) as libc::id_t;
+            *libc::__errno_location() = 0;
+            let n = libc::getpriority(libc::PRIO_PROCESS as _, tid);
+            let err = std::io::Error::last_os_error();
+            if n == -1 && err.raw_os_error() != Some(0) {
+                return Err(err);
+            }
+            Ok(n)
+        }
+    }
 
     #[test]
     fn a_thread_raises_its_nice_value_without_touching_the_others() {
