@@ -117,7 +117,7 @@ async fn held_session() -> (
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn writes_waiting_are_committed_in_one_group() {
+async fn writes_waiting_are_committed_in_groups_of_bulk_group() {
     let (_d, db, hold, before) = held_session().await;
     let mut tasks = Vec::new();
     for i in 0..20 {
@@ -139,9 +139,14 @@ async fn writes_waiting_are_committed_in_one_group() {
         assert!(matches!(t.await.unwrap().unwrap(), BatchOutcome::Stored(_)));
     }
     let after = db.writer_stats();
-    // The holding job's group, then the 20 uploads in one more.
+    // The holding job's group, then the 20 uploads in groups of at most
+    // `BULK_GROUP` (8, 8 and 4), one right after the other.
     assert_eq!(after.jobs - before.jobs, 21, "{before:?} {after:?}");
-    assert_eq!(after.groups - before.groups, 2, "{before:?} {after:?}");
+    assert_eq!(
+        after.groups - before.groups,
+        1 + 20u64.div_ceil(writer::BULK_GROUP as u64),
+        "{before:?} {after:?}"
+    );
     let c = db.counts("s").await.unwrap();
     assert_eq!(
         c,
@@ -487,10 +492,11 @@ async fn cut_by_a_short_write(short_direct: bool) -> (Vec<i64>, u64) {
         let n = x as usize;
         until_queued(&w, "the batch queued", |(_, _, b)| b == n).await;
     }
-    // Batch 0's group commits; the next takes all nine, and batch 1 holds.
+    // Batch 0's group commits; the writer takes all nine (batches 1..=8
+    // are the next group, 9 waits for the one after), and batch 1 holds.
     release0.send(()).unwrap();
     arrived(&running1).await;
-    assert_eq!(w.queued(), (0, 0, 0), "the nine batches are one group");
+    assert_eq!(w.queued(), (0, 0, 0), "the writer took the nine batches");
     // Answered once synced, and counted before it is answered.
     b0.await.unwrap().unwrap();
     let groups_before = w.stats().groups;
@@ -522,7 +528,7 @@ async fn a_short_write_cuts_a_long_group_of_batches() {
         let (order, groups) = cut_by_a_short_write(short_direct).await;
         let at = |x: i64| order.iter().position(|v| *v == x).unwrap();
         assert_eq!(order.len(), 11, "{order:?}");
-        // Without the cut it would come after batch 9.
+        // Without the cut it would come after batch 8 (with batch 9).
         assert!(
             at(100) > at(1) && at(100) < at(6),
             "{short_direct}: {order:?}"

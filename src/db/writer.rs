@@ -5,7 +5,8 @@
 //!
 //! [`Writer::write`] sends a job (a closure over the write connection) down
 //! a bounded channel and waits for its acknowledgement. The writer task
-//! takes every job waiting (up to [`MAX_GROUP`]), opens `BEGIN IMMEDIATE`,
+//! takes every job waiting (up to [`MAX_GROUP`]; measurement batches, at
+//! most [`BULK_GROUP`] a group), opens `BEGIN IMMEDIATE`,
 //! runs each job inside its own `SAVEPOINT` (released together with the
 //! opening of the next job's, in one round trip), and `COMMIT`s once. A
 //! job that fails is rolled back to its savepoint and answered with its
@@ -121,6 +122,22 @@ pub const QUEUE: usize = 4096;
 /// Most bulk jobs ([`Writer::write_direct`]) in a group that holds other
 /// jobs: while short writes wait, groups stay short.
 pub const BULK_WITH_SHORT: usize = 4;
+/// Most bulk jobs in a group of bulk jobs alone; the others wait for the
+/// next group, which begins at once. The sync thread still syncs every
+/// group committed since its last sync together. Smaller groups shorten
+/// the wait of a short write (an estimate's row, a control loop's batch);
+/// why was not measured, likely because the sync it commits behind then
+/// has fewer pages to write. In ten alternating pairs of load-bench runs with 63
+/// clients uploading (`--critical-nice -10`), the control listener's
+/// upload → estimate → replan round trip had p50 7.9–9.9 ms and p99
+/// 17.9–24.0 ms (seven of ten under 20 ms) with groups of at most 8
+/// batches, against 9.6–13.0 ms and 20.7–29.6 ms (none under 20 ms) with
+/// groups of up to [`MAX_GROUP`]. Fresh uploads at 64 clients were
+/// 0.88–1.13× of the raw commit rate against 0.75–1.20×, and uploads into
+/// a 50,000-sample session 6,061 /s against 6,258 /s on average (ranges
+/// 4,393–6,548 and 4,715–7,452). At most 16 a group: p99 21.7 and 23.9
+/// ms; at most 3: fresh uploads fell to 3,238 and 3,445 /s.
+pub const BULK_GROUP: usize = 8;
 
 /// The future a write job returns: it borrows the write connection.
 pub type WriteFuture<'c, T> = Pin<Box<dyn Future<Output = Result<T>> + Send + 'c>>;
@@ -514,7 +531,7 @@ async fn run(
         take_waiting(&mut inbox.msgs, &mut msgs, MAX_GROUP);
         take_waiting(&mut inbox.short, &mut short, MAX_GROUP);
         let room = if msgs.is_empty() && short.is_empty() {
-            MAX_GROUP
+            BULK_GROUP
         } else {
             BULK_WITH_SHORT
         };
