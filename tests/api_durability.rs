@@ -253,9 +253,10 @@ async fn sigterm_lets_an_inflight_upload_finish() {
 
 #[tokio::test]
 async fn kill9_right_after_a_group_commit_keeps_every_acknowledged_upload() {
-    // 64 uploads at once: the writer commits them in groups of whatever
-    // waits. Two of them are one key sent twice (a retry racing the first
-    // try, possibly in the same group): stored once, both answered the same.
+    // 64 uploads at once: the writer commits them in groups (at most
+    // `BULK_GROUP` batches each) of whatever waits. Two of them are one key
+    // sent twice (a retry racing the first try, possibly in the same group):
+    // stored once, both answered the same.
     let z = thesis();
     let srv = Server::start();
     let id = srv
