@@ -127,10 +127,10 @@ pub const BULK_WITH_SHORT: usize = 4;
 /// group committed since its last sync together. Smaller groups shorten
 /// the wait of a short write (an estimate's row, a control loop's batch);
 /// why was not measured, likely because the sync it commits behind then
-/// has fewer pages to write. In ten alternating pairs of load-bench runs with 63
-/// clients uploading (`--critical-nice -10`), the control listener's
-/// upload → estimate → replan round trip had p50 7.9–9.9 ms and p99
-/// 17.9–24.0 ms (seven of ten under 20 ms) with groups of at most 8
+/// has fewer pages to write. In ten alternating pairs of load-bench runs
+/// with 63 clients uploading (`--critical-nice -10`), the control
+/// listener's upload → estimate → replan round trip had p50 7.9–9.9 ms and
+/// p99 17.9–24.0 ms (seven of ten under 20 ms) with groups of at most 8
 /// batches, against 9.6–13.0 ms and 20.7–29.6 ms (none under 20 ms) with
 /// groups of up to [`MAX_GROUP`]. Fresh uploads at 64 clients were
 /// 0.88–1.13× of the raw commit rate against 0.75–1.20×, and uploads into
