@@ -390,6 +390,7 @@ async fn the_control_listener_serves_the_same_api_and_stops_with_the_server() {
 
 /// The nice value of each of the server's threads, by thread name, from
 /// `/proc/<pid>/task/*/stat` (Linux).
+#[cfg(target_os = "linux")]
 fn thread_nice(pid: u32) -> Vec<(String, i64)> {
     let mut out = Vec::new();
     for t in std::fs::read_dir(format!("/proc/{pid}/task")).unwrap() {

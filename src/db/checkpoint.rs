@@ -48,7 +48,7 @@ pub const RESTART_FRAMES: i64 = 262_144;
 pub const TAIL_FRAMES: i64 = 256;
 
 /// Bytes of one WAL frame: a 4 KiB page and its 24-byte header.
-const FRAME_BYTES: i64 = 4096 + 24;
+pub(super) const FRAME_BYTES: i64 = 4096 + 24;
 
 impl WalLimits {
     /// The size in bytes (`journal_size_limit`) past which a WAL that

@@ -462,11 +462,11 @@ async fn until_queued(w: &Writer, what: &str, f: impl Fn((usize, usize, usize)) 
 }
 
 /// A short write (`short_direct`: a direct job in the short lane, else an
-/// async job) sent while a group of nine batches runs cuts the group after
-/// the batch running: it commits in the next group, with at most
-/// `BULK_WITH_SHORT` batches, before the last batches. Returns the order in
-/// which the rows were written.
-/// The order of the rows, and the groups committed after batch 0's.
+/// async job) sent while a group of batches 1..=8 runs (batch 9 waiting)
+/// cuts the group after the batch running: it commits in the next group,
+/// with at most `BULK_WITH_SHORT` batches, before the last batches.
+/// Returns the order in which the rows were written, and the groups
+/// committed after batch 0's.
 async fn cut_by_a_short_write(short_direct: bool) -> (Vec<i64>, u64) {
     use std::sync::mpsc::channel;
     let dir = tempfile::tempdir().unwrap();
@@ -889,7 +889,7 @@ async fn asked_to_the_writer_lets_the_wal_start_over() {
 #[test]
 fn a_wal_that_reached_the_restart_size_is_kept_when_it_starts_over() {
     let limits = checkpoint::WalLimits::default();
-    let restart_bytes = limits.restart_frames * (4096 + 24);
+    let restart_bytes = limits.restart_frames * checkpoint::FRAME_BYTES;
     assert!(limits.kept_bytes() > restart_bytes);
     assert!(limits.kept_bytes() <= restart_bytes * 2);
     let never = checkpoint::WalLimits {
