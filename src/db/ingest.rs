@@ -1,15 +1,17 @@
 //! Storing a measurement batch: one bulk write job that checks the
-//! idempotency key, inserts the batch and its samples, and updates the
-//! session's counters and per-point state, all in the writer's
-//! transaction, on the writer's thread with prepared statements (no round
-//! trip to another thread). The answer's counts come from the counters;
+//! idempotency key, inserts the batch with its samples (one JSON text in
+//! the batch's row, encoded before the job reaches the writer; see
+//! `migrations/0007_samples_in_batches.sql`), and updates the session's
+//! counters and per-point state, all in the writer's transaction, on the
+//! writer's thread with prepared statements (no round trip to another
+//! thread). The answer's counts come from the counters;
 //! no sample is read back. The idempotency key is checked only there, in
 //! the writer's transaction: a retry in the same group as the first try
 //! finds it, and a committed key costs no extra read on every upload.
 
 use std::collections::BTreeMap;
 
-use super::{json_vec, new_id, now_ms, BatchOutcome, Counts, Db, Result};
+use super::{new_id, now_ms, BatchOutcome, Counts, Db, Result};
 use crate::session::{Frame, Sample};
 
 /// What makes a point of a session count as a pair; the rule of
@@ -53,29 +55,64 @@ struct BatchPoint {
     current_idx: Option<i64>,
 }
 
-/// A sample as its columns, encoded before it reaches the writer.
-struct Row9 {
-    frame: &'static str,
-    point: i64,
-    joints: Option<String>,
-    position: Option<String>,
-    image: Option<String>,
-    depth: Option<f64>,
+/// A sample as it is stored in its batch's `samples` array: `[frame,
+/// point, joints, position, image, depth]`, each of the last four null when
+/// absent (migration 0007).
+type StoredSample<'a> = (
+    &'a str,
+    i64,
+    &'a Option<Vec<f64>>,
+    &'a Option<[f64; 3]>,
+    &'a Option<[f64; 2]>,
+    Option<f64>,
+);
+
+/// The `samples` text of a batch (see [`StoredSample`]).
+pub(super) fn encode_samples(samples: &[Sample]) -> String {
+    let rows: Vec<StoredSample<'_>> = samples
+        .iter()
+        .map(|s| {
+            (
+                s.frame.as_str(),
+                s.point,
+                &s.joints,
+                &s.position,
+                &s.image,
+                s.depth,
+            )
+        })
+        .collect();
+    // Serialising numbers, options and arrays cannot fail.
+    serde_json::to_string(&rows).unwrap_or_default()
 }
 
-fn encode(s: &Sample) -> Row9 {
-    Row9 {
-        frame: s.frame.as_str(),
-        point: s.point,
-        joints: json_vec(&s.joints),
-        position: s
-            .position
-            .map(|p| serde_json::to_string(&p).unwrap_or_default()),
-        image: s
-            .image
-            .map(|p| serde_json::to_string(&p).unwrap_or_default()),
-        depth: s.depth,
+/// A stored sample as it is read back (see [`StoredSample`]).
+type ReadSample<'a> = (
+    std::borrow::Cow<'a, str>,
+    i64,
+    Option<Vec<f64>>,
+    Option<[f64; 3]>,
+    Option<[f64; 2]>,
+    Option<f64>,
+);
+
+/// The samples of a batch's `samples` text, in their order in the batch;
+/// appended to `into`.
+pub(super) fn decode_samples(text: &str, into: &mut Vec<Sample>) -> Result<()> {
+    let bad = |why: String| sqlx::Error::Decode(format!("column samples: {why}").into());
+    let rows: Vec<ReadSample<'_>> = serde_json::from_str(text).map_err(|e| bad(e.to_string()))?;
+    into.reserve(rows.len());
+    for (frame, point, joints, position, image, depth) in rows {
+        into.push(Sample {
+            frame: Frame::parse(&frame).ok_or_else(|| bad(format!("frame {frame:?}")))?,
+            point,
+            joints,
+            position,
+            image,
+            depth,
+        });
     }
+    Ok(())
 }
 
 struct BatchJob {
@@ -83,7 +120,11 @@ struct BatchJob {
     key: Option<String>,
     fingerprint: String,
     frame: Frame,
-    rows: Vec<Row9>,
+    /// The samples, encoded ([`encode_samples`]).
+    samples: String,
+    /// Samples in each frame.
+    n_original: i64,
+    n_current: i64,
     /// Each point of the batch.
     points: BTreeMap<i64, BatchPoint>,
     pairing: Pairing,
@@ -95,9 +136,9 @@ impl BatchJob {
     /// Runs on the write connection itself, on the writer's thread (a bulk
     /// job): reads what the batch depends on (a batch stored under the key,
     /// the session's counters, the last batch number, the state of the
-    /// batch's points), then writes the counters, the batch, its samples
-    /// and the points' state, each with a prepared statement the writer
-    /// keeps from group to group.
+    /// batch's points), then writes the counters, the batch with its
+    /// samples and the points' state, each with a prepared statement the
+    /// writer keeps from group to group.
     fn run(
         self,
         c: &rusqlite::Connection,
@@ -186,8 +227,7 @@ impl BatchJob {
                 - i64::from(self.pairing.paired(point, was));
             after_batch.push((point, after, *bp));
         }
-        let n_original = self.rows.iter().filter(|r| r.frame == "original").count() as i64;
-        let n_current = self.rows.len() as i64 - n_original;
+        let (n_original, n_current) = (self.n_original, self.n_current);
         let counts = Counts {
             batches: before.batches + 1,
             original: before.original + n_original,
@@ -218,8 +258,8 @@ impl BatchJob {
         ))?;
         c.prepare_cached(
             "INSERT INTO batches (seq, id, session_id, frame, idempotency_key, fingerprint, response,
-                                  created_at, created_by)
-             VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9)",
+                                  created_at, created_by, samples)
+             VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10)",
         )?
         .execute((
             seq,
@@ -231,18 +271,8 @@ impl BatchJob {
             &response,
             now_ms(),
             &self.created_by,
+            &self.samples,
         ))?;
-        insert_many(c, &SAMPLES_SQL, &self.rows, |st, at, i, s| {
-            st.raw_bind_parameter(at, seq)?;
-            st.raw_bind_parameter(at + 1, i as i64)?;
-            st.raw_bind_parameter(at + 2, &self.session_id)?;
-            st.raw_bind_parameter(at + 3, s.frame)?;
-            st.raw_bind_parameter(at + 4, s.point)?;
-            st.raw_bind_parameter(at + 5, &s.joints)?;
-            st.raw_bind_parameter(at + 6, &s.position)?;
-            st.raw_bind_parameter(at + 7, &s.image)?;
-            st.raw_bind_parameter(at + 8, s.depth)
-        })?;
         insert_many(c, &POINTS_SQL, &after_batch, |st, at, _, (p, state, bp)| {
             st.raw_bind_parameter(at, &self.session_id)?;
             st.raw_bind_parameter(at + 1, p)?;
@@ -285,14 +315,6 @@ impl MultiInsert {
     }
 }
 
-static SAMPLES_SQL: std::sync::LazyLock<MultiInsert> = std::sync::LazyLock::new(|| {
-    MultiInsert::new(
-        "INSERT INTO samples (batch_seq, idx, session_id, frame, point, joints, position, image, depth)",
-        9,
-        "",
-    )
-});
-
 static POINTS_SQL: std::sync::LazyLock<MultiInsert> = std::sync::LazyLock::new(|| {
     MultiInsert::new(
         "INSERT INTO session_points (session_id, point, original, current, current_image,
@@ -313,7 +335,7 @@ static POINTS_SQL: std::sync::LazyLock<MultiInsert> = std::sync::LazyLock::new(|
 
 /// Inserts `rows` with `m`'s statements: as many rows a statement as the
 /// largest power of two not above what is left (at most [`MOST_ROWS`]), so
-/// an 18-sample batch takes two statements (16 + 2 rows) and a few cached
+/// the 18 points of a batch take two statements (16 + 2 rows) and a few cached
 /// statements serve every batch size. `bind(statement, first parameter,
 /// index of the row in rows, row)` binds one row's parameters.
 fn insert_many<R>(
@@ -378,7 +400,12 @@ impl Db {
             key: key.map(str::to_string),
             fingerprint: fingerprint.to_string(),
             frame,
-            rows: samples.iter().map(encode).collect(),
+            samples: encode_samples(samples),
+            n_original: samples
+                .iter()
+                .filter(|s| s.frame == Frame::Original)
+                .count() as i64,
+            n_current: samples.iter().filter(|s| s.frame == Frame::Current).count() as i64,
             points,
             pairing,
             created_by,

@@ -20,6 +20,9 @@
 //! counters kept with the session (`session_counters`, with the per-point
 //! state behind the pairs in `session_points`), updated in the same
 //! transaction as the batch; nothing reads the samples back to count them.
+//! A batch's samples are one JSON text in its own row (`batches.samples`,
+//! migration 0007): an upload inserts one row, not one per sample, and a
+//! session's samples are its batches' in order.
 
 use std::path::Path;
 use std::str::FromStr;
@@ -30,7 +33,7 @@ use sqlx::sqlite::{
 };
 use sqlx::{ConnectOptions, Row};
 
-use crate::session::{Acceptance, Frame, Method, Sample, SessionSpec};
+use crate::session::{Acceptance, Method, Sample, SessionSpec};
 
 pub mod cells;
 mod checkpoint;
@@ -217,11 +220,6 @@ fn sync_dir_of(path: &Path) -> Result<()> {
     };
     std::fs::File::open(dir)?.sync_all()?;
     Ok(())
-}
-
-fn json_vec(v: &Option<Vec<f64>>) -> Option<String> {
-    v.as_ref()
-        .map(|v| serde_json::to_string(v).unwrap_or_default())
 }
 
 fn decode<T: serde::de::DeserializeOwned>(col: &str, s: Option<String>) -> Result<Option<T>> {
@@ -501,61 +499,55 @@ impl Db {
 
     // ------------------------------------------------------------ samples
 
-    fn sample_rows(rows: Vec<sqlx::sqlite::SqliteRow>) -> Result<Vec<Sample>> {
-        rows.into_iter()
-            .map(|r| {
-                let frame: String = r.get(0);
-                Ok(Sample {
-                    frame: Frame::parse(&frame)
-                        .ok_or_else(|| sqlx::Error::Decode(format!("frame {frame:?}").into()))?,
-                    point: r.get(1),
-                    joints: decode("joints", r.get(2))?,
-                    position: decode("position", r.get(3))?,
-                    image: decode("image", r.get(4))?,
-                    depth: r.get(5),
-                })
-            })
-            .collect()
+    /// The samples of batch rows (their `samples` text), in the rows'
+    /// order.
+    fn batch_samples(rows: Vec<(String,)>) -> Result<Vec<Sample>> {
+        let mut out = Vec::new();
+        for (text,) in rows {
+            ingest::decode_samples(&text, &mut out)?;
+        }
+        Ok(out)
     }
 
-    /// All samples of a session in the order they were stored.
+    /// All samples of a session in the order they were stored: its
+    /// batches in order, each batch's samples in theirs.
     pub async fn samples(&self, session_id: &str) -> Result<Vec<Sample>> {
-        let rows = sqlx::query(
-            "SELECT frame, point, joints, position, image, depth FROM samples
-             WHERE session_id = ? ORDER BY batch_seq, idx",
-        )
-        .bind(session_id)
-        .fetch_all(&self.pool)
-        .await?;
-        Self::sample_rows(rows)
+        let rows = sqlx::query_as("SELECT samples FROM batches WHERE session_id = ? ORDER BY seq")
+            .bind(session_id)
+            .fetch_all(&self.pool)
+            .await?;
+        Self::batch_samples(rows)
     }
 
     /// The latest sample of each point in each frame, in the order they
     /// were stored: what [`crate::session::SessionSpec::latest`] keeps of
-    /// [`Db::samples`], read in one query through the per-point state
-    /// (one sample per point and frame, however many the session holds).
+    /// [`Db::samples`], read in one query through the per-point state:
+    /// only the batches that hold a point's latest sample (one per point
+    /// and frame at most, however many the session holds). Of their
+    /// samples, the last of each point and frame is kept: the pointer of
+    /// session_points names it, as no later sample of that point and frame
+    /// exists in any batch.
     pub async fn latest_samples(&self, session_id: &str) -> Result<Vec<Sample>> {
-        let rows = sqlx::query(
-            "SELECT frame, point, joints, position, image, depth FROM (
-                 SELECT s.batch_seq AS q, s.idx AS i, s.frame, s.point, s.joints, s.position,
-                        s.image, s.depth
-                 FROM session_points p JOIN samples s
-                   ON s.session_id = p.session_id AND s.batch_seq = p.original_seq
-                  AND s.idx = p.original_idx
-                 WHERE p.session_id = ?1
-                 UNION ALL
-                 SELECT s.batch_seq, s.idx, s.frame, s.point, s.joints, s.position,
-                        s.image, s.depth
-                 FROM session_points p JOIN samples s
-                   ON s.session_id = p.session_id AND s.batch_seq = p.current_seq
-                  AND s.idx = p.current_idx
-                 WHERE p.session_id = ?1)
-             ORDER BY q, i",
+        let rows = sqlx::query_as(
+            "SELECT samples FROM batches
+             WHERE session_id = ?1 AND seq IN (
+                 SELECT original_seq FROM session_points WHERE session_id = ?1
+                 UNION
+                 SELECT current_seq FROM session_points WHERE session_id = ?1)
+             ORDER BY seq",
         )
         .bind(session_id)
         .fetch_all(&self.pool)
         .await?;
-        Self::sample_rows(rows)
+        let all = Self::batch_samples(rows)?;
+        let mut seen = std::collections::BTreeSet::new();
+        let mut latest: Vec<Sample> = all
+            .into_iter()
+            .rev()
+            .filter(|s| seen.insert((s.point, s.frame)))
+            .collect();
+        latest.reverse();
+        Ok(latest)
     }
 
     /// Batch, sample and pair counts of a session, from its counters (one

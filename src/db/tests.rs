@@ -8,7 +8,7 @@ use sqlx::Connection;
 
 use super::writer::Lane;
 use super::*;
-use crate::session::{Method, SessionSpec};
+use crate::session::{Frame, Method, SessionSpec};
 
 async fn open() -> (tempfile::TempDir, Db) {
     let dir = tempfile::tempdir().unwrap();
@@ -897,4 +897,171 @@ fn a_wal_that_reached_the_restart_size_is_kept_when_it_starts_over() {
         tail_frames: 0,
     };
     assert_eq!(never.kept_bytes(), i64::MAX);
+}
+
+/// A sample with every optional field drawn at random (some absent), its
+/// numbers of all magnitudes, for the exactness of migration 0007.
+fn random_full_sample(rng: &mut impl Rng, frame: Frame) -> Sample {
+    let mut x = || -> f64 {
+        let m: f64 = rng.gen_range(-1.0..1.0);
+        m * 10f64.powi(rng.gen_range(-12..9))
+    };
+    let joints = (0..6).map(|_| x()).collect::<Vec<_>>();
+    let position = [x(), x(), x()];
+    let image = [x(), x()];
+    let depth = x();
+    let mut s = Sample {
+        frame,
+        point: 0,
+        joints: None,
+        position: None,
+        image: None,
+        depth: None,
+    };
+    s.point = rng.gen_range(-5..40);
+    if rng.gen_bool(0.6) {
+        s.joints = Some(joints);
+    }
+    if rng.gen_bool(0.6) {
+        s.position = Some(position);
+    }
+    if rng.gen_bool(0.4) {
+        s.image = Some(image);
+    }
+    if rng.gen_bool(0.4) {
+        s.depth = Some(depth);
+    }
+    s
+}
+
+#[tokio::test]
+async fn migration_0007_moves_every_sample_into_its_batch_exactly() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut conn = sqlx::sqlite::SqliteConnection::connect(&format!(
+        "sqlite://{}?mode=rwc",
+        dir.path().join("old.db").display()
+    ))
+    .await
+    .unwrap();
+    for sql in [
+        include_str!("../../migrations/0001_init.sql"),
+        include_str!("../../migrations/0002_cells_tokens.sql"),
+        include_str!("../../migrations/0003_counters.sql"),
+        include_str!("../../migrations/0004_acceptance.sql"),
+        include_str!("../../migrations/0005_domain_records.sql"),
+        include_str!("../../migrations/0006_samples_clustered.sql"),
+    ] {
+        sqlx::raw_sql(sql).execute(&mut conn).await.unwrap();
+    }
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+    // batch seq → (session, its samples in order); one batch of none.
+    let mut want: Vec<(i64, String, Vec<Sample>)> = Vec::new();
+    for (seq, sid) in (1..=30).zip(["a", "b", "c"].iter().cycle()) {
+        if seq <= 3 {
+            sqlx::query(
+                "INSERT INTO sessions (id, method, robot, created_at) VALUES (?, 'camera', '{}', 0)",
+            )
+            .bind(sid)
+            .execute(&mut conn)
+            .await
+            .unwrap();
+        }
+        let frame = if rng.gen_bool(0.5) {
+            Frame::Original
+        } else {
+            Frame::Current
+        };
+        let n = if seq == 7 { 0 } else { rng.gen_range(1..40) };
+        let batch: Vec<Sample> = (0..n)
+            .map(|_| random_full_sample(&mut rng, frame))
+            .collect();
+        sqlx::query("INSERT INTO batches (seq, id, session_id, frame, fingerprint, response, created_at) VALUES (?, ?, ?, ?, '', '', 0)")
+            .bind(seq)
+            .bind(format!("b{seq}"))
+            .bind(sid)
+            .bind(frame.as_str())
+            .execute(&mut conn)
+            .await
+            .unwrap();
+        // Stored as the writer stored samples before 0007: the vectors as
+        // serde_json's texts, depth as a REAL.
+        for (i, s) in batch.iter().enumerate() {
+            sqlx::query("INSERT INTO samples (session_id, batch_seq, idx, frame, point, joints, position, image, depth) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)")
+                .bind(sid)
+                .bind(seq)
+                .bind(i as i64)
+                .bind(s.frame.as_str())
+                .bind(s.point)
+                .bind(s.joints.as_ref().map(|v| serde_json::to_string(v).unwrap()))
+                .bind(s.position.map(|v| serde_json::to_string(&v).unwrap()))
+                .bind(s.image.map(|v| serde_json::to_string(&v).unwrap()))
+                .bind(s.depth)
+                .execute(&mut conn)
+                .await
+                .unwrap();
+        }
+        want.push((seq, sid.to_string(), batch));
+    }
+    sqlx::raw_sql(include_str!("../../migrations/0007_samples_in_batches.sql"))
+        .execute(&mut conn)
+        .await
+        .unwrap();
+    let rows: Vec<(i64, String, String)> =
+        sqlx::query_as("SELECT seq, session_id, samples FROM batches ORDER BY seq")
+            .fetch_all(&mut conn)
+            .await
+            .unwrap();
+    assert_eq!(rows.len(), want.len());
+    for ((seq, sid, text), (want_seq, want_sid, batch)) in rows.into_iter().zip(&want) {
+        assert_eq!((seq, &sid), (*want_seq, want_sid));
+        let mut got = Vec::new();
+        ingest::decode_samples(&text, &mut got).unwrap();
+        assert_eq!(&got, batch, "batch {seq}: {text}");
+    }
+    let left: Option<(String,)> =
+        sqlx::query_as("SELECT name FROM sqlite_master WHERE name = 'samples'")
+            .fetch_optional(&mut conn)
+            .await
+            .unwrap();
+    assert_eq!(left, None, "the samples table is gone");
+    // A session's samples in order come from the new index.
+    let plan: Vec<(i64, i64, i64, String)> = sqlx::query_as(
+        "EXPLAIN QUERY PLAN SELECT samples FROM batches WHERE session_id = 'a' ORDER BY seq",
+    )
+    .fetch_all(&mut conn)
+    .await
+    .unwrap();
+    assert!(
+        plan.iter().any(|r| r.3.contains("batches_by_session")),
+        "{plan:?}"
+    );
+}
+
+#[tokio::test]
+async fn a_batch_s_samples_are_read_back_exactly() {
+    let (_d, db) = open().await;
+    db.insert_session(&session("s", "camera", None))
+        .await
+        .unwrap();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+    let mut all = Vec::new();
+    for k in 0..5 {
+        let frame = if k % 2 == 0 {
+            Frame::Current
+        } else {
+            Frame::Original
+        };
+        let batch: Vec<Sample> = (0..25)
+            .map(|_| random_full_sample(&mut rng, frame))
+            .collect();
+        let pairing = Pairing {
+            camera: true,
+            grid_points: 0,
+        };
+        store_paired(&db, "s", None, "fp", batch.clone(), pairing)
+            .await
+            .unwrap();
+        all.extend(batch);
+    }
+    assert_eq!(db.samples("s").await.unwrap(), all);
 }
