@@ -2,9 +2,9 @@
 --
 -- Until now every sample was a row of `samples` (WITHOUT ROWID, keyed by
 -- session, batch and index): an 18-sample upload was 18 rows inserted into
--- one B-tree, 40 % of the single writer's time per batch in a profile at 64
--- clients, and the writer's thread was busy 95 % of the time, so it was
--- what bounded the upload rate. Readers never want one sample alone: an
+-- one B-tree, 115-170 us of the single writer's 410-560 us per batch at 64
+-- clients, and the writer's thread was on the CPU 99 % of the time, so it
+-- was what bounded the upload rate. Readers never want one sample alone: an
 -- estimate reads the latest sample of every point (a few whole batches, by
 -- the pointers of session_points), the points and advice read all of a
 -- session's samples in the order they were stored. So the samples of a
