@@ -381,10 +381,12 @@ impl Db {
         respond: impl FnOnce(&str, Counts) -> String + Send + 'static,
     ) -> Result<BatchOutcome> {
         let mut points: BTreeMap<i64, BatchPoint> = BTreeMap::new();
+        let mut n_original = 0;
         for (i, s) in samples.iter().enumerate() {
             let bp = points.entry(s.point).or_default();
             match s.frame {
                 Frame::Original => {
+                    n_original += 1;
                     bp.state.original = true;
                     bp.original_idx = Some(i as i64);
                 }
@@ -401,11 +403,8 @@ impl Db {
             fingerprint: fingerprint.to_string(),
             frame,
             samples: encode_samples(samples),
-            n_original: samples
-                .iter()
-                .filter(|s| s.frame == Frame::Original)
-                .count() as i64,
-            n_current: samples.iter().filter(|s| s.frame == Frame::Current).count() as i64,
+            n_original,
+            n_current: samples.len() as i64 - n_original,
             points,
             pairing,
             created_by,

@@ -675,8 +675,9 @@ async fn counters_agree_with_a_recount_of_all_samples() {
     }
 }
 
-#[tokio::test]
-async fn migration_0003_backfills_counters_of_existing_rows() {
+/// A database of an earlier schema, in a temporary directory: a connection
+/// to a new file on which `migrations` were run, in order.
+async fn old_database(migrations: &[&str]) -> (tempfile::TempDir, sqlx::SqliteConnection) {
     let dir = tempfile::tempdir().unwrap();
     let mut conn = sqlx::sqlite::SqliteConnection::connect(&format!(
         "sqlite://{}?mode=rwc",
@@ -684,10 +685,15 @@ async fn migration_0003_backfills_counters_of_existing_rows() {
     ))
     .await
     .unwrap();
-    sqlx::raw_sql(include_str!("../../migrations/0001_init.sql"))
-        .execute(&mut conn)
-        .await
-        .unwrap();
+    for sql in migrations {
+        sqlx::raw_sql(sql).execute(&mut conn).await.unwrap();
+    }
+    (dir, conn)
+}
+
+#[tokio::test]
+async fn migration_0003_backfills_counters_of_existing_rows() {
+    let (_dir, mut conn) = old_database(&[include_str!("../../migrations/0001_init.sql")]).await;
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
     let mut want = Vec::new();
     let mut want_latest = Vec::new();
@@ -902,57 +908,34 @@ fn a_wal_that_reached_the_restart_size_is_kept_when_it_starts_over() {
 /// A sample with every optional field drawn at random (some absent), its
 /// numbers of all magnitudes, for the exactness of migration 0007.
 fn random_full_sample(rng: &mut impl Rng, frame: Frame) -> Sample {
-    let mut x = || -> f64 {
-        let m: f64 = rng.gen_range(-1.0..1.0);
-        m * 10f64.powi(rng.gen_range(-12..9))
-    };
-    let joints = (0..6).map(|_| x()).collect::<Vec<_>>();
-    let position = [x(), x(), x()];
-    let image = [x(), x()];
-    let depth = x();
-    let mut s = Sample {
+    let mut x = || -> f64 { rng.gen_range(-1.0..1.0) * 10f64.powi(rng.gen_range(-12..9)) };
+    let (joints, position, image, depth) = (
+        (0..6).map(|_| x()).collect::<Vec<_>>(),
+        [x(), x(), x()],
+        [x(), x()],
+        x(),
+    );
+    Sample {
         frame,
-        point: 0,
-        joints: None,
-        position: None,
-        image: None,
-        depth: None,
-    };
-    s.point = rng.gen_range(-5..40);
-    if rng.gen_bool(0.6) {
-        s.joints = Some(joints);
+        point: rng.gen_range(-5..40),
+        joints: rng.gen_bool(0.6).then_some(joints),
+        position: rng.gen_bool(0.6).then_some(position),
+        image: rng.gen_bool(0.4).then_some(image),
+        depth: rng.gen_bool(0.4).then_some(depth),
     }
-    if rng.gen_bool(0.6) {
-        s.position = Some(position);
-    }
-    if rng.gen_bool(0.4) {
-        s.image = Some(image);
-    }
-    if rng.gen_bool(0.4) {
-        s.depth = Some(depth);
-    }
-    s
 }
 
 #[tokio::test]
 async fn migration_0007_moves_every_sample_into_its_batch_exactly() {
-    let dir = tempfile::tempdir().unwrap();
-    let mut conn = sqlx::sqlite::SqliteConnection::connect(&format!(
-        "sqlite://{}?mode=rwc",
-        dir.path().join("old.db").display()
-    ))
-    .await
-    .unwrap();
-    for sql in [
+    let (_dir, mut conn) = old_database(&[
         include_str!("../../migrations/0001_init.sql"),
         include_str!("../../migrations/0002_cells_tokens.sql"),
         include_str!("../../migrations/0003_counters.sql"),
         include_str!("../../migrations/0004_acceptance.sql"),
         include_str!("../../migrations/0005_domain_records.sql"),
         include_str!("../../migrations/0006_samples_clustered.sql"),
-    ] {
-        sqlx::raw_sql(sql).execute(&mut conn).await.unwrap();
-    }
+    ])
+    .await;
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
     // batch seq → (session, its samples in order); one batch of none.
     let mut want: Vec<(i64, String, Vec<Sample>)> = Vec::new();
