@@ -43,18 +43,12 @@ impl Db {
         let c = c.clone();
         self.writer()
             .write(move |conn| {
-                Box::pin(async move {
-                    sqlx::query(
-                        "INSERT INTO cells (id, name, created_at, created_by) VALUES (?, ?, ?, ?)",
-                    )
-                    .bind(&c.id)
-                    .bind(&c.name)
-                    .bind(c.created_at)
-                    .bind(&c.created_by)
-                    .execute(&mut *conn)
-                    .await?;
-                    Ok(())
-                })
+                conn.prepare_cached(
+                    "INSERT INTO cells (id, name, created_at, created_by) VALUES (?, ?, ?, ?)",
+                )
+                .and_then(|mut st| st.execute((&c.id, &c.name, c.created_at, &c.created_by)))
+                .map(|_| ())
+                .map_err(super::writer::sqlite_error)
             })
             .await
     }
@@ -90,22 +84,23 @@ impl Db {
         let t = t.clone();
         self.writer()
             .write(move |conn| {
-                Box::pin(async move {
-                    sqlx::query(
-                        "INSERT INTO tokens (id, cell_id, scope, label, hash, created_at, created_by, revoked_at)
-                         VALUES (?, ?, ?, ?, ?, ?, ?, NULL)",
-                    )
-                    .bind(&t.id)
-                    .bind(&t.cell_id)
-                    .bind(&t.scope)
-                    .bind(&t.label)
-                    .bind(&t.hash)
-                    .bind(t.created_at)
-                    .bind(&t.created_by)
-                    .execute(&mut *conn)
-                    .await?;
-                    Ok(())
+                conn.prepare_cached(
+                    "INSERT INTO tokens (id, cell_id, scope, label, hash, created_at, created_by, revoked_at)
+                     VALUES (?, ?, ?, ?, ?, ?, ?, NULL)",
+                )
+                .and_then(|mut st| {
+                    st.execute((
+                        &t.id,
+                        &t.cell_id,
+                        &t.scope,
+                        &t.label,
+                        &t.hash,
+                        t.created_at,
+                        &t.created_by,
+                    ))
                 })
+                .map(|_| ())
+                .map_err(super::writer::sqlite_error)
             })
             .await
     }
@@ -137,18 +132,12 @@ impl Db {
         let (cell_id, token_id) = (cell_id.to_string(), token_id.to_string());
         self.writer()
             .write(move |conn| {
-                Box::pin(async move {
-                    let n = sqlx::query(
-                        "UPDATE tokens SET revoked_at = COALESCE(revoked_at, ?) WHERE id = ? AND cell_id = ?",
-                    )
-                    .bind(now)
-                    .bind(&token_id)
-                    .bind(&cell_id)
-                    .execute(&mut *conn)
-                    .await?
-                    .rows_affected();
-                    Ok(n > 0)
-                })
+                conn.prepare_cached(
+                    "UPDATE tokens SET revoked_at = COALESCE(revoked_at, ?) WHERE id = ? AND cell_id = ?",
+                )
+                .and_then(|mut st| st.execute((now, &token_id, &cell_id)))
+                .map(|n| n > 0)
+                .map_err(super::writer::sqlite_error)
             })
             .await
     }

@@ -330,21 +330,22 @@ impl Db {
         let r = r.clone();
         self.writer
             .write(move |c| {
-                Box::pin(async move {
-                    sqlx::query(
-                        "INSERT INTO robots (id, name, model, created_at, cell_id, created_by)
-                         VALUES (?, ?, ?, ?, ?, ?)",
-                    )
-                    .bind(&r.id)
-                    .bind(&r.name)
-                    .bind(r.model.json())
-                    .bind(r.created_at)
-                    .bind(&r.cell_id)
-                    .bind(&r.created_by)
-                    .execute(&mut *c)
-                    .await?;
-                    Ok(())
+                c.prepare_cached(
+                    "INSERT INTO robots (id, name, model, created_at, cell_id, created_by)
+                     VALUES (?, ?, ?, ?, ?, ?)",
+                )
+                .and_then(|mut st| {
+                    st.execute((
+                        &r.id,
+                        &r.name,
+                        r.model.json(),
+                        r.created_at,
+                        &r.cell_id,
+                        &r.created_by,
+                    ))
                 })
+                .map(|_| ())
+                .map_err(writer::sqlite_error)
             })
             .await
     }
@@ -389,31 +390,33 @@ impl Db {
         let s = s.clone();
         self.writer
             .write(move |c| {
-                Box::pin(async move {
-                    sqlx::query(
-                        "INSERT INTO sessions (id, method, label, robot_id, robot, grid, camera, created_at,
-                                               cell_id, created_by, acceptance)
-                         VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                    )
-                    .bind(&s.id)
-                    .bind(&s.method)
-                    .bind(&s.label)
-                    .bind(&s.robot_id)
-                    .bind(s.robot.json())
-                    .bind(s.grid.as_ref().map(Stored::json))
-                    .bind(s.camera.as_ref().map(Stored::json))
-                    .bind(s.created_at)
-                    .bind(&s.cell_id)
-                    .bind(&s.created_by)
-                    .bind(s.acceptance.as_ref().map(acceptance_json))
-                    .execute(&mut *c)
-                    .await?;
-                    sqlx::query("INSERT INTO session_counters (session_id) VALUES (?)")
-                        .bind(&s.id)
-                        .execute(&mut *c)
-                        .await?;
-                    Ok(())
+                let acceptance = s.acceptance.as_ref().map(acceptance_json);
+                c.prepare_cached(
+                    "INSERT INTO sessions (id, method, label, robot_id, robot, grid, camera, created_at,
+                                           cell_id, created_by, acceptance)
+                     VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                )
+                .and_then(|mut st| {
+                    st.execute(rusqlite::params![
+                        &s.id,
+                        &s.method,
+                        &s.label,
+                        &s.robot_id,
+                        s.robot.json(),
+                        s.grid.as_ref().map(Stored::json),
+                        s.camera.as_ref().map(Stored::json),
+                        s.created_at,
+                        &s.cell_id,
+                        &s.created_by,
+                        acceptance,
+                    ])
                 })
+                .and_then(|_| {
+                    c.prepare_cached("INSERT INTO session_counters (session_id) VALUES (?)")?
+                        .execute([&s.id])
+                })
+                .map(|_| ())
+                .map_err(writer::sqlite_error)
             })
             .await
     }

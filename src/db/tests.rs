@@ -88,10 +88,8 @@ fn hold_writer(db: &Db, ms: u64) -> tokio::task::JoinHandle<Result<()>> {
     let w = db.writer().clone();
     tokio::spawn(async move {
         w.write(move |_c| {
-            Box::pin(async move {
-                tokio::time::sleep(std::time::Duration::from_millis(ms)).await;
-                Ok(())
-            })
+            std::thread::sleep(std::time::Duration::from_millis(ms));
+            Ok(())
         })
         .await
     })
@@ -246,15 +244,15 @@ async fn a_failing_job_does_not_fail_its_group() {
         let w = db.writer().clone();
         tokio::spawn(async move {
             w.write(|c| {
-                Box::pin(async move {
-                    sqlx::query("INSERT INTO robots (id, name, model, created_at) VALUES ('r', 'r', '{}', 0)")
-                        .execute(&mut *c)
-                        .await?;
-                    if true {
-                        panic!("job panics after a write");
-                    }
-                    Ok(())
-                })
+                c.execute(
+                    "INSERT INTO robots (id, name, model, created_at) VALUES ('r', 'r', '{}', 0)",
+                    [],
+                )
+                .map_err(writer::sqlite_error)?;
+                if true {
+                    panic!("job panics after a write");
+                }
+                Ok(())
             })
             .await
         })
@@ -302,15 +300,13 @@ async fn the_writer_commits_in_wal_and_leaves_the_sync_to_its_thread() {
     let (journal, sync): (String, i64) = db
         .writer()
         .write(|c| {
-            Box::pin(async move {
-                let j: String = sqlx::query_scalar("PRAGMA journal_mode")
-                    .fetch_one(&mut *c)
-                    .await?;
-                let s: i64 = sqlx::query_scalar("PRAGMA synchronous")
-                    .fetch_one(&mut *c)
-                    .await?;
-                Ok((j, s))
-            })
+            let j: String = c
+                .query_row("PRAGMA journal_mode", [], |r| r.get(0))
+                .map_err(writer::sqlite_error)?;
+            let s: i64 = c
+                .query_row("PRAGMA synchronous", [], |r| r.get(0))
+                .map_err(writer::sqlite_error)?;
+            Ok((j, s))
         })
         .await
         .unwrap();
@@ -350,13 +346,9 @@ async fn writer_with(dir: &std::path::Path, sync: writer::SyncFn) -> (Writer, Sq
 
 fn insert(w: &Writer, x: i64) -> impl std::future::Future<Output = Result<()>> + '_ {
     w.write(move |c| {
-        Box::pin(async move {
-            sqlx::query("INSERT INTO t (x) VALUES (?)")
-                .bind(x)
-                .execute(&mut *c)
-                .await?;
-            Ok(())
-        })
+        c.execute("INSERT INTO t (x) VALUES (?)", [x])
+            .map(|_| ())
+            .map_err(writer::sqlite_error)
     })
 }
 
@@ -461,12 +453,11 @@ async fn until_queued(w: &Writer, what: &str, f: impl Fn((usize, usize, usize)) 
     panic!("never {what}: {:?}", w.queued());
 }
 
-/// A short write (`short_direct`: a direct job in the short lane, else an
-/// async job) sent while a group of batches 1..=8 runs (batch 9 waiting)
-/// cuts the group after the batch running: it commits in the next group,
-/// with at most `BULK_WITH_SHORT` batches, before the last batches.
-/// Returns the order in which the rows were written, and the groups
-/// committed after batch 0's.
+/// A short write (`short_direct`: a direct job in the short lane, else
+/// one sent with [`Writer::write`], which is the same) sent while a group
+/// of batches 1..=8 runs (batch 9 waiting) cuts the group after the batch
+/// running and joins it. Returns the order in which the rows were written,
+/// and the groups committed after batch 0's.
 async fn cut_by_a_short_write(short_direct: bool) -> (Vec<i64>, u64) {
     use std::sync::mpsc::channel;
     let dir = tempfile::tempdir().unwrap();
@@ -534,15 +525,10 @@ async fn a_short_write_cuts_a_long_group_of_batches() {
             "{short_direct}: {order:?}"
         );
         assert_eq!(order[..2], [0, 1], "{order:?}");
-        if short_direct {
-            // It joins batch 1's group, right after it; batches 2..=9 are
-            // the next group.
-            assert_eq!(at(100), 2, "{order:?}");
-            assert_eq!(groups, 2, "{order:?}");
-        } else {
-            // Batch 1; the short write with batches 2..=5; batches 6..=9.
-            assert_eq!(groups, 3, "{order:?}");
-        }
+        // It joins batch 1's group, right after it; batches 2..=9 are the
+        // next group.
+        assert_eq!(at(100), 2, "{short_direct}: {order:?}");
+        assert_eq!(groups, 2, "{short_direct}: {order:?}");
     }
 }
 

@@ -6,12 +6,11 @@
 //! [`Writer::write`] sends a job (a closure over the write connection) down
 //! a bounded channel and waits for its acknowledgement. The writer task
 //! takes every job waiting (up to [`MAX_GROUP`]; measurement batches, at
-//! most [`BULK_GROUP`] a group), opens `BEGIN IMMEDIATE`,
-//! runs each job inside its own `SAVEPOINT` (released together with the
-//! opening of the next job's, in one round trip), and `COMMIT`s once. A
-//! job that fails is rolled back to its savepoint and answered with its
-//! error; the other jobs of the group are kept. If the commit itself fails
-//! nothing of the group is acknowledged.
+//! most [`BULK_GROUP`] a group), opens `BEGIN IMMEDIATE`, runs each job
+//! inside its own `SAVEPOINT`, and `COMMIT`s once. A job that fails is
+//! rolled back to its savepoint and answered with its error; the other
+//! jobs of the group are kept. If the commit itself fails nothing of the
+//! group is acknowledged.
 //!
 //! # Durability: the WAL is synced off the writer's thread
 //!
@@ -36,23 +35,23 @@
 //! in a lane of their own: a group takes every short write waiting and,
 //! while there are any, only [`BULK_WITH_SHORT`] batches, so a short write
 //! never waits for a group of hundreds of uploads. Short writes are the
-//! async jobs ([`Writer::write`]: sessions, tokens, ...) and the direct
-//! jobs in [`Lane::Short`]: the rows of an estimate or a replan, and the
-//! batches a control loop marks urgent. A short write that arrives while a
-//! long group runs cuts it short: the group stops taking batches (those
-//! not run yet go first into the next group) and commits. A direct short
-//! write joins the group it cut, as its last jobs, so it waits for at most
-//! one batch, one commit and the syncs, not for the batches of 63 clients;
-//! an async one needs the connection's own thread, so the next group is
-//! the short one (one batch, two commits).
+//! jobs of [`Writer::write`] (sessions, tokens, the rows of an estimate or
+//! a replan, ...) and the batches a control loop marks urgent
+//! ([`Lane::Short`]). A short write that arrives while a long group runs
+//! cuts it short: the group stops taking batches (those not run yet go
+//! first into the next group), the short writes waiting join it as its
+//! last jobs, and it commits; so a short write waits for at most one
+//! batch, one commit and the syncs, not for the batches of 63 clients.
 //!
-//! A bulk job is synchronous and runs on the writer's own thread, on the
-//! write connection's SQLite handle itself (through `rusqlite`, while
-//! sqlx's connection thread is held off with
-//! [`SqliteConnection::lock_handle`]): its statements are function calls,
-//! not round trips to the connection's thread. All bulk jobs of a group
-//! run under one such lock, each in its own savepoint; the lock costs one
-//! round trip per group, where each statement of an async job costs one.
+//! Every job is synchronous and runs on the writer's own thread, on the
+//! write connection's SQLite handle itself, through `rusqlite`: its
+//! statements are function calls, not round trips to another thread. The
+//! connection is opened (and migrated) by sqlx; the writer takes its
+//! handle from sqlx once, when it starts ([`SqliteConnection::lock_handle`],
+//! which keeps sqlx's own thread for the connection off it), and gives it
+//! back only to close the connection. (Taking and giving it back around
+//! every group, as the writer did until 21 Dec 2026, hung for good in
+//! about one of ten runs of the load bench; see `run` below.)
 //!
 //! The writer is a thread of its own (a single-threaded runtime), so the
 //! statements of a group do not wait behind request handlers for a turn
@@ -66,8 +65,8 @@
 //!
 //! # Adding a write
 //!
-//! A write is an `async` block over `&mut SqliteConnection`, boxed; put it
-//! in a `Db` method (in its own file, e.g. `src/db/cells.rs`):
+//! A write is a closure over `&rusqlite::Connection`; put it in a `Db`
+//! method (in its own file, e.g. `src/db/cells.rs`):
 //!
 //! ```ignore
 //! impl Db {
@@ -75,14 +74,10 @@
 //!         let c = c.clone(); // the job must own what it uses
 //!         self.writer
 //!             .write(move |conn| {
-//!                 Box::pin(async move {
-//!                     sqlx::query("INSERT INTO cells (id, name) VALUES (?, ?)")
-//!                         .bind(&c.id)
-//!                         .bind(&c.name)
-//!                         .execute(&mut *conn)
-//!                         .await?;
-//!                     Ok(())
-//!                 })
+//!                 conn.prepare_cached("INSERT INTO cells (id, name) VALUES (?, ?)")
+//!                     .and_then(|mut st| st.execute((&c.id, &c.name)))
+//!                     .map(|_| ())
+//!                     .map_err(writer::sqlite_error)
 //!             })
 //!             .await
 //!     }
@@ -91,23 +86,19 @@
 //!
 //! Rules for a job: do not `BEGIN`/`COMMIT` (the writer does; use nested
 //! `SAVEPOINT`s, not named `job`, if a job needs its own partial rollback,
-//! and release them before returning); each query is a round trip to the
-//! connection's thread, so send statements that need no answer in between
-//! as one query string (sqlx runs every statement of it); return `Err` to
-//! undo everything the job did; keep CPU work (parsing, estimation) out of
-//! the job, it holds up the whole group; the value returned (`T`) reaches
-//! the caller only after the group is durable (its WAL frames synced).
+//! and release them before returning); prefer `prepare_cached`, so a
+//! statement is prepared once for the writer's life; return `Err` to undo
+//! everything the job did; keep CPU work (parsing, estimation) out of the
+//! job, it holds up the whole group; the value returned (`T`) reaches the
+//! caller only after the group is durable (its WAL frames synced).
 
 use std::any::Any;
 use std::collections::VecDeque;
-use std::future::Future;
 use std::panic::AssertUnwindSafe;
 use std::path::PathBuf;
-use std::pin::Pin;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{mpsc as std_mpsc, Arc};
 
-use futures_util::FutureExt;
 use sqlx::sqlite::SqliteConnection;
 use sqlx::Connection;
 use tokio::sync::{mpsc, oneshot};
@@ -139,12 +130,8 @@ pub const BULK_WITH_SHORT: usize = 4;
 /// ms; at most 3: fresh uploads fell to 3,238 and 3,445 /s.
 pub const BULK_GROUP: usize = 8;
 
-/// The future a write job returns: it borrows the write connection.
-pub type WriteFuture<'c, T> = Pin<Box<dyn Future<Output = Result<T>> + Send + 'c>>;
-
 type Output = Box<dyn Any + Send>;
-type RunFn = Box<dyn for<'c> FnOnce(&'c mut SqliteConnection) -> WriteFuture<'c, Output> + Send>;
-/// A bulk job: synchronous, on the write connection's handle.
+/// A write job: synchronous, on the write connection's handle.
 type BulkFn = Box<dyn FnOnce(&rusqlite::Connection) -> Result<Output> + Send>;
 type Reply = oneshot::Sender<Result<Output>>;
 /// The answers of a committed group, waiting for the sync.
@@ -161,11 +148,6 @@ pub fn sync_wal_of(db_path: &std::path::Path) -> SyncFn {
     wal.push("-wal");
     let wal = PathBuf::from(wal);
     Box::new(move || std::fs::File::open(&wal)?.sync_data())
-}
-
-struct Job {
-    run: RunFn,
-    reply: Reply,
 }
 
 struct BulkJob {
@@ -193,15 +175,14 @@ struct Inbox {
 }
 
 impl Inbox {
-    /// Whether a short write (async, or direct in [`Lane::Short`]) waits:
-    /// a long group then stops taking batches (see the module doc).
+    /// Whether a short write (or a close) waits: a long group then stops
+    /// taking batches (see the module doc).
     fn short_waiting(&self) -> bool {
         !self.msgs.is_empty() || !self.short.is_empty()
     }
 }
 
 enum Msg {
-    Job(Job),
     /// Finish the jobs sent before, close the connection, answer.
     Close(oneshot::Sender<()>),
 }
@@ -270,9 +251,8 @@ impl Writer {
         };
         // The writer runs on a thread of its own (with its own
         // single-threaded runtime), not as a task among the request
-        // handlers: each of its statements is a round trip to the
-        // connection's thread, and on a busy runtime every one of them
-        // would wait in line behind the HTTP tasks before the next.
+        // handlers: on a busy runtime each group would wait in line behind
+        // the HTTP tasks.
         let runtime = tokio::runtime::Builder::new_current_thread()
             .enable_all()
             .build()?;
@@ -312,23 +292,24 @@ impl Writer {
     }
 
     /// Runs `job` on the write connection inside the next group's
-    /// transaction; returns its value once the group is committed (on
-    /// disk), or its error (nothing it did is kept).
+    /// transaction, as a short write (ahead of the measurement batches);
+    /// returns its value once the group is committed (on disk), or its
+    /// error (nothing it did is kept). The same as [`Writer::write_direct`]
+    /// in [`Lane::Short`].
     pub async fn write<T, F>(&self, job: F) -> Result<T>
     where
         T: Send + 'static,
-        F: for<'c> FnOnce(&'c mut SqliteConnection) -> WriteFuture<'c, T> + Send + 'static,
+        F: FnOnce(&rusqlite::Connection) -> Result<T> + Send + 'static,
     {
-        send(&self.tx, job).await
+        self.write_direct(Lane::Short, job).await
     }
 
-    /// Like [`Writer::write`], for a synchronous job that runs on the
-    /// writer's thread, directly on the write connection's handle (same
-    /// transaction, same rules as [`Writer::write`]): no round trip to
-    /// sqlx's connection thread per statement. In [`Lane::Bulk`] (the
-    /// measurement batches that make up the load) it waits with the other
-    /// batches, and a group that holds short writes takes at most
-    /// [`BULK_WITH_SHORT`] of them; in [`Lane::Short`] it is a short write.
+    /// Runs `job` on the writer's thread, directly on the write
+    /// connection's handle, inside the next group's transaction (see
+    /// [`Writer::write`]). In [`Lane::Bulk`] (the measurement batches that
+    /// make up the load) it waits with the other batches, and a group that
+    /// holds short writes takes at most [`BULK_WITH_SHORT`] of them; in
+    /// [`Lane::Short`] it is a short write.
     pub async fn write_direct<T, F>(&self, lane: Lane, job: F) -> Result<T>
     where
         T: Send + 'static,
@@ -347,8 +328,8 @@ impl Writer {
         downcast(answer.await.map_err(|_| closed())??)
     }
 
-    /// Jobs sent and not yet taken by the writer: (async, direct short,
-    /// direct bulk).
+    /// Messages and jobs sent and not yet taken by the writer: (closes,
+    /// short writes, batches).
     #[cfg(test)]
     pub(crate) fn queued(&self) -> (usize, usize, usize) {
         (
@@ -365,22 +346,6 @@ impl Writer {
             let _ = rx.await;
         }
     }
-}
-
-async fn send<T, F>(tx: &mpsc::Sender<Msg>, job: F) -> Result<T>
-where
-    T: Send + 'static,
-    F: for<'c> FnOnce(&'c mut SqliteConnection) -> WriteFuture<'c, T> + Send + 'static,
-{
-    let run: RunFn = Box::new(move |conn: &mut SqliteConnection| {
-        let fut = job(conn);
-        Box::pin(async move { fut.await.map(|v| Box::new(v) as Output) })
-    });
-    let (reply, answer) = oneshot::channel();
-    tx.send(Msg::Job(Job { run, reply }))
-        .await
-        .map_err(|_| closed())?;
-    downcast(answer.await.map_err(|_| closed())??)
 }
 
 fn downcast<T: 'static>(out: Output) -> Result<T> {
@@ -496,23 +461,91 @@ async fn run(
     mut syncer: Syncer,
     stats: Arc<Counters>,
 ) {
-    // The write connection's handle as `rusqlite` sees it, for the bulk
-    // jobs; made under the first lock of the handle, used only under one,
-    // and dropped (finalizing its cached statements) before the
-    // connection closes.
-    let mut direct: Option<rusqlite::Connection> = None;
-    let mut msgs = Vec::with_capacity(MAX_GROUP);
+    // The write connection's SQLite handle is taken from sqlx once, for
+    // the writer's whole life, and used through `rusqlite` on this thread
+    // only. Taking and giving it back around every group (sqlx's
+    // `lock_handle`, a hand-over of a mutex with the connection's own
+    // thread) hung for good about once in ten runs of the load bench:
+    // the writer waited for the handle while sqlx's thread waited to take
+    // it back, and no write was answered again.
+    let mut handle = match conn.lock_handle().await {
+        Ok(h) => h,
+        Err(e) => {
+            tracing::error!(error = %e, "the writer cannot take the write connection's handle");
+            return refuse_all(inbox, syncer, &e).await;
+        }
+    };
+    // SAFETY: the wrapper does not close the handle when dropped, and it is
+    // used only on this thread while `handle` keeps sqlx's connection
+    // thread from touching the database handle or any of its statements;
+    // it is dropped (finalizing its cached statements) before `handle`, and
+    // both before the connection is closed. The handle does not change for
+    // the connection's life.
+    let direct = match unsafe { rusqlite::Connection::from_handle(handle.as_raw_handle().as_ptr()) }
+    {
+        Ok(d) => d,
+        Err(e) => {
+            let e = sqlite_error(e);
+            tracing::error!(error = %e, "the writer cannot use the write connection's handle");
+            drop(handle);
+            return refuse_all(inbox, syncer, &e).await;
+        }
+    };
+    // Room for every statement of the jobs (the multi-row inserts come in
+    // several sizes).
+    direct.set_prepared_statement_cache_capacity(64);
+    let close = serve(&direct, &mut inbox, &mut syncer, &stats).await;
+    // Every group committed is synced and answered before the connection
+    // closes.
+    syncer.finish();
+    drop(direct);
+    drop(handle);
+    if let Err(e) = conn.close().await {
+        tracing::warn!(error = %e, "closing the write connection");
+    }
+    if let Some(tx) = close {
+        let _ = tx.send(());
+    }
+}
+
+/// Answers every job with `why` until every handle is dropped or a close
+/// comes (a writer that could not start).
+async fn refuse_all(mut inbox: Inbox, mut syncer: Syncer, why: &sqlx::Error) {
+    syncer.finish();
+    loop {
+        let job = tokio::select! {
+            m = inbox.msgs.recv() => match m {
+                Some(Msg::Close(tx)) => { let _ = tx.send(()); return; }
+                None => return,
+            },
+            j = inbox.short.recv() => j,
+            j = inbox.bulk.recv() => j,
+        };
+        if let Some(j) = job {
+            let _ = j.reply.send(Err(failed("writer not started", why)));
+        }
+    }
+}
+
+/// The writer's loop: groups until a close (returned, to be answered once
+/// the connection is closed) or until every handle is dropped (`None`).
+async fn serve(
+    direct: &rusqlite::Connection,
+    inbox: &mut Inbox,
+    syncer: &mut Syncer,
+    stats: &Counters,
+) -> Option<oneshot::Sender<()>> {
+    let mut msgs = Vec::new();
     let mut short = Vec::new();
     // Batches received and not yet run, oldest first (a group cut short
     // leaves some here).
     let mut pending: Vec<BulkJob> = Vec::with_capacity(MAX_GROUP);
     let mut bulk = Vec::with_capacity(MAX_GROUP);
-    let mut group = Vec::with_capacity(MAX_GROUP);
     loop {
-        // With nothing left over: the first message of any lane (async
-        // short writes first, then direct short jobs), then what else
-        // waits: every short write, and batches up to the group's size, or
-        // only a few when short writes are in the group.
+        // With nothing left over: the first message of any lane (a close
+        // first, then short writes, then batches), then what else waits:
+        // every short write, and batches up to the group's size, or only a
+        // few when short writes are in the group.
         if pending.is_empty() {
             let open = tokio::select! {
                 biased;
@@ -523,14 +556,12 @@ async fn run(
             if !open {
                 // Every handle was dropped: the connection goes with the
                 // task.
-                syncer.finish();
-                release_direct(&mut conn, &mut direct).await;
-                break;
+                return None;
             }
         }
         take_waiting(&mut inbox.msgs, &mut msgs, MAX_GROUP);
         take_waiting(&mut inbox.short, &mut short, MAX_GROUP);
-        let room = if msgs.is_empty() && short.is_empty() {
+        let room = if short.is_empty() {
             BULK_GROUP
         } else {
             BULK_WITH_SHORT
@@ -538,40 +569,30 @@ async fn run(
         if pending.len() < room {
             take_waiting(&mut inbox.bulk, &mut pending, room);
         }
-        let closing = msgs.iter().any(|m| matches!(m, Msg::Close(_)));
-        if closing {
-            // The batches sent before the close are finished too.
+        let close = msgs.drain(..).map(|Msg::Close(tx)| tx).next();
+        if close.is_some() {
+            // The writes sent before the close are finished too.
             take_waiting(&mut inbox.short, &mut short, usize::MAX);
             take_waiting(&mut inbox.bulk, &mut pending, usize::MAX);
         }
-        // Direct short jobs first, then the oldest batches.
-        let take = if closing {
+        // Short writes first, then the oldest batches.
+        let take = if close.is_some() {
             pending.len()
         } else {
             room.min(pending.len())
         };
         bulk.append(&mut short);
         bulk.extend(pending.drain(..take));
-        let mut close = None;
-        for m in msgs.drain(..) {
-            match m {
-                Msg::Job(j) if close.is_none() => group.push(j),
-                Msg::Job(j) => {
-                    let _ = j.reply.send(Err(closed()));
-                }
-                Msg::Close(tx) => close = Some(tx),
-            }
-        }
-        if !group.is_empty() || !bulk.is_empty() {
-            let cut = (!closing).then_some(&mut inbox);
-            commit_group(&mut conn, &mut direct, &mut bulk, &mut group, &syncer, cut).await;
+        if !bulk.is_empty() {
+            let cut = close.is_none().then_some(&mut *inbox);
+            commit_group(direct, &mut bulk, syncer, cut);
             // Batches a cut left unrun go first into the next group.
             if !bulk.is_empty() {
                 bulk.append(&mut pending);
                 std::mem::swap(&mut bulk, &mut pending);
             }
             if stats.wal_restart.swap(false, Ordering::Relaxed) {
-                restart_wal(&mut conn).await;
+                restart_wal(direct);
             }
         }
         if let Some(tx) = close {
@@ -579,30 +600,19 @@ async fn run(
                 msgs: rx,
                 short: short_rx,
                 bulk: bulk_rx,
-            } = &mut inbox;
+            } = inbox;
             rx.close();
             short_rx.close();
             bulk_rx.close();
-            while let Ok(m) = rx.try_recv() {
-                if let Msg::Job(j) = m {
-                    let _ = j.reply.send(Err(closed()));
-                }
-            }
+            // Another close waiting is let go (its caller stops waiting).
+            while rx.try_recv().is_ok() {}
             for j in std::iter::from_fn(|| short_rx.try_recv().ok())
                 .chain(std::iter::from_fn(|| bulk_rx.try_recv().ok()))
                 .chain(pending.drain(..))
             {
                 let _ = j.reply.send(Err(closed()));
             }
-            // Every group committed is synced and answered before the
-            // connection closes.
-            syncer.finish();
-            release_direct(&mut conn, &mut direct).await;
-            if let Err(e) = conn.close().await {
-                tracing::warn!(error = %e, "closing the write connection");
-            }
-            let _ = tx.send(());
-            return;
+            return Some(tx);
         }
     }
 }
@@ -619,11 +629,15 @@ async fn run(
 /// every commit extending it. The checkpointer therefore copies the WAL
 /// until little is left and then asks (through the flag) for this short
 /// checkpoint, which copies the rest while no group is running.
-async fn restart_wal(conn: &mut SqliteConnection) {
-    match sqlx::query_as::<_, (i64, i64, i64)>("PRAGMA wal_checkpoint(PASSIVE)")
-        .fetch_one(&mut *conn)
-        .await
-    {
+fn restart_wal(direct: &rusqlite::Connection) {
+    let res = direct.query_row("PRAGMA wal_checkpoint(PASSIVE)", [], |r| {
+        Ok((
+            r.get::<_, i64>(0)?,
+            r.get::<_, i64>(1)?,
+            r.get::<_, i64>(2)?,
+        ))
+    });
+    match res {
         Ok((busy, log, copied)) => {
             tracing::debug!(
                 busy,
@@ -636,63 +650,35 @@ async fn restart_wal(conn: &mut SqliteConnection) {
     }
 }
 
-async fn exec(conn: &mut SqliteConnection, sql: &str) -> Result<()> {
-    sqlx::query(sql).execute(&mut *conn).await.map(|_| ())
-}
-
 fn failed(what: &str, e: &sqlx::Error) -> sqlx::Error {
     sqlx::Error::Protocol(format!("group commit: {what}: {e}"))
 }
 
-/// Runs the group (`bulk` jobs first, then `group`) in one transaction;
-/// once committed, its answers go to the sync thread (a group that fails
-/// is answered here). Whether it committed. With `cut`, the group stops
-/// taking bulk jobs once a short write waits (after at least one), after
-/// the direct short writes waiting, which join it; the jobs not run stay
-/// in `bulk`.
-///
-/// Each job runs in a savepoint of its own. For the async jobs the release
-/// of the previous job's savepoint and the opening of the next one go to
-/// the connection as one round trip (`COMMIT` ends the last); the bulk jobs
-/// run under one lock of the handle (see the module doc). A group of bulk
-/// jobs only is begun and committed under that lock too, so it costs one
-/// round trip to sqlx's connection thread (the lock), not three: on a busy
-/// machine each is a wait for that thread's turn on a core. A job that
-/// fails is rolled back to its savepoint, which undoes only what it did.
-async fn commit_group(
-    conn: &mut SqliteConnection,
-    direct: &mut Option<rusqlite::Connection>,
+/// Runs the group in one transaction; once committed, its answers go to
+/// the sync thread (a group that fails is answered here). With `cut`, the
+/// group stops taking batches once a short write waits (after at least
+/// one job), after the short writes waiting, which join it; the jobs not
+/// run stay in `bulk`.
+fn commit_group(
+    direct: &rusqlite::Connection,
     bulk: &mut Vec<BulkJob>,
-    group: &mut Vec<Job>,
     syncer: &Syncer,
     cut: Option<&mut Inbox>,
-) -> bool {
-    let whole = group.is_empty();
-    let mut done: Answers = Vec::with_capacity(bulk.len() + group.len());
-    let failure = match run_group(conn, direct, bulk, group, &mut done, cut, whole).await {
-        Ok(()) => {
-            syncer.send(done);
-            return true;
-        }
+) {
+    let mut done: Answers = Vec::with_capacity(bulk.len());
+    let failure = match run_bulk(direct, bulk, &mut done, cut) {
+        Ok(()) => return syncer.send(done),
         Err(f) => f,
     };
-    let answer_all =
-        |bulk: &mut Vec<BulkJob>, group: &mut Vec<Job>, e: &sqlx::Error, what: &str| {
-            for j in bulk.drain(..) {
-                let _ = j.reply.send(Err(failed(what, e)));
-            }
-            for j in group.drain(..) {
-                let _ = j.reply.send(Err(failed(what, e)));
-            }
-        };
-    if !matches!(failure, Failure::Begin(_)) && !whole {
-        // (A whole group was rolled back under its lock.)
-        let _ = exec(conn, "ROLLBACK").await;
-    }
+    let answer_all = |bulk: &mut Vec<BulkJob>, e: &sqlx::Error, what: &str| {
+        for j in bulk.drain(..) {
+            let _ = j.reply.send(Err(failed(what, e)));
+        }
+    };
     match failure {
         Failure::Begin(e) => {
             tracing::error!(error = %e, "group commit: BEGIN failed");
-            answer_all(bulk, group, &e, "begin");
+            answer_all(bulk, &e, "begin");
         }
         Failure::Broken(e) => {
             // The transaction was in an unknown state: all of it is undone
@@ -701,7 +687,7 @@ async fn commit_group(
             for (reply, _) in done {
                 let _ = reply.send(Err(failed("aborted", &e)));
             }
-            answer_all(bulk, group, &e, "aborted");
+            answer_all(bulk, &e, "aborted");
         }
         Failure::Commit(e) => {
             // Jobs a cut left unrun were not in it: they stay in `bulk`.
@@ -714,7 +700,6 @@ async fn commit_group(
             }
         }
     }
-    false
 }
 
 /// How a group failed.
@@ -727,138 +712,26 @@ enum Failure {
     Commit(sqlx::Error),
 }
 
-/// The transaction of [`commit_group`]: `whole` when there are bulk jobs
-/// only (begun and committed under the handle's lock). On a failure after
-/// `BEGIN` the transaction is rolled back here if `whole`, else by the
-/// caller.
-async fn run_group(
-    conn: &mut SqliteConnection,
-    direct: &mut Option<rusqlite::Connection>,
-    bulk: &mut Vec<BulkJob>,
-    group: &mut Vec<Job>,
-    done: &mut Answers,
-    cut: Option<&mut Inbox>,
-    whole: bool,
-) -> std::result::Result<(), Failure> {
-    if whole {
-        return run_bulk(conn, direct, bulk, done, cut, true).await;
-    }
-    exec(conn, "BEGIN IMMEDIATE")
-        .await
-        .map_err(Failure::Begin)?;
-    if !bulk.is_empty() {
-        run_bulk(conn, direct, bulk, done, cut, false).await?;
-    }
-    // Whether the savepoint of the job before is still open.
-    let mut open = false;
-    let mut jobs = std::mem::take(group).into_iter();
-    let mut broken = None;
-    for job in jobs.by_ref() {
-        let begin = if open {
-            "RELEASE job; SAVEPOINT job"
-        } else {
-            "SAVEPOINT job"
-        };
-        if let Err(e) = exec(conn, begin).await {
-            let _ = job.reply.send(Err(failed("savepoint", &e)));
-            broken = Some(failed("savepoint", &e));
-            break;
-        }
-        let res = match AssertUnwindSafe((job.run)(conn)).catch_unwind().await {
-            Ok(r) => r,
-            Err(_) => Err(sqlx::Error::Protocol("a write job panicked".into())),
-        };
-        let step = match &res {
-            Ok(_) => Ok(()),
-            Err(_) => exec(conn, "ROLLBACK TO job; RELEASE job").await,
-        };
-        open = res.is_ok();
-        done.push((job.reply, res));
-        if let Err(e) = step {
-            broken = Some(failed("savepoint", &e));
-            break;
-        }
-    }
-    group.extend(jobs);
-    if let Some(e) = broken {
-        return Err(Failure::Broken(e));
-    }
-    exec(conn, "COMMIT").await.map_err(Failure::Commit)
-}
-
-/// Drops the `rusqlite` view of the handle (finalizing its statements)
-/// under the handle's lock, before the connection is closed or dropped.
-async fn release_direct(conn: &mut SqliteConnection, direct: &mut Option<rusqlite::Connection>) {
-    if let Some(d) = direct.take() {
-        match conn.lock_handle().await {
-            Ok(handle) => {
-                drop(d);
-                drop(handle);
-            }
-            // The connection's thread is gone: nothing else can touch the
-            // handle any more.
-            Err(_) => drop(d),
-        }
-    }
-}
-
-/// Runs the bulk jobs, each in its own savepoint, on the write connection's
-/// handle while sqlx's connection thread is held off; their answers go to
-/// `done`. With `whole`, the transaction is begun and committed (or
-/// rolled back) here too, under the same lock. On an error that leaves the
-/// transaction in doubt (a savepoint that cannot be opened or undone), or
-/// when `cut` says a short write waits (checked before each job after the
-/// first), the jobs not run stay in `bulk`. On such a cut the direct short
-/// writes waiting join the group: they run next, and then the group ends.
-///
-/// `direct` is the handle wrapped by `rusqlite`, kept from one group to the
-/// next so that its prepared statements are prepared once.
-async fn run_bulk(
-    conn: &mut SqliteConnection,
-    direct: &mut Option<rusqlite::Connection>,
+/// The transaction of [`commit_group`]: begins it, runs the jobs, each in
+/// its own savepoint, and commits it (or rolls it back); their answers go
+/// to `done`. On an error that leaves the transaction in doubt (a
+/// savepoint that cannot be opened or undone), or when `cut` says a short
+/// write waits (checked before each job after the first), the jobs not
+/// run stay in `bulk`. On such a cut the short writes waiting join the
+/// group: they run next, and then the group ends.
+fn run_bulk(
+    direct: &rusqlite::Connection,
     bulk: &mut Vec<BulkJob>,
     done: &mut Answers,
     mut cut: Option<&mut Inbox>,
-    whole: bool,
 ) -> std::result::Result<(), Failure> {
     let broken = |e| Failure::Broken(failed("savepoint", &sqlite_error(e)));
-    // Before any job ran: with `whole` nothing is begun yet; without, the
-    // caller's transaction is open and must be rolled back.
-    let early = |e| {
-        if whole {
-            Failure::Begin(e)
-        } else {
-            Failure::Broken(e)
-        }
-    };
-    let mut handle = conn.lock_handle().await.map_err(early)?;
-    let direct = match direct {
-        Some(d) => d,
-        None => {
-            // SAFETY: the wrapper does not close the handle when dropped,
-            // and it is used only here, while `handle` keeps sqlx's
-            // connection thread from touching the database handle or any
-            // of its statements; between groups its cached statements are
-            // reset (they hold no lock), and it is dropped, under the lock,
-            // before the connection is closed. The handle does not change
-            // for the connection's life, and nothing else uses it: this is
-            // the writer's only thread.
-            let d = unsafe { rusqlite::Connection::from_handle(handle.as_raw_handle().as_ptr()) }
-                .map_err(|e| early(sqlite_error(e)))?;
-            // Room for every statement of the bulk jobs (the multi-row
-            // inserts come in several sizes).
-            d.set_prepared_statement_cache_capacity(64);
-            direct.insert(d)
-        }
-    };
     let cached = |sql: &str| {
         direct
             .prepare_cached(sql)
             .and_then(|mut s| s.execute([]).map(|_| ()))
     };
-    if whole {
-        cached("BEGIN IMMEDIATE").map_err(|e| Failure::Begin(sqlite_error(e)))?;
-    }
+    cached("BEGIN IMMEDIATE").map_err(|e| Failure::Begin(sqlite_error(e)))?;
     let mut jobs: VecDeque<BulkJob> = std::mem::take(bulk).into();
     let mut failure = None;
     let mut ran = 0usize;
@@ -907,16 +780,13 @@ async fn run_bulk(
         }
     }
     bulk.extend(jobs);
-    if whole {
-        if failure.is_none() {
-            if let Err(e) = cached("COMMIT") {
-                failure = Some(Failure::Commit(sqlite_error(e)));
-            }
-        }
-        if failure.is_some() && !direct.is_autocommit() {
-            let _ = direct.execute_batch("ROLLBACK");
+    if failure.is_none() {
+        if let Err(e) = cached("COMMIT") {
+            failure = Some(Failure::Commit(sqlite_error(e)));
         }
     }
-    drop(handle);
+    if failure.is_some() && !direct.is_autocommit() {
+        let _ = direct.execute_batch("ROLLBACK");
+    }
     failure.map_or(Ok(()), Err)
 }
