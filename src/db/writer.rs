@@ -554,8 +554,7 @@ async fn serve(
                 n = inbox.bulk.recv_many(&mut pending, MAX_GROUP) => n > 0,
             };
             if !open {
-                // Every handle was dropped: the connection goes with the
-                // task.
+                // Every handle was dropped: `run` closes the connection.
                 return None;
             }
         }
