@@ -51,7 +51,7 @@
 //! which keeps sqlx's own thread for the connection off it), and gives it
 //! back only to close the connection. (Taking and giving it back around
 //! every group, as the writer did until 21 Dec 2026, hung for good in
-//! about one of ten runs of the load bench; see `run` below.)
+//! 4 of about 35 runs of the load bench; see `run` below.)
 //!
 //! The writer is a thread of its own (a single-threaded runtime), so the
 //! statements of a group do not wait behind request handlers for a turn
@@ -132,7 +132,7 @@ pub const BULK_GROUP: usize = 8;
 
 type Output = Box<dyn Any + Send>;
 /// A write job: synchronous, on the write connection's handle.
-type BulkFn = Box<dyn FnOnce(&rusqlite::Connection) -> Result<Output> + Send>;
+type JobFn = Box<dyn FnOnce(&rusqlite::Connection) -> Result<Output> + Send>;
 type Reply = oneshot::Sender<Result<Output>>;
 /// The answers of a committed group, waiting for the sync.
 type Answers = Vec<(Reply, Result<Output>)>;
@@ -150,8 +150,8 @@ pub fn sync_wal_of(db_path: &std::path::Path) -> SyncFn {
     Box::new(move || std::fs::File::open(&wal)?.sync_data())
 }
 
-struct BulkJob {
-    run: BulkFn,
+struct Job {
+    run: JobFn,
     reply: Reply,
 }
 
@@ -170,8 +170,8 @@ pub enum Lane {
 /// The writer's receiving ends.
 struct Inbox {
     msgs: mpsc::Receiver<Msg>,
-    short: mpsc::Receiver<BulkJob>,
-    bulk: mpsc::Receiver<BulkJob>,
+    short: mpsc::Receiver<Job>,
+    bulk: mpsc::Receiver<Job>,
 }
 
 impl Inbox {
@@ -191,8 +191,8 @@ enum Msg {
 #[derive(Debug, Clone)]
 pub struct Writer {
     tx: mpsc::Sender<Msg>,
-    bulk: mpsc::Sender<BulkJob>,
-    short: mpsc::Sender<BulkJob>,
+    bulk: mpsc::Sender<Job>,
+    short: mpsc::Sender<Job>,
     stats: Arc<Counters>,
     committed: Arc<tokio::sync::Notify>,
 }
@@ -315,16 +315,14 @@ impl Writer {
         T: Send + 'static,
         F: FnOnce(&rusqlite::Connection) -> Result<T> + Send + 'static,
     {
-        let run: BulkFn =
+        let run: JobFn =
             Box::new(move |c: &rusqlite::Connection| job(c).map(|v| Box::new(v) as Output));
         let (reply, answer) = oneshot::channel();
         let tx = match lane {
             Lane::Bulk => &self.bulk,
             Lane::Short => &self.short,
         };
-        tx.send(BulkJob { run, reply })
-            .await
-            .map_err(|_| closed())?;
+        tx.send(Job { run, reply }).await.map_err(|_| closed())?;
         downcast(answer.await.map_err(|_| closed())??)
     }
 
@@ -465,7 +463,7 @@ async fn run(
     // the writer's whole life, and used through `rusqlite` on this thread
     // only. Taking and giving it back around every group (sqlx's
     // `lock_handle`, a hand-over of a mutex with the connection's own
-    // thread) hung for good about once in ten runs of the load bench:
+    // thread) hung for good in 4 of about 35 runs of the load bench:
     // the writer waited for the handle while sqlx's thread waited to take
     // it back, and no write was answered again.
     let mut handle = match conn.lock_handle().await {
@@ -539,7 +537,7 @@ async fn serve(
     let mut short = Vec::new();
     // Batches received and not yet run, oldest first (a group cut short
     // leaves some here).
-    let mut pending: Vec<BulkJob> = Vec::with_capacity(MAX_GROUP);
+    let mut pending: Vec<Job> = Vec::with_capacity(MAX_GROUP);
     let mut bulk = Vec::with_capacity(MAX_GROUP);
     loop {
         // With nothing left over: the first message of any lane (a close
@@ -660,16 +658,16 @@ fn failed(what: &str, e: &sqlx::Error) -> sqlx::Error {
 /// run stay in `bulk`.
 fn commit_group(
     direct: &rusqlite::Connection,
-    bulk: &mut Vec<BulkJob>,
+    bulk: &mut Vec<Job>,
     syncer: &Syncer,
     cut: Option<&mut Inbox>,
 ) {
     let mut done: Answers = Vec::with_capacity(bulk.len());
-    let failure = match run_bulk(direct, bulk, &mut done, cut) {
+    let failure = match run_jobs(direct, bulk, &mut done, cut) {
         Ok(()) => return syncer.send(done),
         Err(f) => f,
     };
-    let answer_all = |bulk: &mut Vec<BulkJob>, e: &sqlx::Error, what: &str| {
+    let answer_all = |bulk: &mut Vec<Job>, e: &sqlx::Error, what: &str| {
         for j in bulk.drain(..) {
             let _ = j.reply.send(Err(failed(what, e)));
         }
@@ -718,9 +716,9 @@ enum Failure {
 /// write waits (checked before each job after the first), the jobs not
 /// run stay in `bulk`. On such a cut the short writes waiting join the
 /// group: they run next, and then the group ends.
-fn run_bulk(
+fn run_jobs(
     direct: &rusqlite::Connection,
-    bulk: &mut Vec<BulkJob>,
+    bulk: &mut Vec<Job>,
     done: &mut Answers,
     mut cut: Option<&mut Inbox>,
 ) -> std::result::Result<(), Failure> {
@@ -731,7 +729,7 @@ fn run_bulk(
             .and_then(|mut s| s.execute([]).map(|_| ()))
     };
     cached("BEGIN IMMEDIATE").map_err(|e| Failure::Begin(sqlite_error(e)))?;
-    let mut jobs: VecDeque<BulkJob> = std::mem::take(bulk).into();
+    let mut jobs: VecDeque<Job> = std::mem::take(bulk).into();
     let mut failure = None;
     let mut ran = 0usize;
     // Once the group is cut: how many jobs it still runs (the direct short
