@@ -12,6 +12,7 @@
 use nalgebra::{Matrix3, Matrix6, Vector3};
 use sqlx::Row;
 
+use super::readers::{Columns, ReadError};
 use super::writer::{sqlite_error, Lane};
 use super::{Db, Result};
 use crate::core::calib::velocity::VelocityProfile;
@@ -293,20 +294,47 @@ fn estimate_row(r: sqlx::sqlite::SqliteRow) -> Result<EstimateRecord> {
     })
 }
 
-const SUMMARY_COLUMNS: &str =
-    "id, session_id, estimate_id, created_at, dt, samples, max_position_error, max_orientation_error";
+/// The columns [`summary_row`] reads, in its order.
+macro_rules! summary_columns {
+    () => {
+        "id, session_id, estimate_id, created_at, dt, samples, max_position_error, \
+         max_orientation_error"
+    };
+}
+const SUMMARY_COLUMNS: &str = summary_columns!();
 
-fn summary_row(r: &sqlx::sqlite::SqliteRow) -> Result<ReplanSummaryRecord> {
+fn summary_row(r: &impl Columns) -> Result<ReplanSummaryRecord> {
     Ok(ReplanSummaryRecord {
-        id: r.try_get(0)?,
-        session_id: r.try_get(1)?,
-        estimate_id: r.try_get(2)?,
-        created_at: r.try_get(3)?,
-        dt: required("dt", r.try_get(4)?)?,
-        samples: required::<i64>("samples", r.try_get(5)?)? as usize,
-        max_position_error: required("max_position_error", r.try_get(6)?)?,
-        max_orientation_error: required("max_orientation_error", r.try_get(7)?)?,
+        id: r.text(0, "id")?,
+        session_id: r.text(1, "session_id")?,
+        estimate_id: r.text(2, "estimate_id")?,
+        created_at: r.int(3, "created_at")?,
+        dt: r.real(4, "dt")?,
+        samples: r.int(5, "samples")? as usize,
+        max_position_error: r.real(6, "max_position_error")?,
+        max_orientation_error: r.real(7, "max_orientation_error")?,
     })
+}
+
+/// The replans of a session, oldest first.
+const REPLANS: &str = concat!(
+    "SELECT ",
+    summary_columns!(),
+    " FROM replans WHERE session_id = ? ORDER BY seq"
+);
+
+/// [`Db::replans`] on a `rusqlite` connection.
+pub(super) fn replans_on(
+    c: &rusqlite::Connection,
+    session_id: &str,
+) -> std::result::Result<Vec<ReplanSummaryRecord>, ReadError> {
+    let mut st = c.prepare_cached(REPLANS)?;
+    let mut rows = st.query([session_id])?;
+    let mut out = Vec::new();
+    while let Some(r) = rows.next()? {
+        out.push(summary_row(r)?);
+    }
+    Ok(out)
 }
 
 impl Db {
@@ -447,12 +475,10 @@ impl Db {
 
     /// Replan summaries of a session, oldest first.
     pub async fn replans(&self, session_id: &str) -> Result<Vec<ReplanSummaryRecord>> {
-        let rows = sqlx::query(&format!(
-            "SELECT {SUMMARY_COLUMNS} FROM replans WHERE session_id = ? ORDER BY seq"
-        ))
-        .bind(session_id)
-        .fetch_all(&self.pool)
-        .await?;
+        let rows = sqlx::query(REPLANS)
+            .bind(session_id)
+            .fetch_all(&self.pool)
+            .await?;
         rows.iter().map(summary_row).collect()
     }
 

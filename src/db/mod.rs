@@ -11,7 +11,9 @@
 //! commit, each write in its own savepoint) and answers each once its WAL
 //! frames are synced to disk; see
 //! [`writer`] for how to add a write. Reads use a separate pool of
-//! read-only connections and, with WAL, never wait for the writer.
+//! read-only connections and, with WAL, never wait for the writer; the
+//! few indexed reads of a session's view run on the caller's thread on
+//! read-only connections of their own (see [`readers`]).
 //!
 //! The WAL is checkpointed by a task on a connection of its own, not by
 //! the commit that fills it (see [`checkpoint`]).
@@ -39,11 +41,13 @@ pub mod cells;
 mod checkpoint;
 mod estimates;
 mod ingest;
+pub mod readers;
 pub mod records;
 pub mod writer;
 
 pub use estimates::{EstimateRecord, ReplanRecord, ReplanSummaryRecord, StoredEstimate};
 pub use ingest::Pairing;
+use readers::{Columns, InlineReaders, ReadError};
 pub use records::{Stored, StoredCamera, StoredGrid, StoredRobot};
 use writer::Writer;
 
@@ -207,8 +211,53 @@ pub const READERS: u32 = 8;
 #[derive(Debug, Clone)]
 pub struct Db {
     pool: SqlitePool,
+    /// Short reads on the caller's thread (see [`readers`]).
+    inline: std::sync::Arc<InlineReaders>,
     writer: Writer,
     checkpointer: std::sync::Arc<checkpoint::Checkpointer>,
+}
+
+/// The session, its counters and its latest estimate's answer, by id.
+const SESSION_VIEW: &str = "SELECT s.id, s.method, s.label, s.robot_id, s.robot, s.grid, s.camera,
+            s.created_at, s.cell_id, s.created_by, s.acceptance,
+            c.batches, c.original, c.current, c.pairs,
+            (SELECT e.answer FROM estimates e WHERE e.session_id = s.id
+             ORDER BY e.seq DESC LIMIT 1)
+     FROM sessions s LEFT JOIN session_counters c ON c.session_id = s.id
+     WHERE s.id = ?";
+
+/// A row of [`SESSION_VIEW`], without the replans.
+fn session_view_row(r: &impl Columns) -> Result<SessionView> {
+    Ok(SessionView {
+        counts: Counts {
+            batches: r.opt_int(11)?.unwrap_or(0),
+            original: r.opt_int(12)?.unwrap_or(0),
+            current: r.opt_int(13)?.unwrap_or(0),
+            pairs: r.opt_int(14)?.unwrap_or(0),
+        },
+        latest_estimate: r.opt_text(15)?,
+        replans: Vec::new(),
+        record: Db::session_row(r)?,
+    })
+}
+
+/// [`Db::session_view`] on a `rusqlite` connection.
+fn session_view_on(
+    c: &rusqlite::Connection,
+    id: &str,
+) -> std::result::Result<Option<SessionView>, ReadError> {
+    // One read transaction: the replans are those of the same commit.
+    let tx = c.unchecked_transaction()?;
+    let mut view = {
+        let mut st = tx.prepare_cached(SESSION_VIEW)?;
+        let mut rows = st.query([id])?;
+        match rows.next()? {
+            Some(r) => session_view_row(r)?,
+            None => return Ok(None),
+        }
+    };
+    view.replans = estimates::replans_on(&tx, id)?;
+    Ok(Some(view))
 }
 
 /// Syncs the directory holding the database file at `path` (its entries:
@@ -292,6 +341,7 @@ impl Db {
             .await?;
         Ok(Db {
             pool,
+            inline: std::sync::Arc::new(InlineReaders::new(path)),
             writer,
             checkpointer,
         })
@@ -319,6 +369,7 @@ impl Db {
     /// Finishes the writes sent, closes the writer (checkpointing the WAL)
     /// and the read pool.
     pub async fn close(&self) {
+        self.inline.close();
         self.pool.close().await;
         self.checkpointer.stop().await;
         self.writer.close().await;
@@ -421,19 +472,20 @@ impl Db {
             .await
     }
 
-    fn session_row(r: sqlx::sqlite::SqliteRow) -> Result<SessionRecord> {
+    fn session_row(r: &impl Columns) -> Result<SessionRecord> {
         Ok(SessionRecord {
-            id: r.get(0),
-            method: r.get(1),
-            label: r.get(2),
-            robot_id: r.get(3),
-            robot: Stored::from_column(r.get(4)),
-            grid: r.get::<Option<String>, _>(5).map(Stored::from_column),
-            camera: r.get::<Option<String>, _>(6).map(Stored::from_column),
-            created_at: r.get(7),
-            cell_id: r.get(8),
-            created_by: r.get(9),
-            acceptance: decode::<AcceptanceRow>("acceptance", r.get(10))?.map(Acceptance::from),
+            id: r.text(0, "id")?,
+            method: r.text(1, "method")?,
+            label: r.opt_text(2)?,
+            robot_id: r.opt_text(3)?,
+            robot: Stored::from_column(r.text(4, "robot")?),
+            grid: r.opt_text(5)?.map(Stored::from_column),
+            camera: r.opt_text(6)?.map(Stored::from_column),
+            created_at: r.int(7, "created_at")?,
+            cell_id: r.opt_text(8)?,
+            created_by: r.opt_text(9)?,
+            acceptance: decode::<AcceptanceRow>("acceptance", r.opt_text(10)?)?
+                .map(Acceptance::from),
         })
     }
 
@@ -446,38 +498,30 @@ impl Db {
         .bind(id)
         .fetch_optional(&self.pool)
         .await?;
-        row.map(Self::session_row).transpose()
+        row.as_ref().map(Self::session_row).transpose()
     }
 
     /// A session with its counters and latest estimate (one query of
     /// indexed reads) and its replan summaries (a second, from the replans'
-    /// columns).
+    /// columns): on the caller's thread (see [`readers`]), or through the
+    /// pool when the database is busy.
     pub async fn session_view(&self, id: &str) -> Result<Option<SessionView>> {
-        let row = sqlx::query(
-            "SELECT s.id, s.method, s.label, s.robot_id, s.robot, s.grid, s.camera, s.created_at,
-                    s.cell_id, s.created_by, s.acceptance,
-                    c.batches, c.original, c.current, c.pairs,
-                    (SELECT e.answer FROM estimates e WHERE e.session_id = s.id
-                     ORDER BY e.seq DESC LIMIT 1)
-             FROM sessions s LEFT JOIN session_counters c ON c.session_id = s.id
-             WHERE s.id = ?",
-        )
-        .bind(id)
-        .fetch_optional(&self.pool)
-        .await?;
+        match self.inline.read(|c| session_view_on(c, id)) {
+            Some(view) => view,
+            None => self.session_view_pooled(id).await,
+        }
+    }
+
+    /// [`Db::session_view`] through the pool.
+    pub(crate) async fn session_view_pooled(&self, id: &str) -> Result<Option<SessionView>> {
+        let row = sqlx::query(SESSION_VIEW)
+            .bind(id)
+            .fetch_optional(&self.pool)
+            .await?;
         let Some(r) = row else { return Ok(None) };
-        let counts = Counts {
-            batches: r.get::<Option<i64>, _>(11).unwrap_or(0),
-            original: r.get::<Option<i64>, _>(12).unwrap_or(0),
-            current: r.get::<Option<i64>, _>(13).unwrap_or(0),
-            pairs: r.get::<Option<i64>, _>(14).unwrap_or(0),
-        };
-        Ok(Some(SessionView {
-            counts,
-            latest_estimate: r.get(15),
-            replans: self.replans(id).await?,
-            record: Self::session_row(r)?,
-        }))
+        let mut view = session_view_row(&r)?;
+        view.replans = self.replans(id).await?;
+        Ok(Some(view))
     }
 
     /// Sessions, newest first, at most `limit`: of every cell (`cell`
@@ -497,7 +541,7 @@ impl Db {
         .bind(cell)
         .fetch_all(&self.pool)
         .await?;
-        rows.into_iter().map(Self::session_row).collect()
+        rows.iter().map(Self::session_row).collect()
     }
 
     // ------------------------------------------------------------ samples

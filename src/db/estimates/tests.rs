@@ -193,6 +193,23 @@ fn replan(session: &str, id: &str, estimate: &str, sigma: bool) -> ReplanRecord 
     }
 }
 
+/// The session's view as read on this thread (`session_view`) and through
+/// the pool, which must be the same.
+async fn same_view(db: &Db, id: &str) -> Option<crate::db::SessionView> {
+    let inline = db.session_view(id).await.unwrap();
+    let pooled = db.session_view_pooled(id).await.unwrap();
+    assert_eq!(format!("{inline:?}"), format!("{pooled:?}"), "{id}");
+    inline
+}
+
+#[tokio::test]
+async fn an_unknown_session_has_no_view_either_way() {
+    let (_dir, db) = db().await;
+    session(&db, "ses_a").await;
+    assert!(same_view(&db, "ses_b").await.is_none());
+    assert!(same_view(&db, "ses_a").await.is_some());
+}
+
 #[tokio::test]
 async fn replans_are_read_back_equal_oldest_first() {
     let (_dir, db) = db().await;
@@ -223,7 +240,7 @@ async fn replans_are_read_back_equal_oldest_first() {
         db.replans("ses_a").await.unwrap(),
         vec![r1.summary.clone(), r3.summary.clone()]
     );
-    let view = db.session_view("ses_a").await.unwrap().unwrap();
+    let view = same_view(&db, "ses_a").await.unwrap();
     assert_eq!(view.replans, vec![r1.summary, r3.summary]);
     assert_eq!(
         view.latest_estimate.as_deref(),
@@ -249,7 +266,7 @@ async fn acceptance_criteria_are_read_back_as_set() {
         db.insert_session(&session_record(id, a)).await.unwrap();
         let back = db.get_session(id).await.unwrap().unwrap();
         assert_eq!(back.acceptance, a, "{id}");
-        let view = db.session_view(id).await.unwrap().unwrap();
+        let view = same_view(&db, id).await.unwrap();
         assert_eq!(view.record.acceptance, a, "{id}");
         assert!(view.replans.is_empty() && view.latest_estimate.is_none());
     }
@@ -288,6 +305,9 @@ async fn a_damaged_record_is_an_error_not_a_panic() {
         .unwrap();
     assert!(db.get_replan("ses_a", "rpl_1").await.is_err());
     assert!(db.replans("ses_a").await.is_err());
+    // Either way of reading the view says so, and neither panics.
+    assert!(db.session_view("ses_a").await.is_err());
+    assert!(db.session_view_pooled("ses_a").await.is_err());
     c.close().await.unwrap();
     db.close().await;
 }
