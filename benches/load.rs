@@ -22,6 +22,8 @@
 //! `LOAD_TOKENS=1` runs the server with an admin token and the clients with
 //! a cell's write token (each request then checks the token and the
 //! session's owner), instead of open.
+//! With `RECAL_CRITICAL_NICE` (passed on to the server) the cell's client
+//! thread takes that nice value too, unless `LOAD_CELL_NICE=0`.
 //! `LOAD_SECONDS` scales the length of each phase (default 5 s; one full
 //! run takes about a minute and a half). The load generator runs in this
 //! process, on the same cores as the server.
@@ -556,6 +558,22 @@ async fn bench() {
     // control loop would mark its requests (RFC 9218), and on the control
     // listener (urgent there by default), all while 63 clients upload to
     // the main one.
+    // The cell's thread runs at the server's critical nice value when one
+    // is given (`RECAL_CRITICAL_NICE`), as a control loop on the cell's
+    // computer would run ahead of other programs; `LOAD_CELL_NICE=0`
+    // leaves it at the default, to wait for a core behind the 63 other
+    // clients of this process.
+    let cell_nice: Option<i32> = std::env::var("RECAL_CRITICAL_NICE")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .filter(|_| std::env::var("LOAD_CELL_NICE").map_or(true, |v| v != "0"));
+    say(
+        &mut out,
+        format!(
+            "the cell's client thread: nice {}",
+            cell_nice.map_or("0 (default)".to_string(), |n| n.to_string())
+        ),
+    );
     let mut trips = Vec::new();
     let ways = [
         (None, None),
@@ -576,6 +594,9 @@ async fn bench() {
         // connection), as a control loop is another process than the 63
         // other clients; it starts once they are all uploading.
         let cell_loop = std::thread::spawn(move || {
+            if let Some(nice) = cell_nice {
+                recal::sched::set_current_thread_nice(nice).expect("the cell's nice value");
+            }
             std::thread::sleep(Duration::from_millis(200));
             tokio::runtime::Builder::new_current_thread()
                 .enable_all()
