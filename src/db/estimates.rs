@@ -197,11 +197,24 @@ struct RejectionRow {
     value: Option<f64>,
 }
 
-const ESTIMATE_COLUMNS: &str = "id, session_id, created_at, created_by, request, answer,
+/// The columns [`estimate_row`] reads, in its order.
+macro_rules! estimate_columns {
+    () => {
+        "id, session_id, created_at, created_by, request, answer,
     method, solver, parameterization, estimator, base_from_current, points, iterations,
     converged, residual_rms, residuals, covariance, std_position, std_rotation,
     condition_number, accepted, rejections, velocity_dt, velocity_linear, velocity_angular,
-    underdetermined";
+    underdetermined"
+    };
+}
+const ESTIMATE_COLUMNS: &str = estimate_columns!();
+
+/// The session's latest estimate.
+const LATEST_ESTIMATE: &str = concat!(
+    "SELECT ",
+    estimate_columns!(),
+    " FROM estimates WHERE session_id = ? ORDER BY seq DESC LIMIT 1"
+);
 
 /// One row by a cached statement, on the write connection's handle.
 fn insert_row(c: &rusqlite::Connection, sql: &str, row: impl rusqlite::Params) -> Result<()> {
@@ -220,13 +233,13 @@ static INSERT_ESTIMATE: std::sync::LazyLock<String> = std::sync::LazyLock::new(|
     )
 });
 
-fn estimate_row(r: sqlx::sqlite::SqliteRow) -> Result<EstimateRecord> {
-    let method: String = required("method", r.try_get(6)?)?;
+fn estimate_row(r: &impl Columns) -> Result<EstimateRecord> {
+    let method: String = required("method", r.opt_text(6)?)?;
     let m: [[f64; 4]; 4] = required(
         "base_from_current",
-        json("base_from_current", r.try_get(10)?)?,
+        json("base_from_current", r.opt_text(10)?)?,
     )?;
-    let rejections: Vec<RejectionRow> = json("rejections", r.try_get(21)?)?.unwrap_or_default();
+    let rejections: Vec<RejectionRow> = json("rejections", r.opt_text(21)?)?.unwrap_or_default();
     let rejections = rejections
         .into_iter()
         .map(|x| {
@@ -238,7 +251,7 @@ fn estimate_row(r: sqlx::sqlite::SqliteRow) -> Result<EstimateRecord> {
             })
         })
         .collect::<Result<Vec<_>>>()?;
-    let covariance: Option<Vec<Vec<f64>>> = json("covariance", r.try_get(16)?)?;
+    let covariance: Option<Vec<Vec<f64>>> = json("covariance", r.opt_text(16)?)?;
     let covariance = match covariance {
         None => None,
         Some(rows) if rows.len() == 6 && rows.iter().all(|x| x.len() == 6) => {
@@ -246,50 +259,50 @@ fn estimate_row(r: sqlx::sqlite::SqliteRow) -> Result<EstimateRecord> {
         }
         Some(_) => return Err(bad("covariance", "not 6x6")),
     };
-    let velocity = match r.try_get::<Option<f64>, _>(22)? {
+    let velocity = match r.opt_real(22)? {
         None => None,
         Some(dt) => Some(VelocityProfile {
             dt,
             linear: vectors(required(
                 "velocity_linear",
-                json("velocity_linear", r.try_get(23)?)?,
+                json("velocity_linear", r.opt_text(23)?)?,
             )?),
             angular: vectors(required(
                 "velocity_angular",
-                json("velocity_angular", r.try_get(24)?)?,
+                json("velocity_angular", r.opt_text(24)?)?,
             )?),
         }),
     };
     let estimate = StoredEstimate {
         method: Method::parse(&method).ok_or_else(|| bad("method", &method))?,
-        solver: required("solver", r.try_get(7)?)?,
-        parameterization: required("parameterization", r.try_get(8)?)?,
-        estimator: required("estimator", r.try_get(9)?)?,
+        solver: required("solver", r.opt_text(7)?)?,
+        parameterization: required("parameterization", r.opt_text(8)?)?,
+        estimator: required("estimator", r.opt_text(9)?)?,
         base_from_current: Pose::new(
             Matrix3::from_fn(|i, j| m[i][j]),
             Vector3::new(m[0][3], m[1][3], m[2][3]),
         ),
-        points: json("points", r.try_get(11)?)?.unwrap_or_default(),
-        iterations: required::<i64>("iterations", r.try_get(12)?)? as usize,
-        converged: required::<i64>("converged", r.try_get(13)?)? != 0,
-        residual_rms: r.try_get(14)?,
-        residuals: json("residuals", r.try_get(15)?)?.unwrap_or_default(),
+        points: json("points", r.opt_text(11)?)?.unwrap_or_default(),
+        iterations: r.int(12, "iterations")? as usize,
+        converged: r.int(13, "converged")? != 0,
+        residual_rms: r.opt_real(14)?,
+        residuals: json("residuals", r.opt_text(15)?)?.unwrap_or_default(),
         covariance,
-        std_position: json("std_position", r.try_get(17)?)?,
-        std_rotation: json("std_rotation", r.try_get(18)?)?,
-        condition_number: r.try_get(19)?,
-        accepted: r.try_get::<Option<i64>, _>(20)?.map(|v| v != 0),
+        std_position: json("std_position", r.opt_text(17)?)?,
+        std_rotation: json("std_rotation", r.opt_text(18)?)?,
+        condition_number: r.opt_real(19)?,
+        accepted: r.opt_int(20)?.map(|v| v != 0),
         rejections,
         velocity,
-        underdetermined: r.try_get::<Option<i64>, _>(25)?.is_some_and(|v| v != 0),
+        underdetermined: r.opt_int(25)?.is_some_and(|v| v != 0),
     };
     Ok(EstimateRecord {
-        id: r.try_get(0)?,
-        session_id: r.try_get(1)?,
-        created_at: r.try_get(2)?,
-        created_by: r.try_get(3)?,
-        request: r.try_get(4)?,
-        answer: r.try_get(5)?,
+        id: r.text(0, "id")?,
+        session_id: r.text(1, "session_id")?,
+        created_at: r.int(2, "created_at")?,
+        created_by: r.opt_text(3)?,
+        request: r.text(4, "request")?,
+        answer: r.text(5, "answer")?,
         estimate,
     })
 }
@@ -399,14 +412,20 @@ impl Db {
 
     /// The session's latest estimate.
     pub async fn latest_estimate(&self, session_id: &str) -> Result<Option<EstimateRecord>> {
-        let row = sqlx::query(&format!(
-            "SELECT {ESTIMATE_COLUMNS} FROM estimates
-             WHERE session_id = ? ORDER BY seq DESC LIMIT 1"
-        ))
-        .bind(session_id)
-        .fetch_optional(&self.pool)
-        .await?;
-        row.map(estimate_row).transpose()
+        // One indexed row: on the caller's thread (see `readers`).
+        let inline = self.inline.read(|c| {
+            let mut st = c.prepare_cached(LATEST_ESTIMATE)?;
+            let mut rows = st.query([session_id])?;
+            Ok(rows.next()?.map(estimate_row).transpose()?)
+        });
+        if let Some(r) = inline {
+            return r;
+        }
+        let row = sqlx::query(LATEST_ESTIMATE)
+            .bind(session_id)
+            .fetch_optional(&self.pool)
+            .await?;
+        row.as_ref().map(estimate_row).transpose()
     }
 
     /// The session's estimates, newest first (by insertion order), at most
@@ -424,7 +443,7 @@ impl Db {
         .bind(limit)
         .fetch_all(&self.pool)
         .await?;
-        rows.into_iter().map(estimate_row).collect()
+        rows.iter().map(estimate_row).collect()
     }
 
     /// One estimate of the session, `None` when `id` is not one of its
@@ -437,7 +456,7 @@ impl Db {
         .bind(id)
         .fetch_optional(&self.pool)
         .await?;
-        row.map(estimate_row).transpose()
+        row.as_ref().map(estimate_row).transpose()
     }
 
     /// Stores a replan.

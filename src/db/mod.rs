@@ -226,6 +226,15 @@ const SESSION_VIEW: &str = "SELECT s.id, s.method, s.label, s.robot_id, s.robot,
      FROM sessions s LEFT JOIN session_counters c ON c.session_id = s.id
      WHERE s.id = ?";
 
+/// The batches holding a session's latest sample of some point and frame,
+/// in order (see [`Db::latest_samples`]).
+const LATEST_BATCHES: &str = "SELECT samples FROM batches
+     WHERE session_id = ?1 AND seq IN (
+         SELECT original_seq FROM session_points WHERE session_id = ?1
+         UNION
+         SELECT current_seq FROM session_points WHERE session_id = ?1)
+     ORDER BY seq";
+
 /// A row of [`SESSION_VIEW`], without the replans.
 fn session_view_row(r: &impl Columns) -> Result<SessionView> {
     Ok(SessionView {
@@ -356,6 +365,12 @@ impl Db {
     /// The single writer, for write jobs of other modules (see [`writer`]).
     pub fn writer(&self) -> &Writer {
         &self.writer
+    }
+
+    /// Reads from now on go through the pool (tests of that path).
+    #[cfg(test)]
+    pub(crate) fn close_inline_readers(&self) {
+        self.inline.close();
     }
 
     /// Whether the database answers.
@@ -574,18 +589,28 @@ impl Db {
     /// samples, the last of each point and frame is kept: the pointer of
     /// session_points names it, as no later sample of that point and frame
     /// exists in any batch.
+    ///
+    /// The batches are at most two per point of the grid, so the read is
+    /// short and runs on the caller's thread (see [`readers`]).
     pub async fn latest_samples(&self, session_id: &str) -> Result<Vec<Sample>> {
-        let rows = sqlx::query_as(
-            "SELECT samples FROM batches
-             WHERE session_id = ?1 AND seq IN (
-                 SELECT original_seq FROM session_points WHERE session_id = ?1
-                 UNION
-                 SELECT current_seq FROM session_points WHERE session_id = ?1)
-             ORDER BY seq",
-        )
-        .bind(session_id)
-        .fetch_all(&self.pool)
-        .await?;
+        let inline = self.inline.read(|c| {
+            let mut st = c.prepare_cached(LATEST_BATCHES)?;
+            let mut rows = st.query([session_id])?;
+            let mut texts = Vec::new();
+            while let Some(r) = rows.next()? {
+                texts.push((r.text(0, "samples")?,));
+            }
+            Ok(texts)
+        });
+        let rows = match inline {
+            Some(rows) => rows?,
+            None => {
+                sqlx::query_as(LATEST_BATCHES)
+                    .bind(session_id)
+                    .fetch_all(&self.pool)
+                    .await?
+            }
+        };
         let all = Self::batch_samples(rows)?;
         let mut seen = std::collections::BTreeSet::new();
         let mut latest: Vec<Sample> = all

@@ -658,6 +658,11 @@ async fn counters_agree_with_a_recount_of_all_samples() {
             "case {case}: the latest samples"
         );
         assert_eq!(latest.len(), spec.latest(&all).len(), "case {case}");
+        if case == 11 {
+            // The other half reads through the pool (as when the database
+            // is busy), held to the same recount.
+            db.close_inline_readers();
+        }
     }
 }
 

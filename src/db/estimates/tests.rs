@@ -118,6 +118,12 @@ async fn an_estimate_is_read_back_equal_bit_for_bit() {
         db.latest_estimate("ses_a").await.unwrap(),
         Some(bare.clone())
     );
+    // Read through the pool (as when the database is busy): the same.
+    db.close_inline_readers();
+    assert_eq!(
+        db.latest_estimate("ses_a").await.unwrap(),
+        Some(bare.clone())
+    );
     // The answer is kept as bytes.
     assert_eq!(
         db.get_estimate("ses_a", "est_1")
