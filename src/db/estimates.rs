@@ -234,7 +234,7 @@ static INSERT_ESTIMATE: std::sync::LazyLock<String> = std::sync::LazyLock::new(|
 });
 
 fn estimate_row(r: &impl Columns) -> Result<EstimateRecord> {
-    let method: String = required("method", r.opt_text(6)?)?;
+    let method: String = r.text(6, "method")?;
     let m: [[f64; 4]; 4] = required(
         "base_from_current",
         json("base_from_current", r.opt_text(10)?)?,
@@ -275,9 +275,9 @@ fn estimate_row(r: &impl Columns) -> Result<EstimateRecord> {
     };
     let estimate = StoredEstimate {
         method: Method::parse(&method).ok_or_else(|| bad("method", &method))?,
-        solver: required("solver", r.opt_text(7)?)?,
-        parameterization: required("parameterization", r.opt_text(8)?)?,
-        estimator: required("estimator", r.opt_text(9)?)?,
+        solver: r.text(7, "solver")?,
+        parameterization: r.text(8, "parameterization")?,
+        estimator: r.text(9, "estimator")?,
         base_from_current: Pose::new(
             Matrix3::from_fn(|i, j| m[i][j]),
             Vector3::new(m[0][3], m[1][3], m[2][3]),

@@ -590,8 +590,9 @@ impl Db {
     /// session_points names it, as no later sample of that point and frame
     /// exists in any batch.
     ///
-    /// The batches are at most two per point of the grid, so the read is
-    /// short and runs on the caller's thread (see [`readers`]).
+    /// The batches are at most two per point (its latest sample in each
+    /// frame), however many the session holds, so the read is short and
+    /// runs on the caller's thread (see [`readers`]).
     pub async fn latest_samples(&self, session_id: &str) -> Result<Vec<Sample>> {
         let inline = self.inline.read(|c| {
             let mut st = c.prepare_cached(LATEST_BATCHES)?;
