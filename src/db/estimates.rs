@@ -12,7 +12,7 @@
 use nalgebra::{Matrix3, Matrix6, Vector3};
 use sqlx::Row;
 
-use super::readers::{Columns, ReadError};
+use super::readers::{bad, json, required, Columns, ReadError};
 use super::writer::{sqlite_error, Lane};
 use super::{Db, Result};
 use crate::core::calib::velocity::VelocityProfile;
@@ -162,23 +162,9 @@ pub struct ReplanRecord {
     pub max_position_sigma: Option<f64>,
 }
 
-fn bad(col: &str, e: impl std::fmt::Display) -> sqlx::Error {
-    sqlx::Error::Decode(format!("column {col}: {e}").into())
-}
-
 fn to_json<T: serde::Serialize>(v: &T) -> String {
     // Vectors of numbers and plain records always serialise.
     serde_json::to_string(v).unwrap_or_default()
-}
-
-fn json<T: serde::de::DeserializeOwned>(col: &str, s: Option<String>) -> Result<Option<T>> {
-    s.map(|s| serde_json::from_str(&s).map_err(|e| bad(col, e)))
-        .transpose()
-}
-
-/// A column every record has (SQLite would read NULL as 0 or "").
-fn required<T>(col: &str, v: Option<T>) -> Result<T> {
-    v.ok_or_else(|| bad(col, "missing"))
 }
 
 fn rows3(v: &[Vector3<f64>]) -> Vec<[f64; 3]> {

@@ -280,15 +280,6 @@ fn sync_dir_of(path: &Path) -> Result<()> {
     Ok(())
 }
 
-fn decode<T: serde::de::DeserializeOwned>(col: &str, s: Option<String>) -> Result<Option<T>> {
-    match s {
-        None => Ok(None),
-        Some(s) => serde_json::from_str(&s)
-            .map(Some)
-            .map_err(|e| sqlx::Error::Decode(format!("column {col}: {e}").into())),
-    }
-}
-
 impl Db {
     /// Opens (creating if missing) the database at `path`, runs the
     /// migrations on the write connection, starts the writer and opens the
@@ -499,7 +490,7 @@ impl Db {
             created_at: r.int(7, "created_at")?,
             cell_id: r.opt_text(8)?,
             created_by: r.opt_text(9)?,
-            acceptance: decode::<AcceptanceRow>("acceptance", r.opt_text(10)?)?
+            acceptance: readers::json::<AcceptanceRow>("acceptance", r.opt_text(10)?)?
                 .map(Acceptance::from),
         })
     }

@@ -150,22 +150,37 @@ pub trait Columns {
 
     /// A column that is never NULL.
     fn text(&self, i: usize, col: &str) -> Result<String> {
-        self.opt_text(i)?.ok_or_else(|| missing(col))
+        required(col, self.opt_text(i)?)
     }
 
     /// A column that is never NULL.
     fn int(&self, i: usize, col: &str) -> Result<i64> {
-        self.opt_int(i)?.ok_or_else(|| missing(col))
+        required(col, self.opt_int(i)?)
     }
 
     /// A column that is never NULL.
     fn real(&self, i: usize, col: &str) -> Result<f64> {
-        self.opt_real(i)?.ok_or_else(|| missing(col))
+        required(col, self.opt_real(i)?)
     }
 }
 
-fn missing(col: &str) -> sqlx::Error {
-    sqlx::Error::Decode(format!("column {col}: missing").into())
+/// A stored column that does not hold what its record needs.
+pub(super) fn bad(col: &str, e: impl std::fmt::Display) -> sqlx::Error {
+    sqlx::Error::Decode(format!("column {col}: {e}").into())
+}
+
+/// A column every record has (SQLite would read NULL as 0 or "").
+pub(super) fn required<T>(col: &str, v: Option<T>) -> Result<T> {
+    v.ok_or_else(|| bad(col, "missing"))
+}
+
+/// A JSON column, parsed.
+pub(super) fn json<T: serde::de::DeserializeOwned>(
+    col: &str,
+    s: Option<String>,
+) -> Result<Option<T>> {
+    s.map(|s| serde_json::from_str(&s).map_err(|e| bad(col, e)))
+        .transpose()
 }
 
 impl Columns for sqlx::sqlite::SqliteRow {
