@@ -43,12 +43,11 @@ impl Db {
         let c = c.clone();
         self.writer()
             .write(move |conn| {
-                conn.prepare_cached(
+                super::writer::insert_row(
+                    conn,
                     "INSERT INTO cells (id, name, created_at, created_by) VALUES (?, ?, ?, ?)",
+                    (&c.id, &c.name, c.created_at, &c.created_by),
                 )
-                .and_then(|mut st| st.execute((&c.id, &c.name, c.created_at, &c.created_by)))
-                .map(|_| ())
-                .map_err(super::writer::sqlite_error)
             })
             .await
     }
@@ -84,12 +83,11 @@ impl Db {
         let t = t.clone();
         self.writer()
             .write(move |conn| {
-                conn.prepare_cached(
+                super::writer::insert_row(
+                    conn,
                     "INSERT INTO tokens (id, cell_id, scope, label, hash, created_at, created_by, revoked_at)
                      VALUES (?, ?, ?, ?, ?, ?, ?, NULL)",
-                )
-                .and_then(|mut st| {
-                    st.execute((
+                    (
                         &t.id,
                         &t.cell_id,
                         &t.scope,
@@ -97,10 +95,8 @@ impl Db {
                         &t.hash,
                         t.created_at,
                         &t.created_by,
-                    ))
-                })
-                .map(|_| ())
-                .map_err(super::writer::sqlite_error)
+                    ),
+                )
             })
             .await
     }

@@ -13,7 +13,7 @@ use nalgebra::{Matrix3, Matrix6, Vector3};
 use sqlx::Row;
 
 use super::readers::{bad, json, required, Columns, ReadError};
-use super::writer::{sqlite_error, Lane};
+use super::writer::{insert_row, Lane};
 use super::{Db, Result};
 use crate::core::calib::velocity::VelocityProfile;
 use crate::core::pose::Pose;
@@ -201,14 +201,6 @@ const LATEST_ESTIMATE: &str = concat!(
     estimate_columns!(),
     " FROM estimates WHERE session_id = ? ORDER BY seq DESC LIMIT 1"
 );
-
-/// One row by a cached statement, on the write connection's handle.
-fn insert_row(c: &rusqlite::Connection, sql: &str, row: impl rusqlite::Params) -> Result<()> {
-    c.prepare_cached(sql)
-        .and_then(|mut st| st.execute(row))
-        .map(|_| ())
-        .map_err(sqlite_error)
-}
 
 /// The estimate's row, one `?` per column of [`ESTIMATE_COLUMNS`].
 static INSERT_ESTIMATE: std::sync::LazyLock<String> = std::sync::LazyLock::new(|| {

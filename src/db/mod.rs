@@ -387,22 +387,19 @@ impl Db {
         let r = r.clone();
         self.writer
             .write(move |c| {
-                c.prepare_cached(
+                writer::insert_row(
+                    c,
                     "INSERT INTO robots (id, name, model, created_at, cell_id, created_by)
                      VALUES (?, ?, ?, ?, ?, ?)",
-                )
-                .and_then(|mut st| {
-                    st.execute((
+                    (
                         &r.id,
                         &r.name,
                         r.model.json(),
                         r.created_at,
                         &r.cell_id,
                         &r.created_by,
-                    ))
-                })
-                .map(|_| ())
-                .map_err(writer::sqlite_error)
+                    ),
+                )
             })
             .await
     }
@@ -448,13 +445,12 @@ impl Db {
         self.writer
             .write(move |c| {
                 let acceptance = s.acceptance.as_ref().map(acceptance_json);
-                c.prepare_cached(
+                writer::insert_row(
+                    c,
                     "INSERT INTO sessions (id, method, label, robot_id, robot, grid, camera, created_at,
                                            cell_id, created_by, acceptance)
                      VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                )
-                .and_then(|mut st| {
-                    st.execute(rusqlite::params![
+                    rusqlite::params![
                         &s.id,
                         &s.method,
                         &s.label,
@@ -466,14 +462,13 @@ impl Db {
                         &s.cell_id,
                         &s.created_by,
                         acceptance,
-                    ])
-                })
-                .and_then(|_| {
-                    c.prepare_cached("INSERT INTO session_counters (session_id) VALUES (?)")?
-                        .execute([&s.id])
-                })
-                .map(|_| ())
-                .map_err(writer::sqlite_error)
+                    ],
+                )?;
+                writer::insert_row(
+                    c,
+                    "INSERT INTO session_counters (session_id) VALUES (?)",
+                    [&s.id],
+                )
             })
             .await
     }

@@ -365,6 +365,14 @@ pub fn sqlite_error(e: rusqlite::Error) -> sqlx::Error {
     }
 }
 
+/// One row by a cached statement, on the write connection's handle.
+pub fn insert_row(c: &rusqlite::Connection, sql: &str, row: impl rusqlite::Params) -> Result<()> {
+    c.prepare_cached(sql)
+        .and_then(|mut st| st.execute(row))
+        .map(|_| ())
+        .map_err(sqlite_error)
+}
+
 fn take_waiting<M>(rx: &mut mpsc::Receiver<M>, into: &mut Vec<M>, most: usize) {
     while into.len() < most {
         match rx.try_recv() {
