@@ -759,13 +759,32 @@ pub fn estimate(
                 .filter(|i| fitted.binary_search(i).is_err())
                 .map(|i| {
                     let r = prepared.error(&fit.pose, i);
-                    OutlierReport {
-                        point: prepared.labels[i],
-                        residual: r,
-                        reason: format!(
+                    let group = out
+                        .outliers
+                        .iter()
+                        .find(|o| o.index == i)
+                        .and_then(|o| o.group)
+                        .and_then(|g| out.groups.get(g));
+                    let reason = match group {
+                        Some(g) => format!(
+                            "left the fit with points {:?}: together they fail the joint F-test (F = {:.1}, cut {:.1}: the level {:e} over every group of {} of those {} points); residual {r:.6} {unit}, per-point threshold {threshold:.6} {unit} ({})",
+                            pick(&prepared.labels, &g.members),
+                            g.statistic,
+                            g.cut,
+                            robust::FAMILY_ALPHA,
+                            g.members.len(),
+                            g.among,
+                            why(i)
+                        ),
+                        None => format!(
                             "residual {r:.6} {unit} exceeds the threshold {threshold:.6} {unit} ({})",
                             why(i)
                         ),
+                    };
+                    OutlierReport {
+                        point: prepared.labels[i],
+                        residual: r,
+                        reason,
                     }
                 })
                 .collect(),

@@ -40,32 +40,44 @@
 //!      F(dof, ν)-distributed for Gaussian noise of one σ, and the cut is
 //!      its upper `α/n` quantile with [`FAMILY_ALPHA`] `α = 10⁻⁵`
 //!      (Bonferroni over the n points): clean data are left whole with
-//!      probability ≥ 1 − 10⁻⁵, at any n — the quantile grows as ν
-//!      shrinks, which is what a scale from few points deserves. The
-//!      reported `threshold` is `critical · σ̂`, the cut on the residual
-//!      norm of a point of zero leverage outside the fit; every outlier's
-//!      residual is above it (`(I + H)⁻¹ ≤ I`).
+//!      probability ≥ 1 − 10⁻⁵ for a linear model with every clean point
+//!      in the fit — the quantile grows as ν shrinks, which is what a
+//!      scale from few points deserves. The search's start (step 2) can
+//!      leave two clean points out together, each then judged without the
+//!      other: measured at α = 10⁻² and 10⁻³ (docs/results.md) the rate
+//!      of flagged clean datasets was 1.5–2.7 times α, mostly at n ≤ 8.
+//!      The reported `threshold` is `critical · σ̂`, the cut on the
+//!      residual norm of a point of zero leverage outside the fit; every
+//!      outlier found by its own test has its residual above it
+//!      (`(I + H)⁻¹ ≤ I`).
 //!    - **Threshold t given** (the caller's, or [`THRESHOLD_SIGMAS`] `= 5`
 //!      σ of a noise model): the same normalised errors against `t²`, so
 //!      `t` itself for a point of zero leverage; an outlier's residual is
 //!      above `t`, an inlier's at most `t`.
+//! 4. **Groups that fail together** (no threshold given; [`groups`]).
+//!    Outliers inside the stable set can pass one by one while together
+//!    they inflate σ̂ and pull the fit (masking). The set's most
+//!    significant group (greedy, by the joint deleted residual
+//!    `r_Gᵀ (I − H_GG)⁻¹ r_G`) is tested by F(d k, ν − d k) at α over
+//!    every group of its size k; a member stays in the group only if,
+//!    given the others out, its own deleted residual is below the
+//!    [`groups::MEMBER_P`] `= 10⁻⁵` quantile of a clean point. A failing
+//!    group leaves for good and step 3 runs again, at most
+//!    [`MAX_GROUPS`] times. Its members are outliers whose own residual
+//!    may be under `threshold`; [`Outlier::group`] says so.
 //!
-//! **What "gross" means.** Without a noise model an outlier is found when
-//! its displacement clears `critical · σ̂` (times `√(1 + leverage)`) plus
-//! the noise. `critical` in units of σ̂ with 40% outliers, method 1:
-//! 25.5 at n = 6 (ν = 6), 11.4 at n = 10, 7.7 at n = 18, 6.4 at n = 50
-//! (clean data: 10.9, 7.8, 6.7, 6.2); PnP: 1095 at n = 6 (ν = 2), 24.4
-//! at n = 10, 9.0 at n = 18, 6.5 at n = 50. σ̂ from ν degrees of freedom
-//! is itself uncertain, so at small n the found size varies. Outliers of 10σ
-//! or more are always found from about 25 pairs (35 image points) on, and
-//! at n ≤ 12 only those well past the cut: the sweep in
-//! `robust_sweep.rs` measures both error rates (docs/results.md). Most
-//! small-n misses beyond the test's own power are not the search's: the
-//! sweep found a stable set matching the classification from the true
-//! inliers' fit in 1 of those trials; in the others an outlier under the
-//! cut must stay in any stable set and hides the rest (a search over
-//! groups of 2–6 deleted points was tried and found nothing). A
-//! known noise model (`noise`, or `outlier_threshold`) removes the
+//! **What "gross" means.** Without a noise model an outlier is found by
+//! its own test when its displacement clears `critical · σ̂` (times
+//! `√(1 + leverage)`) plus the noise. `critical` in units of σ̂ with 40%
+//! outliers, method 1: 25.5 at n = 6 (ν = 6), 11.4 at n = 10, 7.7 at
+//! n = 18, 6.4 at n = 50 (clean data: 10.9, 7.8, 6.7, 6.2); PnP: 1095 at
+//! n = 6 (ν = 2), 24.4 at n = 10, 9.0 at n = 18, 6.5 at n = 50. σ̂ from ν
+//! degrees of freedom is itself uncertain, so at small n the found size
+//! varies. The sweep in `robust_sweep.rs` measures the error rates
+//! (docs/results.md): outliers of 50σ–250σ are all found from 8 pairs
+//! (10 image points) on; of 10σ–50σ, from about 20 pairs (35 image
+//! points) on, with the group step finding most of what masking hid below
+//! that. A known noise model (`noise`, or `outlier_threshold`) removes the
 //! scale's uncertainty and finds anything past 5σ at any n.
 //!
 //! The core knows nothing of what a hypothesis is: the caller gives the
@@ -87,10 +99,13 @@ pub const THRESHOLD_SIGMAS: f64 = 5.0;
 /// one at [`FAMILY_ALPHA`].
 pub const SCALE_SIGMAS: f64 = 5.0;
 
-/// Family-wise false-alarm rate of the studentised classification (no
-/// known noise model): each of the n points is tested at `FAMILY_ALPHA / n`
-/// (Bonferroni), so clean data with Gaussian noise of one σ come out with
-/// no outlier at all with probability at least `1 − FAMILY_ALPHA`.
+/// Family-wise false-alarm level of the classification (no known noise
+/// model): each of the n points is tested at `FAMILY_ALPHA / n`
+/// (Bonferroni), and a group of k of the m points of the fit at
+/// `FAMILY_ALPHA / (C(m, k) · K)`, so clean data with Gaussian noise of
+/// one σ come out with no outlier at all with probability at least
+/// `1 − 2 · FAMILY_ALPHA` for a linear model (the measured rate: module
+/// doc, step 3).
 pub const FAMILY_ALPHA: f64 = 1e-5;
 
 /// Fewest minimal sets drawn (unless all sets are fewer).
@@ -98,6 +113,12 @@ pub const MIN_SAMPLES: usize = 30;
 
 /// Default most minimal sets drawn.
 pub const MAX_SAMPLES: usize = 5000;
+
+/// Most groups taken out together ([`groups`]).
+pub const MAX_GROUPS: usize = 3;
+
+/// Largest group tested together ([`groups`]).
+pub const MAX_GROUP_SIZE: usize = 12;
 
 /// Most refit/reclassify rounds (plus two per point).
 pub const MAX_ROUNDS: usize = 30;
@@ -133,6 +154,13 @@ pub struct RobustOptions {
     pub seed: u64,
     /// Most minimal sets drawn.
     pub max_samples: usize,
+    /// Family-wise false-alarm level of the classification without a
+    /// threshold (see [`FAMILY_ALPHA`], the default); each of the n points
+    /// is tested at `family_alpha / n`. Ignored when `threshold` is given.
+    pub family_alpha: f64,
+    /// Whether groups of points that fail together are looked for once the
+    /// one-point loop is stable (without a threshold; [`groups`]).
+    pub groups: bool,
 }
 
 impl Default for RobustOptions {
@@ -142,6 +170,8 @@ impl Default for RobustOptions {
             min_threshold: 1e-6,
             seed: 0x5eed_1234_abcd_0001,
             max_samples: MAX_SAMPLES,
+            family_alpha: FAMILY_ALPHA,
+            groups: true,
         }
     }
 }
@@ -187,6 +217,10 @@ pub struct Outlier {
     /// Without a given threshold: its studentised prediction error against
     /// the final fit (`√(rᵀ (I + H)⁻¹ r) / σ̂`, in units of σ̂).
     pub studentized: Option<f64>,
+    /// The group it left the fit with (an index into
+    /// [`RobustFit::groups`]), when that is why it is out; such a point
+    /// may pass the per-point test against the final fit.
+    pub group: Option<usize>,
 }
 
 /// The outcome of [`robust_fit`].
@@ -213,6 +247,9 @@ pub struct RobustFit<M> {
     pub samples_drawn: usize,
     /// Refit rounds.
     pub rounds: usize,
+    /// Groups taken out together, in the order found ([`groups`]); their
+    /// members are among `outliers`.
+    pub groups: Vec<groups::GroupTest>,
 }
 
 /// SplitMix64, a small deterministic generator for the sampler.
@@ -321,6 +358,9 @@ pub fn robust_fit<P: RobustProblem>(
             ));
         }
     }
+    if !(opts.family_alpha > 0.0 && opts.family_alpha < 1.0) {
+        return Err(Error::invalid("family_alpha", "must be in (0, 1)"));
+    }
     if n < problem.min_fit_points().max(s) {
         return Err(Error::degenerate(format!(
             "{n} points; the robust estimator needs at least {}",
@@ -428,57 +468,104 @@ pub fn robust_fit<P: RobustProblem>(
     // 3. refit and reclassify, one point at a time, until stable
     let mut seen: Vec<Vec<usize>> = Vec::new();
     let mut rounds = 0;
-    let mut quantiles = QuantileCache::new(dof, FAMILY_ALPHA / n as f64);
+    let mut quantiles = QuantileCache::new(dof, opts.family_alpha / n as f64);
     let fixed = given.then_some(threshold);
     let mut judged: Option<Judgement>;
     let max_rounds = MAX_ROUNDS + 2 * n;
-    let model = loop {
-        if inliers.len() < min_fit {
-            return Err(Error::degenerate(format!(
-                "only {} of {n} points are inliers at the threshold {threshold:.6e}; the fit needs {min_fit}",
-                inliers.len()
-            )));
+    // points out as members of a failing group: they never rejoin
+    let mut barred: Vec<usize> = Vec::new();
+    let mut groups_found: Vec<groups::GroupTest> = Vec::new();
+    // the classification before the last group left, should the fit
+    // without it fail
+    let mut before_group: Option<Classified<P::Model>> = None;
+    let model = 'groups: loop {
+        let m = loop {
+            let m = if inliers.len() < min_fit {
+                Err(Error::degenerate(format!(
+                    "only {} of {n} points are inliers at the threshold {threshold:.6e}; the fit needs {min_fit}",
+                    inliers.len()
+                )))
+            } else {
+                problem.fit(&inliers)
+            };
+            let m = match m {
+                Ok(m) => m,
+                Err(e) => match before_group.take() {
+                    // the fit without the last group failed: keep the
+                    // classification it was found in
+                    Some((m, set, res, t, j)) => {
+                        barred.retain(|i| set.binary_search(i).is_err());
+                        groups_found.pop();
+                        (inliers, r, threshold, judged) = (set, res, t, j);
+                        break 'groups m;
+                    }
+                    None => return Err(e),
+                },
+            };
+            rounds += 1;
+            problem.residuals(&m, &mut r);
+            let j = judge(
+                problem,
+                &m,
+                &inliers,
+                &r,
+                fixed,
+                &mut quantiles,
+                opts.min_threshold,
+            );
+            let mut next = inliers.clone();
+            if let Some(j) = &j {
+                threshold = j.threshold;
+                // the worst point of the fit out, else the best point outside in
+                let worst_in = inliers
+                    .iter()
+                    .copied()
+                    .filter(|&i| j.ratio[i] > 1.0)
+                    .max_by(|&a, &b| j.ratio[a].total_cmp(&j.ratio[b]));
+                let best_out = (0..n)
+                    .filter(|i| {
+                        inliers.binary_search(i).is_err()
+                            && j.ratio[*i] <= 1.0
+                            && !barred.contains(i)
+                    })
+                    .min_by(|&a, &b| j.ratio[a].total_cmp(&j.ratio[b]));
+                if let Some(i) = worst_in {
+                    next.retain(|&k| k != i);
+                } else if let Some(i) = best_out {
+                    let at = next.binary_search(&i).unwrap_err();
+                    next.insert(at, i);
+                }
+            } else if given {
+                // no leverages: the plain cut on the residual norm
+                next = classify(&r, threshold);
+            }
+            judged = j;
+            if next == inliers || rounds >= max_rounds || seen.contains(&next) {
+                // stable, a cycle or the cap: keep the set the fit was made on
+                break m;
+            }
+            seen.push(std::mem::replace(&mut inliers, next));
+        };
+        if given || !opts.groups || rounds >= max_rounds || groups_found.len() >= MAX_GROUPS {
+            break 'groups m;
         }
-        let m = problem.fit(&inliers)?;
-        rounds += 1;
-        problem.residuals(&m, &mut r);
-        let j = judge(
+        match groups::failing_group(
             problem,
             &m,
             &inliers,
-            &r,
-            fixed,
-            &mut quantiles,
+            opts.family_alpha,
+            (n / 2).min(MAX_GROUP_SIZE),
             opts.min_threshold,
-        );
-        let mut next = inliers.clone();
-        if let Some(j) = &j {
-            threshold = j.threshold;
-            // the worst point of the fit out, else the best point outside in
-            let worst_in = inliers
-                .iter()
-                .copied()
-                .filter(|&i| j.ratio[i] > 1.0)
-                .max_by(|&a, &b| j.ratio[a].total_cmp(&j.ratio[b]));
-            let best_out = (0..n)
-                .filter(|i| inliers.binary_search(i).is_err() && j.ratio[*i] <= 1.0)
-                .min_by(|&a, &b| j.ratio[a].total_cmp(&j.ratio[b]));
-            if let Some(i) = worst_in {
-                next.retain(|&k| k != i);
-            } else if let Some(i) = best_out {
-                let at = next.binary_search(&i).unwrap_err();
-                next.insert(at, i);
+        ) {
+            Some(g) => {
+                before_group = Some((m, inliers.clone(), r.clone(), threshold, judged.take()));
+                barred.extend_from_slice(&g.members);
+                inliers.retain(|i| g.members.binary_search(i).is_err());
+                seen.clear();
+                groups_found.push(g);
             }
-        } else if given {
-            // no leverages: the plain cut on the residual norm
-            next = classify(&r, threshold);
+            None => break 'groups m,
         }
-        judged = j;
-        if next == inliers || rounds >= max_rounds || seen.contains(&next) {
-            // stable, a cycle or the cap: keep the set the fit was made on
-            break m;
-        }
-        seen.push(std::mem::replace(&mut inliers, next));
     };
     let (scale, critical, studentized) = match judged {
         Some(j) => (j.scale, j.critical, j.studentized),
@@ -490,6 +577,9 @@ pub fn robust_fit<P: RobustProblem>(
             index,
             residual: r[index],
             studentized: studentized[index],
+            group: groups_found
+                .iter()
+                .position(|g| g.members.binary_search(&index).is_ok()),
         })
         .collect();
     Ok(RobustFit {
@@ -502,10 +592,15 @@ pub fn robust_fit<P: RobustProblem>(
         critical,
         samples_drawn: drawn,
         rounds,
+        groups: groups_found,
     })
 }
 
 // ------------------------------------------------------ the classification
+
+/// A classification: the fit, its inliers, every point's residual against
+/// it, the threshold and the judgement.
+type Classified<M> = (M, Vec<usize>, Vec<f64>, f64, Option<Judgement>);
 
 /// How every point compares with the fit on the inliers.
 struct Judgement {
@@ -953,6 +1048,9 @@ impl<F: Fn(&[usize]) -> Result<Pose>> RobustProblem for ImagePoints<'_, F> {
     }
 }
 
+#[path = "robust_groups.rs"]
+pub mod groups;
+
 #[cfg(test)]
 #[path = "robust_sweep.rs"]
 mod sweep;
@@ -1235,7 +1333,7 @@ mod tests {
             let (dp, dr) = r.model.distance(&clean);
             prop_assert!(dp < 1e-6 && dr < 1e-9, "{} {}", dp, dr);
             for x in &r.outliers {
-                prop_assert!(x.residual > r.threshold);
+                prop_assert!(x.residual > r.threshold || x.group.is_some());
                 prop_assert!((x.residual - (o[x.index] - clean.transform_point(&c[x.index])).norm()).abs() < 1e-9);
             }
         }
