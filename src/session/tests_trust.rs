@@ -39,6 +39,26 @@ fn grid_session(n: usize, bad: &[usize]) -> (SessionSpec, Vec<Sample>, Pose) {
             t.transform_point(c) + wiggle + off
         })
         .collect();
+    let (spec, samples) = pairs_session(grid, &current);
+    (spec, samples, t)
+}
+
+/// The robust estimate with the default settings.
+fn robust_estimate(spec: &SessionSpec, samples: &[Sample]) -> EstimateResult {
+    estimate(
+        spec,
+        samples,
+        &EstimateOptions {
+            robust: Some(RobustSettings::default()),
+            ..EstimateOptions::default()
+        },
+    )
+    .unwrap()
+}
+
+/// A method-1 session of the grid `grid` (E_b, mm) and one sample per
+/// point, its position `current` (E_b1, mm) given directly.
+fn pairs_session(grid: Vec<Vector3<f64>>, current: &[Vector3<f64>]) -> (SessionSpec, Vec<Sample>) {
     let spec = SessionSpec {
         method: Method::Internal,
         chain: zebra_zero(),
@@ -57,21 +77,13 @@ fn grid_session(n: usize, bad: &[usize]) -> (SessionSpec, Vec<Sample>, Pose) {
             depth: None,
         })
         .collect();
-    (spec, samples, t)
+    (spec, samples)
 }
 
 #[test]
 fn robust_calibration_equals_the_fit_without_the_outliers() {
     let (spec, samples, _) = grid_session(15, &[4, 10]);
-    let robust = estimate(
-        &spec,
-        &samples,
-        &EstimateOptions {
-            robust: Some(RobustSettings::default()),
-            ..EstimateOptions::default()
-        },
-    )
-    .unwrap();
+    let robust = robust_estimate(&spec, &samples);
     let r = robust.robust.as_ref().unwrap();
     assert_eq!(
         r.outliers.iter().map(|o| o.point).collect::<Vec<_>>(),
@@ -123,6 +135,91 @@ fn robust_calibration_equals_the_fit_without_the_outliers() {
         },
     );
     assert!(matches!(e, Err(Error::Invalid { field, .. }) if field == "exclude[1]"));
+}
+
+/// Outliers that mask each other (4 of 10 pairs, 10σ–50σ at σ = 0.1 mm):
+/// in the seeded scenes where some leave as a group, their reason says so
+/// and names the group, and the estimate is the fit without them.
+#[test]
+fn outliers_that_left_as_a_group_say_so() {
+    use rand::{Rng, SeedableRng};
+    use rand_distr::{Distribution, StandardNormal};
+    let t = Pose::from_euler_zyz([8.0, -4.0, 3.0], [0.3, -0.2, 0.1]).unwrap();
+    let mut seen = 0;
+    for seed in 0..300u64 {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let mut normal = || -> f64 { StandardNormal.sample(&mut rng) };
+        let noise: Vec<Vector3<f64>> = (0..10)
+            .map(|_| Vector3::new(normal(), normal(), normal()) * 0.1)
+            .collect();
+        let current: Vec<Vector3<f64>> = (0..10)
+            .map(|_| {
+                Vector3::new(
+                    rng.gen_range(100.0..500.0),
+                    rng.gen_range(-200.0..200.0),
+                    rng.gen_range(0.0..240.0),
+                )
+            })
+            .collect();
+        let bad = [1usize, 4, 6, 8];
+        let grid: Vec<Vector3<f64>> = current
+            .iter()
+            .zip(&noise)
+            .enumerate()
+            .map(|(i, (c, e))| {
+                let mut p = t.transform_point(c) + e;
+                if bad.contains(&i) {
+                    let d = Vector3::new(
+                        rng.gen_range(-1.0..1.0),
+                        rng.gen_range(-1.0..1.0),
+                        rng.gen_range(-1.0..1.0),
+                    );
+                    p += d.normalize() * rng.gen_range(1.0..5.0);
+                }
+                p
+            })
+            .collect();
+        let (spec, samples) = pairs_session(grid, &current);
+        let robust = robust_estimate(&spec, &samples);
+        let r = robust.robust.as_ref().unwrap();
+        let grouped: Vec<&OutlierReport> = r
+            .outliers
+            .iter()
+            .filter(|o| o.reason.contains("joint F-test"))
+            .collect();
+        if grouped.is_empty() {
+            continue;
+        }
+        seen += 1;
+        let out: Vec<i64> = r.outliers.iter().map(|o| o.point).collect();
+        for o in &grouped {
+            let list = o
+                .reason
+                .strip_prefix("left the fit with points [")
+                .and_then(|rest| rest.split_once(']'))
+                .map(|(list, _)| list)
+                .unwrap_or_else(|| panic!("{}", o.reason));
+            let members: Vec<i64> = list.split(", ").map(|x| x.parse().unwrap()).collect();
+            assert!(
+                members.len() >= 2 && members.contains(&o.point),
+                "{}",
+                o.reason
+            );
+            assert!(members.iter().all(|m| out.contains(m)), "{}", o.reason);
+        }
+        let excluded = estimate(
+            &spec,
+            &samples,
+            &EstimateOptions {
+                exclude: out,
+                ..EstimateOptions::default()
+            },
+        )
+        .unwrap();
+        assert_eq!(robust.base_from_current, excluded.base_from_current);
+    }
+    eprintln!("{seen} scenes had a group");
+    assert!(seen >= 3, "only {seen} scenes had a group");
 }
 
 #[test]
