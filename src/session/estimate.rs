@@ -734,14 +734,11 @@ pub fn estimate(
             Data::Image { lifted: None, .. } => "px",
             _ => "mm",
         };
-        let why = |i: usize| match (source, out.scale, out.critical) {
+        let why = |o: Option<&robust::Outlier>| match (source, out.scale, out.critical) {
             ("outlier_threshold", ..) => "the given outlier_threshold".to_string(),
             ("noise", ..) => format!("{} σ of the noise model", robust::THRESHOLD_SIGMAS),
             (_, Some(scale), Some(critical)) => {
-                let off = out
-                    .outliers
-                    .iter()
-                    .find(|o| o.index == i)
+                let off = o
                     .and_then(|o| o.studentized)
                     .map_or(String::new(), |z| format!("{z:.1} σ̂ off the fit on the inliers, "));
                 format!(
@@ -759,12 +756,8 @@ pub fn estimate(
                 .filter(|i| fitted.binary_search(i).is_err())
                 .map(|i| {
                     let r = prepared.error(&fit.pose, i);
-                    let group = out
-                        .outliers
-                        .iter()
-                        .find(|o| o.index == i)
-                        .and_then(|o| o.group)
-                        .and_then(|g| out.groups.get(g));
+                    let o = out.outliers.iter().find(|o| o.index == i);
+                    let group = o.and_then(|o| o.group).and_then(|g| out.groups.get(g));
                     let reason = match group {
                         Some(g) => format!(
                             "left the fit with points {:?}: together they fail the joint F-test (F = {:.1}, cut {:.1}: the level {:e} over every group of {} of those {} points); residual {r:.6} {unit}, per-point threshold {threshold:.6} {unit} ({})",
@@ -774,11 +767,11 @@ pub fn estimate(
                             robust::FAMILY_ALPHA,
                             g.members.len(),
                             g.among,
-                            why(i)
+                            why(o)
                         ),
                         None => format!(
                             "residual {r:.6} {unit} exceeds the threshold {threshold:.6} {unit} ({})",
-                            why(i)
+                            why(o)
                         ),
                     };
                     OutlierReport {

@@ -45,7 +45,7 @@
 //!      scale from few points deserves. The search's start (step 2) can
 //!      leave two clean points out together, each then judged without the
 //!      other: measured at α = 10⁻² and 10⁻³ (docs/results.md) the rate
-//!      of flagged clean datasets was 1.5–2.7 times α, mostly at n ≤ 8.
+//!      of flagged clean datasets was 1.5–3 times α, mostly at n ≤ 8.
 //!      The reported `threshold` is `critical · σ̂`, the cut on the
 //!      residual norm of a point of zero leverage outside the fit; every
 //!      outlier found by its own test has its residual above it
@@ -75,9 +75,9 @@
 //! degrees of freedom is itself uncertain, so at small n the found size
 //! varies. The sweep in `robust_sweep.rs` measures the error rates
 //! (docs/results.md): outliers of 50σ–250σ are all found from 8 pairs
-//! (10 image points) on; of 10σ–50σ, from about 20 pairs (35 image
-//! points) on, with the group step finding most of what masking hid below
-//! that. A known noise model (`noise`, or `outlier_threshold`) removes the
+//! (10 image points) on; of 10σ–50σ, all but a few of 10–15σ from 20
+//! pairs (25 image points) on, with the group step finding most of what
+//! masking hid below that. A known noise model (`noise`, or `outlier_threshold`) removes the
 //! scale's uncertainty and finds anything past 5σ at any n.
 //!
 //! The core knows nothing of what a hypothesis is: the caller gives the

@@ -60,6 +60,16 @@ pub struct GroupTest {
     pub cut: f64,
 }
 
+/// `(num / d1) / (den / d2)`, infinite when `den` is not positive (a fit
+/// with nothing left over).
+fn f_ratio(num: f64, d1: f64, den: f64, d2: f64) -> f64 {
+    if den > 0.0 {
+        (num / d1) / (den / d2)
+    } else {
+        f64::INFINITY
+    }
+}
+
 /// `ln C(m, k)`.
 fn ln_binomial(m: usize, k: usize) -> f64 {
     ln_gamma(m as f64 + 1.0) - ln_gamma(k as f64 + 1.0) - ln_gamma((m - k) as f64 + 1.0)
@@ -141,12 +151,7 @@ pub fn failing_group<P: RobustProblem>(
     // `ln P(F > F_G)` corrected over every group of that size and the sizes
     let ln_p = |k: usize, q: f64| -> (f64, f64) {
         let (d1, d2) = ((d * k) as f64, (nu - d * k) as f64);
-        let rest = lin.rss - q;
-        let f = if rest > 0.0 {
-            (q / d1) / (rest / d2)
-        } else {
-            f64::INFINITY
-        };
+        let f = f_ratio(q, d1, lin.rss - q, d2);
         (
             f_survival(d1, d2, f).ln() + ln_binomial(m, k) + sizes.ln(),
             f,
@@ -200,11 +205,7 @@ pub fn failing_group<P: RobustProblem>(
             let mut others = positions.clone();
             others.remove(g);
             let (_, _, q_others) = lin.without(&others)?;
-            let f = if rest > 0.0 {
-                ((q - q_others) / d as f64) / (rest / d2)
-            } else {
-                f64::INFINITY
-            };
+            let f = f_ratio(q - q_others, d as f64, rest, d2);
             let p = f_survival(d as f64, d2, f);
             if weakest.map_or(true, |(_, wp)| p > wp) {
                 weakest = Some((g, p));
