@@ -4,6 +4,9 @@
 //! - method 1: 50 point pairs, 0.1 mm Gaussian noise, 40% of them gross
 //!   outliers (5 to 25 mm off), refit by least squares (LM from the closed
 //!   form, as the service does);
+//! - method 1 with its noise model: the same pairs, each judged in σ of
+//!   its own covariance ([`WeightedPairs`], cut at 5σ), refit by the
+//!   weighted estimator;
 //! - PnP: 50 image points, 0.5 px noise, 20% on reflections (20 to 120 px
 //!   off), refit by the service's PnP.
 //!
@@ -16,7 +19,10 @@ use rand::{Rng, SeedableRng};
 use rand_distr::{Distribution, StandardNormal};
 use recal::core::calib::camera::{estimate_pnp, Camera, CameraOptions};
 use recal::core::calib::points;
-use recal::core::calib::robust::{robust_fit, ImagePoints, PointPairs, RobustOptions};
+use recal::core::calib::robust::{
+    robust_fit, ImagePoints, PointPairs, RobustOptions, WeightedPairs, THRESHOLD_SIGMAS,
+};
+use recal::core::calib::weighted::{estimate_weighted, WeightedOptions, WeightedPair};
 use recal::core::pose::Pose;
 use recal::core::rotation;
 
@@ -126,6 +132,34 @@ fn bench(c: &mut Criterion) {
     c.bench_function("robust method 1, 50 pairs, 40% outliers", |b| {
         b.iter(|| robust_fit(black_box(&problem), &RobustOptions::default()).expect("robust"))
     });
+
+    // the same pairs with their noise model (0.1 mm on the E_b points):
+    // every residual whitened by its pair's covariance, the weighted fit
+    let pairs: Vec<WeightedPair> = o
+        .iter()
+        .zip(&cur)
+        .map(|(a, b)| WeightedPair {
+            original: *a,
+            original_cov: Matrix3::identity() * 0.01,
+            current: *b,
+            current_cov: Matrix3::zeros(),
+        })
+        .collect();
+    let fit = |idx: &[usize]| {
+        let sub: Vec<_> = idx.iter().map(|&i| pairs[i]).collect();
+        estimate_weighted(&sub, &WeightedOptions::default()).map(|e| e.base_from_current)
+    };
+    let problem = WeightedPairs::new(&pairs, &o, &cur, fit);
+    let opts = RobustOptions {
+        threshold: Some(THRESHOLD_SIGMAS),
+        ..RobustOptions::default()
+    };
+    let r = robust_fit(&problem, &opts).expect("robust");
+    assert_eq!(r.outliers.len(), 20, "the 20 corrupted pairs are found");
+    c.bench_function(
+        "robust method 1 with a noise model, 50 pairs, 40% outliers",
+        |b| b.iter(|| robust_fit(black_box(&problem), &opts).expect("robust")),
+    );
 
     let (cam, cur, image) = pnp_scene();
     let fit = |idx: &[usize]| {

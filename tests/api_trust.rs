@@ -226,6 +226,74 @@ async fn robust_estimate_names_the_outliers_and_equals_the_clean_fit() {
     assert!(big.get("outlier_scale").is_none());
 }
 
+/// With a joint noise model (`noise.joints_sigma`) every pair is judged in
+/// σ of its own covariance `σ² J_p J_pᵀ`: the outliers are found, their
+/// reasons give that Mahalanobis norm (checked here against a Jacobian of
+/// the forward kinematics by central differences), and the transform is
+/// the weighted fit without them.
+#[tokio::test]
+async fn robust_estimate_with_a_joint_noise_model_judges_each_pair_by_its_own_noise() {
+    let srv = Server::start();
+    let s = scene(20, &[2, 9, 14]);
+    let id = session_with(&srv, &s, None).await;
+    let sigma = 1e-3;
+    let noise = json!({"joints_sigma": vec![sigma; 6]});
+    let r = expect_json(
+        &srv.estimate(&id, &json!({"estimator": "robust", "noise": noise}))
+            .await,
+        200,
+    );
+    let outliers: Vec<i64> = r["outliers"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|o| o["point"].as_i64().unwrap())
+        .collect();
+    assert_eq!(outliers, s.outliers, "{}", r["outliers"]);
+    assert!(r.get("outlier_scale").is_none(), "{r}");
+    assert!(r["outlier_threshold"].as_f64().unwrap() > 0.0);
+    let ex = expect_json(
+        &srv.estimate(&id, &json!({"noise": noise, "exclude": s.outliers}))
+            .await,
+        200,
+    );
+    assert_eq!(ex["estimator"], "weighted");
+    assert_eq!(r["transform"], ex["transform"]);
+    let got = pose_of(&r["transform"]);
+    let chain = zebra_zero();
+    for o in r["outliers"].as_array().unwrap() {
+        let k = o["point"].as_u64().unwrap() as usize;
+        // J_p by central differences, Σ = σ² J Jᵀ rotated into E_b
+        let h = 1e-6;
+        let mut jac = nalgebra::Matrix3x6::zeros();
+        for j in 0..6 {
+            let (mut up, mut down) = (s.joints[k].clone(), s.joints[k].clone());
+            up[j] += h;
+            down[j] -= h;
+            let d = (chain.forward(&up).unwrap().translation
+                - chain.forward(&down).unwrap().translation)
+                / (2.0 * h);
+            jac.set_column(j, &d);
+        }
+        let cov =
+            got.rotation * (jac * jac.transpose() * (sigma * sigma)) * got.rotation.transpose();
+        let res = s.grid[k] - got.transform_point(&s.current[k]);
+        let z = res.dot(&(cov.try_inverse().unwrap() * res)).sqrt();
+        let reason = o["reason"].as_str().unwrap();
+        let said: f64 = reason
+            .split(" is ")
+            .nth(1)
+            .and_then(|t| t.split(' ').next())
+            .and_then(|t| t.parse().ok())
+            .unwrap_or_else(|| panic!("{reason}"));
+        assert!(
+            z > 5.0 && (said - z).abs() <= 0.05 + 1e-6 * z,
+            "{said} {z}: {reason}"
+        );
+        assert!(reason.contains("σ of its own noise"), "{reason}");
+    }
+}
+
 #[tokio::test]
 async fn validation_and_weakest_agree_with_an_independent_computation() {
     let srv = Server::start();

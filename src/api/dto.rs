@@ -903,7 +903,10 @@ pub struct EstimateResponse {
     /// for camera reprojection): the given `outlier_threshold`, 5σ of the
     /// noise model, or `critical · outlier_scale` from the residuals (the
     /// cut for a point of zero leverage; every outlier's residual is above
-    /// it).
+    /// it). With a noise model of joint readings each pair is judged at 5σ
+    /// of its own covariance (its Mahalanobis norm, given in its reason),
+    /// and this is that cut along the noisiest direction of the noisiest
+    /// pair.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub outlier_threshold: Option<f64>,
     /// Robust estimator without a given threshold or noise model: σ̂, the

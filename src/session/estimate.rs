@@ -170,7 +170,9 @@ pub struct RobustReport {
     /// Labels of the inliers (the points the transform is fitted on).
     pub inliers: Vec<i64>,
     pub outliers: Vec<OutlierReport>,
-    /// The threshold used (mm, px for camera).
+    /// The threshold used (mm, px for camera); with a noise model of
+    /// pairs, 5σ along the noisiest direction of the noisiest pair (each
+    /// pair is judged at 5σ of its own covariance).
     pub threshold: f64,
     /// The residual scale σ̂ the threshold came from (per axis; mm, px for
     /// camera); `None` when it came from the caller or the noise model.
@@ -469,13 +471,24 @@ impl Prepared<'_> {
         }
     }
 
-    /// Robust classification: the inlier indices, the threshold and
-    /// whether it was given (by the caller or the noise model).
+    /// Robust classification and where its cut came from:
+    /// `"outlier_threshold"` (the caller's, mm or px), `"noise"` (5σ of a
+    /// noise model of image points, px), `"noise-per-point"` (pairs with
+    /// covariances from the noise model: each judged in σ of its own
+    /// covariance, [`robust::WeightedPairs`]; the fit's `threshold` is
+    /// then in σ) or `"robust"` (the residuals' scale).
     fn robust(&self, settings: &RobustSettings) -> Result<(robust::RobustFit<Pose>, &'static str)> {
-        let (threshold, source) = match (settings.threshold, self.noise_threshold()) {
-            (Some(t), _) => (Some(t), "outlier_threshold"),
-            (None, Some(t)) => (Some(t), "noise"),
-            (None, None) => (None, "robust"),
+        let (threshold, source) = match (settings.threshold, self.noise_threshold(), &self.data) {
+            (Some(t), ..) => (Some(t), "outlier_threshold"),
+            (
+                None,
+                Some(_),
+                Data::Pairs {
+                    weighted: Some(_), ..
+                },
+            ) => (Some(robust::THRESHOLD_SIGMAS), "noise-per-point"),
+            (None, Some(t), _) => (Some(t), "noise"),
+            (None, None, _) => (None, "robust"),
         };
         let ropts = robust::RobustOptions {
             threshold,
@@ -483,6 +496,14 @@ impl Prepared<'_> {
         };
         let fit = |idx: &[usize]| self.fit(idx).map(|f| f.pose);
         let out = match &self.data {
+            Data::Pairs {
+                original,
+                current,
+                weighted: Some(wp),
+            } if source == "noise-per-point" => robust::robust_fit(
+                &robust::WeightedPairs::new(wp, original, current, fit),
+                &ropts,
+            )?,
             Data::Pairs {
                 original, current, ..
             } => robust::robust_fit(
@@ -729,14 +750,31 @@ pub fn estimate(
     };
     let fit = prepared.fit(&fitted)?;
     let robust = robust_report.map(|(out, source)| {
-        let threshold = out.threshold;
+        // per-point cuts (in σ of each pair's covariance): the cut in mm
+        // along the noisiest direction of the noisiest pair
+        let threshold = match source {
+            "noise-per-point" => prepared.noise_threshold().unwrap_or(out.threshold),
+            _ => out.threshold,
+        };
+        // each pair's residual in σ of its own covariance, against the fit
+        let own_sigmas = match (&prepared.data, source) {
+            (
+                Data::Pairs {
+                    weighted: Some(wp), ..
+                },
+                "noise-per-point",
+            ) => weighted::mahalanobis(wp, &fit.pose).ok(),
+            _ => None,
+        };
         let unit = match &prepared.data {
             Data::Image { lifted: None, .. } => "px",
             _ => "mm",
         };
         let why = |o: Option<&robust::Outlier>| match (source, out.scale, out.critical) {
             ("outlier_threshold", ..) => "the given outlier_threshold".to_string(),
-            ("noise", ..) => format!("{} σ of the noise model", robust::THRESHOLD_SIGMAS),
+            ("noise" | "noise-per-point", ..) => {
+                format!("{} σ of the noise model", robust::THRESHOLD_SIGMAS)
+            }
             (_, Some(scale), Some(critical)) => {
                 let off = o
                     .and_then(|o| o.studentized)
@@ -769,10 +807,16 @@ pub fn estimate(
                             g.among,
                             why(o)
                         ),
-                        None => format!(
-                            "residual {r:.6} {unit} exceeds the threshold {threshold:.6} {unit} ({})",
-                            why(o)
-                        ),
+                        None => match own_sigmas.as_ref().and_then(|z| z.get(i)) {
+                            Some(z) => format!(
+                                "residual {r:.6} {unit} is {z:.1} σ of its own noise (the Mahalanobis norm of its covariance from the noise model), over the cut of {} σ; the threshold {threshold:.6} {unit} is that cut along the noisiest direction of the noisiest point",
+                                robust::THRESHOLD_SIGMAS
+                            ),
+                            None => format!(
+                                "residual {r:.6} {unit} exceeds the threshold {threshold:.6} {unit} ({})",
+                                why(o)
+                            ),
+                        },
                     };
                     OutlierReport {
                         point: prepared.labels[i],

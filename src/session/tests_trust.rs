@@ -261,3 +261,110 @@ fn replanning_refuses_unaccepted_and_underdetermined_estimates() {
         Err(Error::Core(crate::core::Error::Degenerate { .. }))
     ));
 }
+
+/// Joint readings with a known noise model: every pair is judged in σ of
+/// its own covariance `J_p Σ_θ J_pᵀ` (`robust::WeightedPairs`), not against
+/// 5σ of the noisiest point. The thesis robot and grid, the E_b1 touches
+/// read with Gaussian noise of 0.0005 rad on every joint; in 100 seeded
+/// sessions 2–7 of the 18 grid points are displaced by 8–15 times the
+/// largest σ of their own covariance (so at least 8σ of it), in a random
+/// direction. Every outlier set is exactly the displaced one, the estimate
+/// is the weighted fit without them, and in some sessions an outlier's
+/// residual is under the reported threshold (5σ of the noisiest point's
+/// noisiest direction), which judging every point by that one cut would
+/// have kept. With no point displaced, nothing is flagged.
+#[test]
+fn with_a_joint_noise_model_each_pair_is_judged_by_its_own_covariance() {
+    use rand::{Rng, SeedableRng};
+    use rand_distr::{Distribution, StandardNormal};
+
+    let scenario = crate::sim::Scenario::thesis().unwrap();
+    let sigma = 5e-4;
+    let noise = NoiseModel {
+        joints_sigma: Some(vec![sigma; scenario.chain.dof()]),
+        ..NoiseModel::default()
+    };
+    let opts = EstimateOptions {
+        estimator: Estimator::Weighted,
+        noise: Some(noise.clone()),
+        robust: Some(RobustSettings::default()),
+        ..EstimateOptions::default()
+    };
+    let (mut under_threshold, mut outliers_seen) = (0, 0);
+    for seed in 0..120u64 {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0x3a11 + seed);
+        let n = scenario.original_points.len();
+        let k = if seed < 100 { rng.gen_range(2..=7) } else { 0 };
+        let mut bad: Vec<usize> = rand::seq::index::sample(&mut rng, n, k).into_vec();
+        bad.sort_unstable();
+        let mut grid = scenario.original_points.clone();
+        let mut samples = Vec::new();
+        for (i, q) in scenario.joints_current.iter().enumerate() {
+            let read: Vec<f64> = q
+                .iter()
+                .map(|v| {
+                    let z: f64 = StandardNormal.sample(&mut rng);
+                    v + sigma * z
+                })
+                .collect();
+            if bad.contains(&i) {
+                let (_, cov) = crate::core::calib::weighted::point_covariance(
+                    &scenario.chain,
+                    q,
+                    &noise.joints_sigma.clone().unwrap(),
+                )
+                .unwrap();
+                let largest = nalgebra::SymmetricEigen::new(cov).eigenvalues.max().sqrt();
+                let d = Vector3::new(
+                    StandardNormal.sample(&mut rng),
+                    StandardNormal.sample(&mut rng),
+                    StandardNormal.sample(&mut rng),
+                )
+                .normalize();
+                grid[i] += d * largest * rng.gen_range(8.0..15.0);
+            }
+            samples.push(Sample {
+                frame: Frame::Current,
+                point: i as i64,
+                joints: Some(read),
+                position: None,
+                image: None,
+                depth: None,
+            });
+        }
+        let spec = SessionSpec {
+            method: Method::Internal,
+            chain: scenario.chain.clone(),
+            grid: Some(grid),
+            camera: None,
+        };
+        let robust = estimate(&spec, &samples, &opts).unwrap();
+        let r = robust.robust.as_ref().unwrap();
+        let found: Vec<i64> = r.outliers.iter().map(|o| o.point).collect();
+        let want: Vec<i64> = bad.iter().map(|&i| i as i64).collect();
+        assert_eq!(found, want, "seed {seed}");
+        let excluded = estimate(
+            &spec,
+            &samples,
+            &EstimateOptions {
+                robust: None,
+                exclude: want.clone(),
+                ..opts.clone()
+            },
+        )
+        .unwrap();
+        assert_eq!(excluded.estimator_name(), "weighted");
+        assert_eq!(
+            robust.base_from_current, excluded.base_from_current,
+            "seed {seed}"
+        );
+        for o in &r.outliers {
+            assert!(o.reason.contains("σ of its own noise"), "{}", o.reason);
+            outliers_seen += 1;
+            under_threshold += usize::from(o.residual <= r.threshold);
+        }
+    }
+    assert!(outliers_seen > 300, "{outliers_seen}");
+    assert!(under_threshold > 0, "every outlier was past the one cut");
+    eprintln!("{under_threshold} of {outliers_seen} outliers under the one cut");
+}

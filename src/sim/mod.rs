@@ -111,6 +111,13 @@ pub struct SimulateArgs {
     /// and the error against the clean-data fit (method internal).
     #[arg(long)]
     pub outliers: Option<String>,
+    /// With `--outliers` and `--estimator robust`: give the robust
+    /// estimator the setting's joint noise as its noise model (as `noise`
+    /// in an estimate request): each pair is judged in σ of its own
+    /// covariance, the fit on the inliers (and the clean-data fit) is the
+    /// weighted one.
+    #[arg(long)]
+    pub known_noise: bool,
 }
 
 impl Default for SimulateArgs {
@@ -129,6 +136,7 @@ impl Default for SimulateArgs {
             samples: false,
             threads: 0,
             outliers: None,
+            known_noise: false,
         }
     }
 }
@@ -328,10 +336,16 @@ fn default_threads(requested: usize) -> usize {
 /// a terminal and the run is long.
 pub fn run(args: &SimulateArgs, out: &mut dyn Write) -> Result<(), SimError> {
     let scenario = load_scenario(&args.scenario)?;
+    if args.known_noise && args.outliers.is_none() {
+        return Err(SimError::Invalid(
+            "--known-noise: only with --outliers (the weighted estimator is --estimator weighted)"
+                .into(),
+        ));
+    }
     if let Some(o) = &args.outliers {
         let spec: outliers::OutlierSpec = o.parse().map_err(invalid)?;
         let setting = setting_of(&scenario, args)?;
-        let report = outliers::simulate(&setting, spec, &args.noise)?;
+        let report = outliers::simulate(&setting, spec, &args.noise, args.known_noise)?;
         match args.format {
             Format::Json => {
                 serde_json::to_writer_pretty(&mut *out, &report)?;

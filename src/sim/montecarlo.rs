@@ -322,6 +322,16 @@ pub(crate) fn least_squares_on(
     points::estimate(&oo, &cc, &points::Options::default()).map(|e| e.base_from_current)
 }
 
+/// The weighted (maximum-likelihood) fit on a subset of pairs.
+pub(crate) fn weighted_on(
+    pairs: &[weighted::WeightedPair],
+    idx: &[usize],
+) -> crate::core::Result<Pose> {
+    let sub: Vec<_> = idx.iter().map(|&i| pairs[i]).collect();
+    weighted::estimate_weighted(&sub, &weighted::WeightedOptions::default())
+        .map(|e| e.base_from_current)
+}
+
 /// The robust estimator of method 1 with least squares on the inliers.
 pub(crate) fn robust_pairs_report(
     o: &[Vector3<f64>],
@@ -335,6 +345,22 @@ pub(crate) fn robust_pairs_report(
     robust::robust_fit(&problem, &robust::RobustOptions::default())
 }
 
+/// The robust estimator of method 1 given the noise model, as a session
+/// with `noise` runs it: every pair judged in σ of its own covariance, cut
+/// at [`robust::THRESHOLD_SIGMAS`], the weighted fit on the inliers.
+pub(crate) fn robust_weighted_report(
+    pairs: &[weighted::WeightedPair],
+    o: &[Vector3<f64>],
+    c: &[Vector3<f64>],
+) -> crate::core::Result<robust::RobustFit<Pose>> {
+    let problem = robust::WeightedPairs::new(pairs, o, c, |idx: &[usize]| weighted_on(pairs, idx));
+    let opts = robust::RobustOptions {
+        threshold: Some(robust::THRESHOLD_SIGMAS),
+        ..robust::RobustOptions::default()
+    };
+    robust::robust_fit(&problem, &opts)
+}
+
 fn robust_pairs(o: &[Vector3<f64>], c: &[Vector3<f64>]) -> crate::core::Result<Pose> {
     robust_pairs_report(o, c).map(|r| r.model)
 }
@@ -342,17 +368,43 @@ fn robust_pairs(o: &[Vector3<f64>], c: &[Vector3<f64>]) -> crate::core::Result<P
 /// Points in E_b and in E_b1 (mm), pair by pair.
 pub(crate) type PointPairSets = (Vec<Vector3<f64>>, Vec<Vector3<f64>>);
 
+/// Covariances (mm²) of the method-1 points in E_b and in E_b1, pair by
+/// pair.
+pub(crate) type PointCovariances = (Vec<Matrix3<f64>>, Vec<Matrix3<f64>>);
+
 /// The method-1 points of trial `k` (E_b and E_b1, mm): forward kinematics
-/// of its noisy joint readings.
-pub(crate) fn noisy_points(setting: &Setting, k: usize) -> crate::core::Result<PointPairSets> {
+/// of its noisy joint readings, and their covariances `J_p Σ_θ J_pᵀ` at
+/// those readings (mm², the setting's joint σ on every joint) when
+/// `with_covariances`, as a session computes them from its noise model.
+pub(crate) fn noisy_points(
+    setting: &Setting,
+    k: usize,
+    with_covariances: bool,
+) -> crate::core::Result<(PointPairSets, Option<PointCovariances>)> {
     let chain = &setting.scenario.chain;
     let d = draw(setting, k);
-    let fk = |qs: &[Vec<f64>]| -> crate::core::Result<Vec<Vector3<f64>>> {
-        qs.iter()
-            .map(|q| chain.forward(q).map(|p| p.translation))
-            .collect()
+    let sig = joint_sigmas(setting);
+    // a point and its covariance (zero unless asked for)
+    let fk = |q: &Vec<f64>| -> crate::core::Result<(Vector3<f64>, Matrix3<f64>)> {
+        if with_covariances {
+            weighted::point_covariance(chain, q, &sig)
+        } else {
+            Ok((chain.forward(q)?.translation, Matrix3::zeros()))
+        }
     };
-    Ok((fk(&d.original)?, fk(&d.current)?))
+    let original = d
+        .original
+        .iter()
+        .map(fk)
+        .collect::<crate::core::Result<Vec<_>>>()?;
+    let current = d
+        .current
+        .iter()
+        .map(fk)
+        .collect::<crate::core::Result<Vec<_>>>()?;
+    let (o, co): (Vec<_>, Vec<_>) = original.into_iter().unzip();
+    let (c, cc): (Vec<_>, Vec<_>) = current.into_iter().unzip();
+    Ok(((o, c), with_covariances.then_some((co, cc))))
 }
 
 /// Method 2 by perspective-n-point: the camera sees the true points in E_b

@@ -5,7 +5,11 @@
 //! `round(FRACTION · N)` of the pairs chosen at random: their E_b point
 //! moves by a random direction times a length uniform in [SIZE/2, SIZE] mm
 //! (a probe touching the wrong spot; "gross" means at least half of SIZE).
-//! The *clean-data fit* is least squares on the uncorrupted pairs. The
+//! The *clean-data fit* is least squares on the uncorrupted pairs (the
+//! weighted fit with `--known-noise`, which gives the robust estimator
+//! the setting's joint noise as its noise model, as `noise` does in an
+//! estimate request: each pair is then judged in σ of its own covariance
+//! and the fit on the inliers is the weighted one). The
 //! report gives, for the chosen estimator, how often the reported outlier
 //! set was exactly the corrupted one (robust only) and the RMS over trials
 //! of the position and rotation difference to the clean-data fit; least
@@ -20,6 +24,7 @@ use serde::Serialize;
 
 use super::montecarlo::{self, EstimatorKind, Method, Setting};
 use super::SimError;
+use crate::core::calib::weighted;
 
 /// `FRACTION:SIZE`.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -67,6 +72,9 @@ pub struct OutlierReport {
     pub scenario: String,
     pub estimator: EstimatorKind,
     pub noise: String,
+    /// Whether the robust estimator was given the noise model
+    /// (`--known-noise`); the clean-data fit is then the weighted one.
+    pub known_noise: bool,
     pub points: usize,
     pub trials: usize,
     pub seed: u64,
@@ -112,6 +120,7 @@ pub fn simulate(
     setting: &Setting,
     spec: OutlierSpec,
     noise_label: &str,
+    known_noise: bool,
 ) -> Result<OutlierReport, SimError> {
     if setting.method != Method::Internal {
         return Err(SimError::Invalid(
@@ -126,6 +135,17 @@ pub fn simulate(
             "--outliers: use --estimator robust or least-squares".into(),
         ));
     }
+    if known_noise && setting.estimator != EstimatorKind::Robust {
+        return Err(SimError::Invalid(
+            "--known-noise: only with --estimator robust".into(),
+        ));
+    }
+    if known_noise && setting.noise.joints.sigma() <= 0.0 {
+        return Err(SimError::Invalid(
+            "--known-noise: the joint noise must not be zero (every weight would be singular)"
+                .into(),
+        ));
+    }
     let n = setting.points;
     let corrupted = (spec.fraction * n as f64).round() as usize;
     let robust = setting.estimator == EstimatorKind::Robust;
@@ -133,7 +153,7 @@ pub fn simulate(
     let (mut est, mut ls) = (Vec::new(), Vec::new());
     let (mut failed, mut first_failure) = (0, None);
     for k in 0..setting.trials {
-        let (mut o, c) = match montecarlo::noisy_points(setting, k) {
+        let ((mut o, c), covs) = match montecarlo::noisy_points(setting, k, known_noise) {
             Ok(p) => p,
             Err(e) => {
                 failed += 1;
@@ -156,13 +176,27 @@ pub fn simulate(
         }
         let clean_idx: Vec<usize> = (0..n).filter(|i| bad.binary_search(i).is_err()).collect();
         let all: Vec<usize> = (0..n).collect();
+        // with the noise model: the pairs with their covariances
+        let pairs: Option<Vec<weighted::WeightedPair>> = covs.map(|(co, cc)| {
+            (0..n)
+                .map(|i| weighted::WeightedPair {
+                    original: o[i],
+                    original_cov: co[i],
+                    current: c[i],
+                    current_cov: cc[i],
+                })
+                .collect()
+        });
         let run = || -> crate::core::Result<_> {
-            let clean = montecarlo::least_squares_on(&o, &c, &clean_idx)?;
+            let clean = match &pairs {
+                Some(p) => montecarlo::weighted_on(p, &clean_idx)?,
+                None => montecarlo::least_squares_on(&o, &c, &clean_idx)?,
+            };
             let all_ls = montecarlo::least_squares_on(&o, &c, &all)?;
-            let chosen = if robust {
-                Some(montecarlo::robust_pairs_report(&o, &c)?)
-            } else {
-                None
+            let chosen = match (&pairs, robust) {
+                (Some(p), true) => Some(montecarlo::robust_weighted_report(p, &o, &c)?),
+                (None, true) => Some(montecarlo::robust_pairs_report(&o, &c)?),
+                _ => None,
             };
             Ok((clean, all_ls, chosen))
         };
@@ -192,6 +226,7 @@ pub fn simulate(
         scenario: setting.scenario.name.clone(),
         estimator: setting.estimator,
         noise: noise_label.to_string(),
+        known_noise,
         points: n,
         trials: setting.trials,
         seed: setting.seed,
@@ -212,9 +247,14 @@ pub fn simulate(
 pub fn write_table(r: &OutlierReport, out: &mut dyn Write) -> std::io::Result<()> {
     writeln!(
         out,
-        "scenario {}  estimator {:?}  noise {}  N = {}  outliers {} of {} (displaced {}..{} mm)  trials {}  seed {}",
+        "scenario {}  estimator {:?}{}  noise {}  N = {}  outliers {} of {} (displaced {}..{} mm)  trials {}  seed {}",
         r.scenario,
         r.estimator,
+        if r.known_noise {
+            " (given the noise model)"
+        } else {
+            ""
+        },
         r.noise,
         r.points,
         r.corrupted,

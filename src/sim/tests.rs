@@ -95,6 +95,29 @@ fn bad_flags_are_refused_with_a_reason() {
             },
             "nonexistent",
         ),
+        (
+            SimulateArgs {
+                known_noise: true,
+                ..args("gaussian:0.001", 18, 1, EstimatorKind::Robust)
+            },
+            "--known-noise: only with --outliers",
+        ),
+        (
+            SimulateArgs {
+                known_noise: true,
+                outliers: Some("0.2:5".into()),
+                ..args("gaussian:0.001", 18, 1, EstimatorKind::LeastSquares)
+            },
+            "--known-noise: only with --estimator robust",
+        ),
+        (
+            SimulateArgs {
+                known_noise: true,
+                outliers: Some("0.2:5".into()),
+                ..args("none", 18, 1, EstimatorKind::Robust)
+            },
+            "must not be zero",
+        ),
     ] {
         let mut out = Vec::new();
         let e = run(&a, &mut out).unwrap_err().to_string();
@@ -300,4 +323,33 @@ fn golden_registration_with_isotropic_weights() {
         })
         .collect();
     assert!(estimate_weighted(&pairs, &WeightedOptions::default()).is_err());
+}
+
+/// `--outliers` with `--known-noise`: the robust estimator given the joint
+/// noise judges each pair in σ of its own covariance. Outliers of 1.5–3 mm
+/// at 0.0005 rad (each pair's σ 0.1–0.33 mm along its axes) are mostly
+/// kept by the scale estimated from the residuals, and found with the
+/// noise model, with no clean pair flagged. 40 trials, seed 1.
+#[test]
+fn known_noise_finds_outliers_the_residual_scale_cannot() {
+    let run_with = |known_noise: bool| {
+        json_of(&SimulateArgs {
+            estimator: EstimatorKind::Robust,
+            outliers: Some("0.4:3".into()),
+            known_noise,
+            ..args("gaussian:0.0005", 18, 40, EstimatorKind::Robust)
+        })
+    };
+    let (without, with) = (run_with(false), run_with(true));
+    assert_eq!(with["known_noise"], true);
+    let n = |v: &serde_json::Value, k: &str| v[k].as_u64().unwrap();
+    assert_eq!(n(&with, "false_alarms"), 0, "{with}");
+    assert!(
+        n(&with, "missed") * 10 < n(&without, "missed"),
+        "missed {} with the noise model, {} without",
+        n(&with, "missed"),
+        n(&without, "missed")
+    );
+    assert!(n(&with, "exact_recoveries") >= 38, "{with}");
+    assert!(n(&without, "exact_recoveries") < n(&with, "exact_recoveries"));
 }

@@ -53,7 +53,13 @@
 //!    - **Threshold t given** (the caller's, or [`THRESHOLD_SIGMAS`] `= 5`
 //!      σ of a noise model): the same normalised errors against `t²`, so
 //!      `t` itself for a point of zero leverage; an outlier's residual is
-//!      above `t`, an inlier's at most `t`.
+//!      above `t`, an inlier's at most `t`. With a noise model of pairs
+//!      whose covariances differ (joint readings: `J_p Σ_θ J_pᵀ`, up to
+//!      3.5 times larger along one axis of one point than along another's
+//!      on the thesis grid) the residuals are whitened first
+//!      ([`WeightedPairs`]) and `t = 5` σ of each point's own covariance:
+//!      one cut in mm at 5σ of the noisiest point kept most outliers of
+//!      the quieter ones (docs/results.md).
 //! 4. **Groups that fail together** (no threshold given; [`groups`]).
 //!    Outliers inside the stable set can pass one by one while together
 //!    they inflate σ̂ and pull the fit (masking). The set's most
@@ -87,6 +93,7 @@ use nalgebra::{Matrix3, Matrix3x6, Matrix6, Vector2, Vector3};
 
 use crate::core::calib::camera::{self, Camera};
 use crate::core::calib::points;
+use crate::core::calib::weighted::{self, WeightedPair};
 use crate::core::error::{Error, Result};
 use crate::core::pose::Pose;
 
@@ -900,6 +907,25 @@ impl<F: Fn(&[usize]) -> Result<Pose>> RobustProblem for PointPairs<'_, F> {
         3
     }
     fn minimal(&self, set: &[usize]) -> Option<Pose> {
+        self.minimal_pose(set)
+    }
+    fn residuals(&self, m: &Pose, out: &mut [f64]) {
+        for ((o, c), r) in self.original.iter().zip(self.current).zip(out.iter_mut()) {
+            *r = (o - m.transform_point(c)).norm();
+        }
+    }
+    fn fit(&self, subset: &[usize]) -> Result<Pose> {
+        (self.fit)(subset)
+    }
+    fn linearize(&self, m: &Pose, i: usize) -> Option<(Vector3<f64>, Matrix3x6<f64>)> {
+        Some(self.linearized(m, i))
+    }
+}
+
+impl<F> PointPairs<'_, F> {
+    /// The pose of a minimal set of 3 pairs (closed form), `None` when a
+    /// triple spans no triangle in either frame.
+    fn minimal_pose(&self, set: &[usize]) -> Option<Pose> {
         let o: Vec<Vector3<f64>> = set.iter().map(|&i| self.original[i]).collect();
         let c: Vec<Vector3<f64>> = set.iter().map(|&i| self.current[i]).collect();
         // a triple must span a triangle in both frames
@@ -914,15 +940,8 @@ impl<F: Fn(&[usize]) -> Result<Pose>> RobustProblem for PointPairs<'_, F> {
         }
         points::closed_form(&o, &c).ok()
     }
-    fn residuals(&self, m: &Pose, out: &mut [f64]) {
-        for ((o, c), r) in self.original.iter().zip(self.current).zip(out.iter_mut()) {
-            *r = (o - m.transform_point(c)).norm();
-        }
-    }
-    fn fit(&self, subset: &[usize]) -> Result<Pose> {
-        (self.fit)(subset)
-    }
-    fn linearize(&self, m: &Pose, i: usize) -> Option<(Vector3<f64>, Matrix3x6<f64>)> {
+    /// Residual of pair i against `m` and its Jacobian (left perturbation).
+    fn linearized(&self, m: &Pose, i: usize) -> (Vector3<f64>, Matrix3x6<f64>) {
         // λ − (exp(δθ) R c + t + δt) ≈ r + [R c]× δθ − δt
         let q = m.rotation * self.current[i];
         let r = self.original[i] - (q + m.translation);
@@ -930,7 +949,84 @@ impl<F: Fn(&[usize]) -> Result<Pose>> RobustProblem for PointPairs<'_, F> {
         j.fixed_view_mut::<3, 3>(0, 0).copy_from(&q.cross_matrix());
         j.fixed_view_mut::<3, 3>(0, 3)
             .copy_from(&(-Matrix3::identity()));
-        Some((r, j))
+        (r, j)
+    }
+}
+
+/// Method 1 with a known noise model: every pair has its own covariance
+/// (for joint readings `J_p Σ_θ J_pᵀ` of each touch, [`weighted`]), and
+/// every residual is whitened at the hypothesis' rotation, `A_i (λ_i − T
+/// c_i)` with `A_iᵀ A_i = (Σ_λi + R Σ_ci Rᵀ)⁻¹`
+/// ([`weighted::whitening`]), so a point is judged against its own noise
+/// (a Mahalanobis norm, in σ) and not against the noisiest point's. With
+/// the threshold [`THRESHOLD_SIGMAS`] a point is an outlier when its
+/// prediction error is more than 5σ of its own covariance (with the
+/// fit's leverage added). `fit` must be the weighted fit on a subset (it
+/// minimises the sum of these squared norms), for the leverages to be
+/// those of the fit; minimal sets are solved as in [`PointPairs`].
+/// Residuals are in σ; a pair whose covariance is singular has an infinite
+/// one (the weighted fit refuses it too).
+///
+/// [`weighted`]: crate::core::calib::weighted
+/// [`weighted::whitening`]: crate::core::calib::weighted::whitening
+pub struct WeightedPairs<'a, F> {
+    pub pairs: &'a [WeightedPair],
+    pub fit: F,
+    points: PointPairs<'a, ()>,
+}
+
+impl<'a, F> WeightedPairs<'a, F> {
+    /// The problem for the pairs, `original` and `current` being their
+    /// points (the same as in `pairs`, for the minimal solver).
+    pub fn new(
+        pairs: &'a [WeightedPair],
+        original: &'a [Vector3<f64>],
+        current: &'a [Vector3<f64>],
+        fit: F,
+    ) -> Self {
+        Self {
+            pairs,
+            fit,
+            points: PointPairs {
+                original,
+                current,
+                fit: (),
+            },
+        }
+    }
+}
+
+impl<F: Fn(&[usize]) -> Result<Pose>> RobustProblem for WeightedPairs<'_, F> {
+    type Model = Pose;
+    fn len(&self) -> usize {
+        self.pairs.len()
+    }
+    fn sample_size(&self) -> usize {
+        3
+    }
+    fn residual_dof(&self) -> usize {
+        3
+    }
+    fn min_fit_points(&self) -> usize {
+        3
+    }
+    fn minimal(&self, set: &[usize]) -> Option<Pose> {
+        self.points.minimal_pose(set)
+    }
+    fn residuals(&self, m: &Pose, out: &mut [f64]) {
+        for (i, (p, r)) in self.pairs.iter().zip(out.iter_mut()).enumerate() {
+            *r = weighted::whitening(i, p, &m.rotation).map_or(f64::INFINITY, |a| {
+                (a * (p.original - m.transform_point(&p.current))).norm()
+            });
+        }
+    }
+    fn fit(&self, subset: &[usize]) -> Result<Pose> {
+        (self.fit)(subset)
+    }
+    fn linearize(&self, m: &Pose, i: usize) -> Option<(Vector3<f64>, Matrix3x6<f64>)> {
+        let (r, j) = self.points.linearized(m, i);
+        let a = weighted::whitening(i, &self.pairs[i], &m.rotation).ok()?;
+        Some((a * r, a * j))
     }
 }
 
@@ -1215,6 +1311,49 @@ mod tests {
             assert!((pnp.linearize(&t, i).unwrap().0.norm() - ri).abs() < 1e-12);
         }
         check(&|m, i| pnp.linearize(m, i));
+        // pairs with covariances: whitened residuals are the Mahalanobis
+        // norms of `weighted`; with Σ_c = 0 the whitening does not depend
+        // on the rotation and the Jacobian is exact
+        let cov = |i: usize| {
+            let a = Matrix3::new(
+                1.0,
+                0.2 * i as f64,
+                0.0,
+                0.0,
+                0.5 + 0.1 * i as f64,
+                0.3,
+                0.1,
+                0.0,
+                2.0 - 0.2 * i as f64,
+            );
+            a * a.transpose()
+        };
+        for current_cov in [false, true] {
+            let wp: Vec<WeightedPair> = (0..current.len())
+                .map(|i| WeightedPair {
+                    original: original[i],
+                    original_cov: cov(i),
+                    current: current[i],
+                    current_cov: if current_cov {
+                        cov(5 - i)
+                    } else {
+                        Matrix3::zeros()
+                    },
+                })
+                .collect();
+            let fit = |_: &[usize]| -> Result<Pose> { Ok(t) };
+            let problem = WeightedPairs::new(&wp, &original, &current, fit);
+            let mut r = vec![0.0; 6];
+            problem.residuals(&t, &mut r);
+            let want = weighted::mahalanobis(&wp, &t).unwrap();
+            for i in 0..6 {
+                assert!((r[i] - want[i]).abs() < 1e-12 * want[i], "{i}");
+                assert!((problem.linearize(&t, i).unwrap().0.norm() - r[i]).abs() < 1e-12 * r[i]);
+            }
+            if !current_cov {
+                check(&|m, i| problem.linearize(m, i));
+            }
+        }
     }
 
     /// Gaussian draws from uniform ones (Box–Muller), truncated at a

@@ -185,9 +185,13 @@ fn checked(pairs: &[WeightedPair]) -> Result<Vec<WeightedPair>> {
         .collect()
 }
 
-/// `W_i = (Σ_λ + R Σ_c Rᵀ)⁻¹` and `M_i = R Σ_c Rᵀ`, or `Singular` naming
-/// the pair.
-fn weight(i: usize, pair: &WeightedPair, r: &Matrix3<f64>) -> Result<(Matrix3<f64>, Matrix3<f64>)> {
+/// The Cholesky factor `L` of a pair's total covariance `S = Σ_λ + R Σ_c
+/// Rᵀ = L Lᵀ` (mm²) and `M = R Σ_c Rᵀ`, or `Singular` naming the pair.
+fn total_cholesky(
+    i: usize,
+    pair: &WeightedPair,
+    r: &Matrix3<f64>,
+) -> Result<(nalgebra::Cholesky<f64, nalgebra::U3>, Matrix3<f64>)> {
     let m = r * pair.current_cov * r.transpose();
     let s = pair.original_cov + m;
     let singular = || {
@@ -208,7 +212,24 @@ fn weight(i: usize, pair: &WeightedPair, r: &Matrix3<f64>) -> Result<(Matrix3<f6
     if lo.is_nan() || lo <= SINGULAR_WEIGHT_RATIO * hi {
         return Err(singular());
     }
+    Ok((ch, m))
+}
+
+/// `W_i = (Σ_λ + R Σ_c Rᵀ)⁻¹` and `M_i = R Σ_c Rᵀ`, or `Singular` naming
+/// the pair.
+fn weight(i: usize, pair: &WeightedPair, r: &Matrix3<f64>) -> Result<(Matrix3<f64>, Matrix3<f64>)> {
+    let (ch, m) = total_cholesky(i, pair, r)?;
     Ok((ch.inverse(), m))
+}
+
+/// The whitening of pair `i` at the rotation `r`: `A = L⁻¹` with `L Lᵀ =
+/// Σ_λ + R Σ_c Rᵀ`, so `Aᵀ A = W_i` and `A f_i` has unit covariance (per
+/// mm); `Singular` as for the weights.
+pub fn whitening(i: usize, pair: &WeightedPair, r: &Matrix3<f64>) -> Result<Matrix3<f64>> {
+    let (ch, _) = total_cholesky(i, pair, r)?;
+    ch.l()
+        .solve_lower_triangular(&Matrix3::identity())
+        .ok_or_else(|| Error::singular_at(format!("pair {i}: the whitening is not defined"), i))
 }
 
 /// Normal equations of the weighted problem at `pose`: `H = Σ J_iᵀ W_i J_i`,
