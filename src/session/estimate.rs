@@ -809,7 +809,7 @@ pub fn estimate(
                         ),
                         None => match own_sigmas.as_ref().and_then(|z| z.get(i)) {
                             Some(z) => format!(
-                                "residual {r:.6} {unit} is {z:.1} σ of its own noise (the Mahalanobis norm of its covariance from the noise model), over the cut of {} σ; the threshold {threshold:.6} {unit} is that cut along the noisiest direction of the noisiest point",
+                                "residual {r:.6} {unit} is {z:.1} σ of its own noise (the Mahalanobis norm of its covariance from the noise model); the cut is {} σ of each point's own noise, and the threshold {threshold:.6} {unit} is that cut along the noisiest direction of the noisiest point",
                                 robust::THRESHOLD_SIGMAS
                             ),
                             None => format!(
