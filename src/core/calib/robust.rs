@@ -1495,6 +1495,50 @@ mod tests {
             prop_assert_eq!(&found, &bad);
             prop_assert!(r.threshold_given && r.threshold == THRESHOLD_SIGMAS * sigma);
         }
+
+        /// With a noise model whose covariances are all `σ² I`, judging
+        /// every pair by its own covariance ([`WeightedPairs`], 5σ) is the
+        /// one cut at 5σ: the same outliers, and the weighted fit on the
+        /// true inliers.
+        #[test]
+        fn method_1_with_equal_covariances_is_the_one_cut(
+            t in any_pose(),
+            n in 6usize..40,
+            frac in 0.0..0.4f64,
+            u in proptest::collection::vec(0.0..1.0f64, 12 * 40),
+        ) {
+            let sigma = 0.1;
+            let k = ((n as f64) * frac).floor() as usize;
+            let (o, c, bad) = pairs_scene(n, k, sigma, 400.0, &u, &t);
+            let wp: Vec<WeightedPair> = o
+                .iter()
+                .zip(&c)
+                .map(|(a, b)| WeightedPair {
+                    original: *a,
+                    original_cov: Matrix3::identity() * (sigma * sigma),
+                    current: *b,
+                    current_cov: Matrix3::zeros(),
+                })
+                .collect();
+            let weighted_fit = |idx: &[usize]| {
+                let sub: Vec<_> = idx.iter().map(|&i| wp[i]).collect();
+                weighted::estimate_weighted(&sub, &weighted::WeightedOptions::default())
+                    .map(|e| e.base_from_current)
+            };
+            let problem = WeightedPairs::new(&wp, &o, &c, weighted_fit);
+            let opts = RobustOptions { threshold: Some(THRESHOLD_SIGMAS), ..RobustOptions::default() };
+            let r = robust_fit(&problem, &opts).unwrap();
+            let found: Vec<usize> = r.outliers.iter().map(|x| x.index).collect();
+            prop_assert_eq!(&found, &bad);
+            let inliers: Vec<usize> = (0..n).filter(|i| !bad.contains(i)).collect();
+            let (dp, dr) = r.model.distance(&weighted_fit(&inliers).unwrap());
+            prop_assert!(dp < 1e-6 && dr < 1e-9, "{} {}", dp, dr);
+            // residuals in σ
+            for x in &r.outliers {
+                let mm = (o[x.index] - r.model.transform_point(&c[x.index])).norm();
+                prop_assert!((x.residual * sigma - mm).abs() < 1e-9 * mm);
+            }
+        }
     }
 
     #[test]
