@@ -973,6 +973,7 @@ pub struct WeightedPairs<'a, F> {
     pub pairs: &'a [WeightedPair],
     pub fit: F,
     points: PointPairs<'a, ()>,
+    whiteners: Vec<weighted::Whitener>,
 }
 
 impl<'a, F> WeightedPairs<'a, F> {
@@ -992,6 +993,7 @@ impl<'a, F> WeightedPairs<'a, F> {
                 current,
                 fit: (),
             },
+            whiteners: pairs.iter().map(weighted::Whitener::new).collect(),
         }
     }
 }
@@ -1015,9 +1017,11 @@ impl<F: Fn(&[usize]) -> Result<Pose>> RobustProblem for WeightedPairs<'_, F> {
     }
     fn residuals(&self, m: &Pose, out: &mut [f64]) {
         for (i, (p, r)) in self.pairs.iter().zip(out.iter_mut()).enumerate() {
-            *r = weighted::whitening(i, p, &m.rotation).map_or(f64::INFINITY, |a| {
-                (a * (p.original - m.transform_point(&p.current))).norm()
-            });
+            *r = self.whiteners[i]
+                .at(i, p, &m.rotation)
+                .map_or(f64::INFINITY, |a| {
+                    (a * (p.original - m.transform_point(&p.current))).norm()
+                });
         }
     }
     fn fit(&self, subset: &[usize]) -> Result<Pose> {
@@ -1025,7 +1029,7 @@ impl<F: Fn(&[usize]) -> Result<Pose>> RobustProblem for WeightedPairs<'_, F> {
     }
     fn linearize(&self, m: &Pose, i: usize) -> Option<(Vector3<f64>, Matrix3x6<f64>)> {
         let (r, j) = self.points.linearized(m, i);
-        let a = weighted::whitening(i, &self.pairs[i], &m.rotation).ok()?;
+        let a = self.whiteners[i].at(i, &self.pairs[i], &m.rotation).ok()?;
         Some((a * r, a * j))
     }
 }
@@ -1328,11 +1332,16 @@ mod tests {
             );
             a * a.transpose()
         };
-        for current_cov in [false, true] {
+        // (Σ_λ, Σ_c) non-zero: both, only Σ_λ, only Σ_c (a grid point)
+        for (original_cov, current_cov) in [(true, true), (true, false), (false, true)] {
             let wp: Vec<WeightedPair> = (0..current.len())
                 .map(|i| WeightedPair {
                     original: original[i],
-                    original_cov: cov(i),
+                    original_cov: if original_cov {
+                        cov(i)
+                    } else {
+                        Matrix3::zeros()
+                    },
                     current: current[i],
                     current_cov: if current_cov {
                         cov(5 - i)
@@ -1349,6 +1358,14 @@ mod tests {
             for i in 0..6 {
                 assert!((r[i] - want[i]).abs() < 1e-12 * want[i], "{i}");
                 assert!((problem.linearize(&t, i).unwrap().0.norm() - r[i]).abs() < 1e-12 * r[i]);
+            }
+            for (i, p) in wp.iter().enumerate() {
+                // the prepared whitening is the factorised one up to an
+                // orthogonal factor: the same weight AᵀA
+                let a = weighted::Whitener::new(p).at(i, p, &t.rotation).unwrap();
+                let b = weighted::whitening(i, p, &t.rotation).unwrap();
+                let (wa, wb) = (a.transpose() * a, b.transpose() * b);
+                assert!((wa - wb).norm() < 1e-12 * wb.norm(), "{i}: {wa} {wb}");
             }
             if !current_cov {
                 check(&|m, i| problem.linearize(m, i));

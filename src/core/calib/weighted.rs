@@ -232,6 +232,53 @@ pub fn whitening(i: usize, pair: &WeightedPair, r: &Matrix3<f64>) -> Result<Matr
         .ok_or_else(|| Error::singular_at(format!("pair {i}: the whitening is not defined"), i))
 }
 
+/// A pair's whitening prepared once for every rotation (see
+/// [`whitening`]): when one of its two covariances is zero, as when the
+/// original is a grid point known exactly, it needs no factorisation per
+/// rotation: with `Σ_λ = 0`, `A = L_c⁻¹ Rᵀ` (`L_c L_cᵀ = Σ_c`, so `AᵀA =
+/// R Σ_c⁻¹ Rᵀ = W`); with `Σ_c = 0`, `A = L_λ⁻¹` for every rotation.
+#[derive(Debug, Clone, Copy)]
+pub enum Whitener {
+    /// `Σ_c = 0`: the same `A` at every rotation.
+    Fixed(Matrix3<f64>),
+    /// `Σ_λ = 0`: `L_c⁻¹`, to be multiplied by `Rᵀ`.
+    Rotated(Matrix3<f64>),
+    /// Both covariances non-zero (or one singular): factorised at each
+    /// rotation.
+    General,
+}
+
+impl Whitener {
+    /// The preparation for pair `pair`.
+    pub fn new(pair: &WeightedPair) -> Self {
+        let lower_inverse = |c: &Matrix3<f64>| {
+            let probe = WeightedPair {
+                original: pair.original,
+                original_cov: *c,
+                current: pair.current,
+                current_cov: Matrix3::zeros(),
+            };
+            whitening(0, &probe, &Matrix3::identity()).ok()
+        };
+        let zero = |c: &Matrix3<f64>| c.iter().all(|v| *v == 0.0);
+        match (zero(&pair.original_cov), zero(&pair.current_cov)) {
+            (false, true) => lower_inverse(&pair.original_cov).map_or(Self::General, Self::Fixed),
+            (true, false) => lower_inverse(&pair.current_cov).map_or(Self::General, Self::Rotated),
+            _ => Self::General,
+        }
+    }
+
+    /// `A` at the rotation `r` (as [`whitening`] gives it, up to an
+    /// orthogonal factor on the left, which no norm or leverage sees).
+    pub fn at(&self, i: usize, pair: &WeightedPair, r: &Matrix3<f64>) -> Result<Matrix3<f64>> {
+        match self {
+            Self::Fixed(a) => Ok(*a),
+            Self::Rotated(l_inv) => Ok(l_inv * r.transpose()),
+            Self::General => whitening(i, pair, r),
+        }
+    }
+}
+
 /// Normal equations of the weighted problem at `pose`: `H = Σ J_iᵀ W_i J_i`,
 /// `jtf = ½ ∇F` (with the weight term when `with_weight_gradient`),
 /// `cost = F`.
