@@ -57,9 +57,10 @@
 //!      whose covariances differ (joint readings: `J_p Σ_θ J_pᵀ`, up to
 //!      3.5 times larger along one axis of one point than along another's
 //!      on the thesis grid) the residuals are whitened first
-//!      ([`WeightedPairs`]) and `t = 5` σ of each point's own covariance:
-//!      one cut in mm at 5σ of the noisiest point kept most outliers of
-//!      the quieter ones (docs/results.md).
+//!      ([`WeightedPairs`]) and `t = 5` σ of each point's own covariance
+//!      (one cut in mm at 5σ of the noisiest point missed 93 of 800
+//!      outliers of 10–20 mm with the thesis noise where this misses 1;
+//!      docs/results.md).
 //! 4. **Groups that fail together** (no threshold given; [`groups`]).
 //!    Outliers inside the stable set can pass one by one while together
 //!    they inflate σ̂ and pull the fit (masking). The set's most
