@@ -966,10 +966,15 @@ impl<F> PointPairs<'_, F> {
 /// minimises the sum of these squared norms), for the leverages to be
 /// those of the fit; minimal sets are solved as in [`PointPairs`].
 /// Residuals are in σ; a pair whose covariance is singular has an infinite
-/// one (the weighted fit refuses it too).
+/// one (the weighted fit refuses it too). The Jacobian leaves out how `A_i`
+/// turns with the rotation, as the weighted fit's covariance (its normal
+/// equations without the weight's gradient) does; it is exact where
+/// `Σ_c = 0`. Each `A_i` is prepared once where one of the two covariances
+/// is zero ([`weighted::Whitener`]).
 ///
 /// [`weighted`]: crate::core::calib::weighted
 /// [`weighted::whitening`]: crate::core::calib::weighted::whitening
+/// [`weighted::Whitener`]: crate::core::calib::weighted::Whitener
 pub struct WeightedPairs<'a, F> {
     pub pairs: &'a [WeightedPair],
     pub fit: F,
