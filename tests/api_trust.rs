@@ -126,6 +126,16 @@ fn close(a: &Pose, b: &Pose, pos: f64, rot: f64) {
     );
 }
 
+/// The labels of a robust estimate's outliers, in order.
+fn outlier_points(r: &Value) -> Vec<i64> {
+    r["outliers"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|o| o["point"].as_i64().unwrap())
+        .collect()
+}
+
 fn covariance_of(e: &Value) -> Matrix6<f64> {
     let c = rows(&e["covariance"]);
     Matrix6::from_fn(|i, j| c[i][j])
@@ -141,12 +151,7 @@ async fn robust_estimate_names_the_outliers_and_equals_the_clean_fit() {
         200,
     );
     assert_eq!(r["estimator"], "robust");
-    let outliers: Vec<i64> = r["outliers"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|o| o["point"].as_i64().unwrap())
-        .collect();
+    let outliers = outlier_points(&r);
     assert_eq!(outliers, s.outliers, "{}", r["outliers"]);
     let inliers: Vec<usize> = (0..20)
         .filter(|i| !s.outliers.contains(&(*i as i64)))
@@ -243,12 +248,7 @@ async fn robust_estimate_with_a_joint_noise_model_judges_each_pair_by_its_own_no
             .await,
         200,
     );
-    let outliers: Vec<i64> = r["outliers"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|o| o["point"].as_i64().unwrap())
-        .collect();
+    let outliers = outlier_points(&r);
     assert_eq!(outliers, s.outliers, "{}", r["outliers"]);
     assert!(r.get("outlier_scale").is_none(), "{r}");
     assert!(r["outlier_threshold"].as_f64().unwrap() > 0.0);

@@ -476,20 +476,26 @@ impl Prepared<'_> {
     /// noise model of image points, px), `"noise-per-point"` (pairs with
     /// covariances from the noise model: each judged in σ of its own
     /// covariance, [`robust::WeightedPairs`]; the fit's `threshold` is
-    /// then in σ) or `"robust"` (the residuals' scale).
-    fn robust(&self, settings: &RobustSettings) -> Result<(robust::RobustFit<Pose>, &'static str)> {
-        let (threshold, source) = match (settings.threshold, self.noise_threshold(), &self.data) {
-            (Some(t), ..) => (Some(t), "outlier_threshold"),
-            (
-                None,
-                Some(_),
-                Data::Pairs {
-                    weighted: Some(_), ..
-                },
-            ) => (Some(robust::THRESHOLD_SIGMAS), "noise-per-point"),
-            (None, Some(t), _) => (Some(t), "noise"),
-            (None, None, _) => (None, "robust"),
-        };
+    /// then in σ) or `"robust"` (the residuals' scale); and the threshold
+    /// to report (mm or px: for `"noise-per-point"` the cut along the
+    /// noisiest direction of the noisiest pair).
+    fn robust(
+        &self,
+        settings: &RobustSettings,
+    ) -> Result<(robust::RobustFit<Pose>, &'static str, f64)> {
+        let (threshold, source, reported) =
+            match (settings.threshold, self.noise_threshold(), &self.data) {
+                (Some(t), ..) => (Some(t), "outlier_threshold", None),
+                (
+                    None,
+                    Some(t),
+                    Data::Pairs {
+                        weighted: Some(_), ..
+                    },
+                ) => (Some(robust::THRESHOLD_SIGMAS), "noise-per-point", Some(t)),
+                (None, Some(t), _) => (Some(t), "noise", None),
+                (None, None, _) => (None, "robust", None),
+            };
         let ropts = robust::RobustOptions {
             threshold,
             ..robust::RobustOptions::default()
@@ -540,7 +546,8 @@ impl Prepared<'_> {
                 ))
             }
         };
-        Ok((out, source))
+        let reported = reported.unwrap_or(out.threshold);
+        Ok((out, source, reported))
     }
 }
 
@@ -744,18 +751,12 @@ pub fn estimate(
     let (fitted, robust_report) = match &opts.robust {
         None => (all, None),
         Some(settings) => {
-            let (out, source) = prepared.robust(settings)?;
-            (out.inliers.clone(), Some((out, source)))
+            let (out, source, threshold) = prepared.robust(settings)?;
+            (out.inliers.clone(), Some((out, source, threshold)))
         }
     };
     let fit = prepared.fit(&fitted)?;
-    let robust = robust_report.map(|(out, source)| {
-        // per-point cuts (in σ of each pair's covariance): the cut in mm
-        // along the noisiest direction of the noisiest pair
-        let threshold = match source {
-            "noise-per-point" => prepared.noise_threshold().unwrap_or(out.threshold),
-            _ => out.threshold,
-        };
+    let robust = robust_report.map(|(out, source, threshold)| {
         // each pair's residual in σ of its own covariance, against the fit
         let own_sigmas = match (&prepared.data, source) {
             (

@@ -280,13 +280,14 @@ fn with_a_joint_noise_model_each_pair_is_judged_by_its_own_covariance() {
 
     let scenario = crate::sim::Scenario::thesis().unwrap();
     let sigma = 5e-4;
+    let sigmas = vec![sigma; scenario.chain.dof()];
     let noise = NoiseModel {
-        joints_sigma: Some(vec![sigma; scenario.chain.dof()]),
+        joints_sigma: Some(sigmas.clone()),
         ..NoiseModel::default()
     };
     let opts = EstimateOptions {
         estimator: Estimator::Weighted,
-        noise: Some(noise.clone()),
+        noise: Some(noise),
         robust: Some(RobustSettings::default()),
         ..EstimateOptions::default()
     };
@@ -308,12 +309,9 @@ fn with_a_joint_noise_model_each_pair_is_judged_by_its_own_covariance() {
                 })
                 .collect();
             if bad.contains(&i) {
-                let (_, cov) = crate::core::calib::weighted::point_covariance(
-                    &scenario.chain,
-                    q,
-                    &noise.joints_sigma.clone().unwrap(),
-                )
-                .unwrap();
+                let (_, cov) =
+                    crate::core::calib::weighted::point_covariance(&scenario.chain, q, &sigmas)
+                        .unwrap();
                 let largest = nalgebra::SymmetricEigen::new(cov).eigenvalues.max().sqrt();
                 let d = Vector3::new(
                     StandardNormal.sample(&mut rng),

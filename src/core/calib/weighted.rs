@@ -251,19 +251,13 @@ pub enum Whitener {
 impl Whitener {
     /// The preparation for pair `pair`.
     pub fn new(pair: &WeightedPair) -> Self {
-        let lower_inverse = |c: &Matrix3<f64>| {
-            let probe = WeightedPair {
-                original: pair.original,
-                original_cov: *c,
-                current: pair.current,
-                current_cov: Matrix3::zeros(),
-            };
-            whitening(0, &probe, &Matrix3::identity()).ok()
-        };
+        // with one covariance zero, the whitening at R = I is the other's
+        // `L⁻¹`
+        let at_identity = || whitening(0, pair, &Matrix3::identity()).ok();
         let zero = |c: &Matrix3<f64>| c.iter().all(|v| *v == 0.0);
         match (zero(&pair.original_cov), zero(&pair.current_cov)) {
-            (false, true) => lower_inverse(&pair.original_cov).map_or(Self::General, Self::Fixed),
-            (true, false) => lower_inverse(&pair.current_cov).map_or(Self::General, Self::Rotated),
+            (false, true) => at_identity().map_or(Self::General, Self::Fixed),
+            (true, false) => at_identity().map_or(Self::General, Self::Rotated),
             _ => Self::General,
         }
     }
