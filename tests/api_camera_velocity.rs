@@ -440,6 +440,157 @@ async fn camera_session_with_joint_readings_reports_the_internal_check() {
     assert!(internal["residual_rms"].as_f64().unwrap() < 1e-6);
 }
 
+/// A camera session whose points in E_b1 are read by joints: with
+/// `joints_sigma` in the noise model the weighted estimate's covariance is
+/// the bound of the image and joint noise together, `(Σ G_iᵀ C_i⁻¹ G_i)⁻¹`
+/// with `C_i = σ² I + σ_q² (∂m/∂q)(∂m/∂q)ᵀ`, computed here by central
+/// differences of the service's forward kinematics and this file's
+/// projection; and the robust estimator judges each image point in σ of
+/// that noise.
+#[tokio::test]
+async fn a_camera_noise_model_carries_the_joint_noise_into_the_image() {
+    use nalgebra::{DMatrix, Matrix2, Matrix6, SMatrix, Vector2};
+    let z = reference("zebra_zero.json");
+    let camera = z["camera"].clone();
+    let srv = Server::start();
+    let original = fk_positions(&srv, &z["joints_original"]).await;
+    let n = original.len();
+    // readings a little off the true joints, images a little off the truth
+    let joints: Vec<Vec<f64>> = (0..n)
+        .map(|i| {
+            floats(&z["joints_current"][i])
+                .iter()
+                .enumerate()
+                .map(|(j, q)| q + 1.5e-3 * ((7 * i + 3 * j) as f64).sin())
+                .collect()
+        })
+        .collect();
+    let image: Vec<[f64; 2]> = (0..n)
+        .map(|i| {
+            let (uv, _) = project(&camera, &original[i]);
+            let a = 2.3 * i as f64;
+            [uv[0] + 0.4 * a.sin(), uv[1] + 0.4 * a.cos()]
+        })
+        .collect();
+    let upload = |image: &[[f64; 2]]| {
+        let samples: Vec<Value> = (0..n)
+            .map(|i| json!({"point": i, "joints": joints[i], "image": image[i]}))
+            .collect();
+        json!({"frame": "current", "samples": samples})
+    };
+    let id = camera_session(&srv, &camera).await;
+    expect_json(&srv.upload(&id, &upload(&image), None).await, 201);
+    let (sq, si) = (0.002, 0.5);
+    let noise = json!({"joints_sigma": sq, "image_sigma": si});
+    let e = expect_json(
+        &srv.estimate(&id, &json!({"estimator": "weighted", "noise": noise}))
+            .await,
+        200,
+    );
+    assert_eq!(e["estimator"], "weighted");
+    let pose = Rigid::of_matrix(&e["transform"]);
+    // ∂c/∂q by the service's forward kinematics, ± h on each joint
+    let h = 1e-6;
+    let dof = joints[0].len();
+    let mut probes = Vec::new();
+    for q in &joints {
+        probes.push(q.clone());
+        for j in 0..dof {
+            for s in [h, -h] {
+                let mut p = q.clone();
+                p[j] += s;
+                probes.push(p);
+            }
+        }
+    }
+    let fk = fk_positions(&srv, &json!(probes)).await;
+    let image_of = |r: &M3, t: &[f64; 3], c: &[f64; 3]| {
+        let p = apply(r, c);
+        let (uv, _) = project(&camera, &[p[0] + t[0], p[1] + t[1], p[2] + t[2]]);
+        Vector2::new(uv[0], uv[1])
+    };
+    let mut info = Matrix6::zeros();
+    for i in 0..n {
+        let at = |k: usize| fk[i * (1 + 2 * dof) + k];
+        let c = at(0);
+        let mut dm_dq = DMatrix::zeros(2, dof);
+        for j in 0..dof {
+            let d = (image_of(&pose.r, &pose.t, &at(1 + 2 * j))
+                - image_of(&pose.r, &pose.t, &at(2 + 2 * j)))
+                / (2.0 * h);
+            dm_dq.set_column(j, &d);
+        }
+        let cov = Matrix2::identity() * si * si
+            + (&dm_dq * dm_dq.transpose()).fixed_view::<2, 2>(0, 0) * (sq * sq);
+        let mut g = SMatrix::<f64, 2, 6>::zeros();
+        for k in 0..6 {
+            let moved = |s: f64| {
+                let (mut r, mut t) = (pose.r, pose.t);
+                if k < 3 {
+                    t[k] += s;
+                } else {
+                    let mut w = [0.0; 3];
+                    w[k - 3] = s;
+                    r = mat3_mul(&exp_so3(&w), &pose.r);
+                }
+                image_of(&r, &t, &c)
+            };
+            g.set_column(k, &((moved(h) - moved(-h)) / (2.0 * h)));
+        }
+        info += g.transpose() * cov.try_inverse().unwrap() * g;
+    }
+    let want = info.try_inverse().unwrap();
+    let got = Matrix6::from_fn(|r, c| rows(&e["covariance"])[r][c]);
+    let rel = (got - want).norm() / want.norm();
+    assert!(rel < 1e-6, "covariance off by {rel:e} (relative)");
+    // the image noise alone claims a smaller covariance
+    let e0 = expect_json(
+        &srv.estimate(
+            &id,
+            &json!({"estimator": "weighted", "noise": {"image_sigma": si}}),
+        )
+        .await,
+        200,
+    );
+    let trace = |v: &Value| (0..6).map(|k| rows(&v["covariance"])[k][k]).sum::<f64>();
+    assert!(trace(&e) > 1.2 * trace(&e0), "{} {}", trace(&e), trace(&e0));
+
+    // two images 40 px off: found, each in σ of its own noise
+    let mut bad = image.clone();
+    for &i in &[4, 11] {
+        bad[i][0] += 40.0;
+        bad[i][1] -= 10.0;
+    }
+    let id2 = camera_session(&srv, &camera).await;
+    expect_json(&srv.upload(&id2, &upload(&bad), None).await, 201);
+    let r = expect_json(
+        &srv.estimate(&id2, &json!({"estimator": "robust", "noise": noise}))
+            .await,
+        200,
+    );
+    let found: Vec<i64> = r["outliers"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|o| o["point"].as_i64().unwrap())
+        .collect();
+    assert_eq!(found, vec![4, 11], "{}", r["outliers"]);
+    for o in r["outliers"].as_array().unwrap() {
+        let why = o["reason"].as_str().unwrap();
+        assert!(why.contains("σ of its own noise") && why.contains(" px"), "{why}");
+    }
+    let x = expect_json(
+        &srv.estimate(
+            &id2,
+            &json!({"estimator": "weighted", "noise": noise, "exclude": [4, 11]}),
+        )
+        .await,
+        200,
+    );
+    let (a, b) = (Rigid::of_matrix(&r["transform"]), Rigid::of_matrix(&x["transform"]));
+    assert!(dist(&a.t, &b.t) < 1e-6 && angle_between(&a.r, &b.r) < 1e-9);
+}
+
 #[tokio::test]
 async fn camera_input_errors() {
     let z = reference("zebra_zero.json");

@@ -656,7 +656,13 @@ pub enum Sigmas {
     PerJoint(Vec<f64>),
 }
 
-/// Measurement noise model (standard deviations).
+/// Measurement noise model (standard deviations). Internal sessions need
+/// the noise of every kind of sample they hold (`joints_sigma` for joint
+/// readings, `position_sigma` for positions). Camera sessions need
+/// `image_sigma`; the points in E_b1 are exact unless `joints_sigma` (or
+/// `position_sigma`) is also given, which carries their own noise into the
+/// image (`C_i = σ² I + H_i R Σ_i Rᵀ H_iᵀ`) for the fit, its covariance
+/// and the robust estimator's cut.
 #[derive(Debug, Clone, Default, Serialize, Deserialize, ToSchema)]
 #[schema(example = json!({"joints_sigma": 0.003}))]
 #[serde(deny_unknown_fields)]
@@ -903,10 +909,10 @@ pub struct EstimateResponse {
     /// for camera reprojection): the given `outlier_threshold`, 5σ of the
     /// noise model, or `critical · outlier_scale` from the residuals (the
     /// cut for a point of zero leverage; every outlier's residual is above
-    /// it). With a noise model of joint readings each pair is judged at 5σ
-    /// of its own covariance (its Mahalanobis norm, given in its reason),
-    /// and this is that cut along the noisiest direction of the noisiest
-    /// pair.
+    /// it). With a noise model of joint readings (or positions) each pair,
+    /// or each image point of a camera session, is judged at 5σ of its own
+    /// covariance (its Mahalanobis norm, given in its reason), and this is
+    /// that cut along the noisiest direction of the noisiest point.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub outlier_threshold: Option<f64>,
     /// Robust estimator without a given threshold or noise model: σ̂, the

@@ -278,6 +278,9 @@ enum Data {
         /// Lifted points (E_b, mm) for the depth variant.
         lifted: Option<Vec<Vector3<f64>>>,
         image_sigma: Option<f64>,
+        /// For the weighted fit, when the noise model also gives the
+        /// noise of the points in E_b1: each point with its covariance.
+        weighted: Option<Vec<weighted::ImagePoint>>,
     },
     Velocity {
         original: Vec<Vector3<f64>>,
@@ -378,6 +381,7 @@ impl Prepared<'_> {
                 image,
                 image_sigma,
                 lifted: None,
+                weighted: pts,
             } => {
                 let e = camera::estimate_pnp(
                     cam,
@@ -389,7 +393,26 @@ impl Prepared<'_> {
                         image_sigma: *image_sigma,
                     },
                 )?;
-                let mut f = Fit::of(e.estimate);
+                let mut f = match (pts, image_sigma) {
+                    // the PnP fit starts the weighted one, which carries
+                    // the points' own noise into the image
+                    (Some(pts), Some(sigma)) => {
+                        let w = weighted::estimate_pnp_weighted(
+                            cam,
+                            &pick(pts, idx),
+                            *sigma,
+                            &weighted::WeightedOptions {
+                                stopping: opts.points.stopping,
+                                initial: Some(e.estimate.base_from_current),
+                            },
+                        )?;
+                        let iterations = e.estimate.iterations + w.iterations;
+                        let mut f = Fit::of(w);
+                        f.iterations = iterations;
+                        f
+                    }
+                    _ => Fit::of(e.estimate),
+                };
                 f.camera = Some(CameraReport {
                     variant: CameraVariant::Reprojection,
                     coplanar: e.coplanar,
@@ -493,6 +516,13 @@ impl Prepared<'_> {
                         weighted: Some(_), ..
                     },
                 ) => (Some(robust::THRESHOLD_SIGMAS), "noise-per-point", Some(t)),
+                (
+                    None,
+                    Some(_),
+                    Data::Image {
+                        weighted: Some(_), ..
+                    },
+                ) => (Some(robust::THRESHOLD_SIGMAS), "noise-per-point", None),
                 (None, Some(t), _) => (Some(t), "noise", None),
                 (None, None, _) => (None, "robust", None),
             };
@@ -537,6 +567,17 @@ impl Prepared<'_> {
                 current,
                 image,
                 lifted: None,
+                weighted: Some(pts),
+                image_sigma: Some(sigma),
+            } if source == "noise-per-point" => robust::robust_fit(
+                &robust::WeightedImagePoints::new(cam, pts, current, image, *sigma, fit),
+                &ropts,
+            )?,
+            Data::Image {
+                camera: cam,
+                current,
+                image,
+                lifted: None,
                 ..
             } => robust::robust_fit(&robust::ImagePoints::new(cam, current, image, fit), &ropts)?,
             Data::Velocity { .. } => {
@@ -546,7 +587,29 @@ impl Prepared<'_> {
                 ))
             }
         };
-        let reported = reported.unwrap_or(out.threshold);
+        let reported = match (reported, &self.data) {
+            (Some(t), _) => t,
+            // image points judged by their own noise: the cut in px along
+            // the noisiest direction of the noisiest point, at the fit
+            (
+                None,
+                Data::Image {
+                    camera: cam,
+                    weighted: Some(pts),
+                    image_sigma: Some(sigma),
+                    ..
+                },
+            ) if source == "noise-per-point" => {
+                let mut worst: f64 = 0.0;
+                for p in pts {
+                    let (_, c) = weighted::image_residual(cam, p, &out.model, *sigma)?;
+                    let l = nalgebra::SymmetricEigen::new(c).eigenvalues.max();
+                    worst = worst.max(l.max(0.0).sqrt());
+                }
+                robust::THRESHOLD_SIGMAS * worst
+            }
+            (None, _) => out.threshold,
+        };
         Ok((out, source, reported))
     }
 }
@@ -592,11 +655,13 @@ fn prepare<'o>(
             let mut current = Vec::new();
             let mut image = Vec::new();
             let mut depth = Vec::new();
+            let mut used = Vec::new();
             for ((frame, point), s) in &latest {
                 let (Frame::Current, Some(im)) = (frame, s.image) else {
                     continue;
                 };
                 labels.push(*point);
+                used.push(*s);
                 current.push(spec.point_of(s)?);
                 image.push(Vector2::from(im));
                 depth.push(s.depth);
@@ -634,6 +699,25 @@ fn prepare<'o>(
                 ),
                 _ => None,
             };
+            // the points' own noise, when the model gives it for their kind
+            let weighted = match (image_sigma, opts.noise.as_ref()) {
+                (Some(_), Some(n)) if n.joints_sigma.is_some() || n.position_sigma.is_some() => {
+                    Some(
+                        used.iter()
+                            .zip(&current)
+                            .zip(&image)
+                            .map(|((s, c), m)| {
+                                Ok(weighted::ImagePoint {
+                                    image: *m,
+                                    current: *c,
+                                    current_cov: camera_point_covariance(spec, s, n)?,
+                                })
+                            })
+                            .collect::<Result<Vec<_>>>()?,
+                    )
+                }
+                _ => None,
+            };
             (
                 labels,
                 Data::Image {
@@ -642,6 +726,7 @@ fn prepare<'o>(
                     image,
                     lifted,
                     image_sigma,
+                    weighted,
                 },
             )
         }
@@ -679,12 +764,14 @@ fn prepare<'o>(
             image,
             lifted,
             image_sigma,
+            weighted,
         } => Data::Image {
             camera,
             current: pick(&current, &keep),
             image: pick(&image, &keep),
             lifted: lifted.map(|l| pick(&l, &keep)),
             image_sigma,
+            weighted: weighted.map(|w| pick(&w, &keep)),
         },
     };
     if let Data::Image { .. } = data {
@@ -765,6 +852,15 @@ pub fn estimate(
                 },
                 "noise-per-point",
             ) => weighted::mahalanobis(wp, &fit.pose).ok(),
+            (
+                Data::Image {
+                    camera: cam,
+                    weighted: Some(pts),
+                    image_sigma: Some(sigma),
+                    ..
+                },
+                "noise-per-point",
+            ) => weighted::image_mahalanobis(cam, pts, &fit.pose, *sigma).ok(),
             _ => None,
         };
         let unit = match &prepared.data {
@@ -931,6 +1027,27 @@ fn sample_covariance(
             "samples",
             "a sample has neither joints nor position",
         )),
+    }
+}
+
+/// Covariance (mm²) of a camera session's point in E_b1 from the noise
+/// model ([`sample_covariance`]), zero (the point taken as exact) when the
+/// model has no noise for its kind of sample: an image noise model alone
+/// keeps the points exact, as before the points' noise was modelled.
+fn camera_point_covariance(
+    spec: &SessionSpec,
+    s: &Sample,
+    noise: &NoiseModel,
+) -> Result<Matrix3<f64>> {
+    let modelled = match (&s.joints, &s.position) {
+        (Some(_), _) => noise.joints_sigma.is_some(),
+        (None, Some(_)) => noise.position_sigma.is_some(),
+        (None, None) => false,
+    };
+    if modelled {
+        Ok(sample_covariance(spec, s, noise)?.1)
+    } else {
+        Ok(Matrix3::zeros())
     }
 }
 

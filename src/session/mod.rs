@@ -359,3 +359,6 @@ mod tests {
 
 #[cfg(test)]
 mod tests_trust;
+
+#[cfg(test)]
+mod tests_camera;

@@ -1100,10 +1100,7 @@ impl<F: Fn(&[usize]) -> Result<Pose>> RobustProblem for ImagePoints<'_, F> {
         4
     }
     fn minimal(&self, set: &[usize]) -> Option<Pose> {
-        let c: Vec<Vector3<f64>> = set.iter().map(|&i| self.current[i]).collect();
-        let m: Vec<Vector2<f64>> = set.iter().map(|&i| self.normalised[i]).collect();
-        let camera_from_current = camera::p3p_triple(&c, &m, [0, 1, 2])?;
-        Some(self.camera.base_from_camera.compose(&camera_from_current))
+        self.minimal_pose(set)
     }
     fn residuals(&self, m: &Pose, out: &mut [f64]) {
         let camera_from_current = self.camera_from_base.compose(m);
@@ -1123,6 +1120,22 @@ impl<F: Fn(&[usize]) -> Result<Pose>> RobustProblem for ImagePoints<'_, F> {
         (self.fit)(subset)
     }
     fn linearize(&self, m: &Pose, i: usize) -> Option<(Vector3<f64>, Matrix3x6<f64>)> {
+        self.linearized(m, i)
+    }
+}
+
+impl<F> ImagePoints<'_, F> {
+    /// P3P on the set's first three points, the fourth choosing the root.
+    fn minimal_pose(&self, set: &[usize]) -> Option<Pose> {
+        let c: Vec<Vector3<f64>> = set.iter().map(|&i| self.current[i]).collect();
+        let m: Vec<Vector2<f64>> = set.iter().map(|&i| self.normalised[i]).collect();
+        let camera_from_current = camera::p3p_triple(&c, &m, [0, 1, 2])?;
+        Some(self.camera.base_from_camera.compose(&camera_from_current))
+    }
+
+    /// The residual `m_i − project(T c_i)` (px, third row 0) and its
+    /// Jacobian in the left perturbation, or `None` behind the camera.
+    fn linearized(&self, m: &Pose, i: usize) -> Option<(Vector3<f64>, Matrix3x6<f64>)> {
         // p = C (exp(δθ) R c + t + δt) ≈ p₀ + C_R ([R c]ᵀ× δθ + δt); the
         // residual m − π(p), π the pinhole projection
         let q = m.rotation * self.current[i];
@@ -1151,6 +1164,83 @@ impl<F: Fn(&[usize]) -> Result<Pose>> RobustProblem for ImagePoints<'_, F> {
         // dr = −dπ · C_R · dp
         let j = -(dpi * self.camera_from_base.rotation * dp);
         Some((r, j))
+    }
+}
+
+/// Method 2 (PnP) with a noise model of the points in E_b1: as
+/// [`ImagePoints`], but each reprojection error is whitened by its own
+/// covariance at the hypothesis' pose,
+/// `C_i = σ² I + H_i R Σ_ci Rᵀ H_iᵀ` ([`weighted::image_residual`]): the
+/// residual is `√(r_iᵀ C_i⁻¹ r_i)`, in σ of the point's own noise, and
+/// the linearisation is `(A_i r_i, A_i J_i)` with `A_iᵀ A_i = C_i⁻¹`
+/// ([`weighted::image_whitening`]; `C_i` held, as the weighted fit does).
+/// `fit` is the session's weighted PnP on a subset.
+pub struct WeightedImagePoints<'a, F> {
+    pub points: &'a [weighted::ImagePoint],
+    /// The pixel noise σ (px).
+    pub image_sigma: f64,
+    pub fit: F,
+    image: ImagePoints<'a, ()>,
+}
+
+impl<'a, F> WeightedImagePoints<'a, F> {
+    /// The problem for a camera, its points (`current` and `image` as in
+    /// `points`, for the minimal solver) and the pixel noise (px).
+    pub fn new(
+        camera: &'a Camera,
+        points: &'a [weighted::ImagePoint],
+        current: &'a [Vector3<f64>],
+        image: &'a [Vector2<f64>],
+        image_sigma: f64,
+        fit: F,
+    ) -> Self {
+        Self {
+            points,
+            image_sigma,
+            fit,
+            image: ImagePoints::new(camera, current, image, ()),
+        }
+    }
+}
+
+impl<F: Fn(&[usize]) -> Result<Pose>> RobustProblem for WeightedImagePoints<'_, F> {
+    type Model = Pose;
+    fn len(&self) -> usize {
+        self.points.len()
+    }
+    fn sample_size(&self) -> usize {
+        4
+    }
+    fn residual_dof(&self) -> usize {
+        2
+    }
+    fn min_fit_points(&self) -> usize {
+        4
+    }
+    fn minimal(&self, set: &[usize]) -> Option<Pose> {
+        self.image.minimal_pose(set)
+    }
+    fn residuals(&self, m: &Pose, out: &mut [f64]) {
+        for (i, (p, r)) in self.points.iter().zip(out.iter_mut()).enumerate() {
+            // a point behind the camera (or a singular covariance) is out
+            *r = weighted::image_mahalanobis_at(i, self.image.camera, p, m, self.image_sigma)
+                .unwrap_or(f64::INFINITY);
+        }
+    }
+    fn fit(&self, subset: &[usize]) -> Result<Pose> {
+        (self.fit)(subset)
+    }
+    fn linearize(&self, m: &Pose, i: usize) -> Option<(Vector3<f64>, Matrix3x6<f64>)> {
+        let (r, j) = self.image.linearized(m, i)?;
+        let (_, c) =
+            weighted::image_residual(self.image.camera, &self.points[i], m, self.image_sigma)
+                .ok()?;
+        let a = weighted::image_whitening(i, &c).ok()?;
+        let ar = a * r.fixed_rows::<2>(0);
+        let aj = a * j.fixed_rows::<2>(0);
+        let mut jw = Matrix3x6::zeros();
+        jw.fixed_rows_mut::<2>(0).copy_from(&aj);
+        Some((Vector3::new(ar.x, ar.y, 0.0), jw))
     }
 }
 
@@ -1374,6 +1464,35 @@ mod tests {
                 assert!((wa - wb).norm() < 1e-12 * wb.norm(), "{i}: {wa} {wb}");
             }
             if !current_cov {
+                check(&|m, i| problem.linearize(m, i));
+            }
+        }
+        // image points with covariances: whitened residuals are the
+        // Mahalanobis norms of `weighted`, AᵀA is C⁻¹; with Σ_c = 0 the
+        // whitening is constant and the Jacobian is exact
+        for with_cov in [true, false] {
+            let pts: Vec<weighted::ImagePoint> = (0..current.len())
+                .map(|i| weighted::ImagePoint {
+                    image: image[i],
+                    current: current[i],
+                    current_cov: if with_cov { cov(i) } else { Matrix3::zeros() },
+                })
+                .collect();
+            let fit = |_: &[usize]| -> Result<Pose> { Ok(t) };
+            let problem = WeightedImagePoints::new(&cam, &pts, &current, &image, 0.4, fit);
+            let mut r = vec![0.0; 6];
+            problem.residuals(&t, &mut r);
+            let want = weighted::image_mahalanobis(&cam, &pts, &t, 0.4).unwrap();
+            for i in 0..6 {
+                assert!((r[i] - want[i]).abs() < 1e-12 * want[i], "{i}");
+                let (ar, _) = problem.linearize(&t, i).unwrap();
+                assert!((ar.norm() - r[i]).abs() < 1e-12 * r[i], "{i}");
+                let (_, c) = weighted::image_residual(&cam, &pts[i], &t, 0.4).unwrap();
+                let a = weighted::image_whitening(i, &c).unwrap();
+                let w = c.try_inverse().unwrap();
+                assert!((a.transpose() * a - w).norm() < 1e-12 * w.norm(), "{i}");
+            }
+            if !with_cov {
                 check(&|m, i| problem.linearize(m, i));
             }
         }

@@ -496,8 +496,34 @@ pub struct ImagePoint {
 /// Outer re-weighting passes of [`estimate_pnp_weighted`] at most.
 pub const MAX_REWEIGHTINGS: usize = 20;
 
-/// Image covariance weights `C_i⁻¹`, `C_i = σ² I + H_i R Σ_ci Rᵀ H_iᵀ`, and
-/// the Jacobians `H_i` at `pose`.
+/// An image point's residual `r = project(P + R c) − m` (px) at `pose` and
+/// its covariance `C = σ² I + H R Σ_c Rᵀ Hᵀ` (px²): the pixel noise plus the
+/// point's own noise carried into the image by the projection Jacobian
+/// `H = ∂project/∂p` at the point in E_b. `i` names the point in errors.
+pub fn image_residual(
+    camera: &Camera,
+    p: &ImagePoint,
+    pose: &Pose,
+    sigma: f64,
+) -> Result<(Vector2<f64>, Matrix2<f64>)> {
+    let (uv, h) = camera.project_with_jacobian(&pose.transform_point(&p.current))?;
+    let c = Matrix2::identity() * (sigma * sigma)
+        + h * pose.rotation * p.current_cov * pose.rotation.transpose() * h.transpose();
+    Ok((uv - p.image, c))
+}
+
+/// `C⁻¹` of an image residual's covariance ([`image_residual`]), or
+/// [`Error::Singular`] naming point `i`.
+fn image_weight(i: usize, c: &Matrix2<f64>) -> Result<Matrix2<f64>> {
+    c.try_inverse()
+        .filter(|m| m.iter().all(|v| v.is_finite()))
+        .ok_or_else(|| {
+            Error::singular_at(format!("image point {i}: its covariance is singular"), i)
+        })
+}
+
+/// Image covariance weights `C_i⁻¹`, `C_i = σ² I + H_i R Σ_ci Rᵀ H_iᵀ`, at
+/// `pose`.
 fn image_weights(
     camera: &Camera,
     pts: &[ImagePoint],
@@ -506,17 +532,45 @@ fn image_weights(
 ) -> Result<Vec<Matrix2<f64>>> {
     pts.iter()
         .enumerate()
-        .map(|(i, p)| {
-            let (_, h) = camera.project_with_jacobian(&pose.transform_point(&p.current))?;
-            let c = Matrix2::identity() * (sigma * sigma)
-                + h * pose.rotation * p.current_cov * pose.rotation.transpose() * h.transpose();
-            c.try_inverse()
-                .filter(|m| m.iter().all(|v| v.is_finite()))
-                .ok_or_else(|| {
-                    Error::singular_at(format!("image point {i}: its covariance is singular"), i)
-                })
-        })
+        .map(|(i, p)| image_weight(i, &image_residual(camera, p, pose, sigma)?.1))
         .collect()
+}
+
+/// Each image point's reprojection error in units of its own noise at
+/// `pose`: `√(rᵀ C⁻¹ r)` ([`image_residual`]).
+pub fn image_mahalanobis(
+    camera: &Camera,
+    pts: &[ImagePoint],
+    pose: &Pose,
+    sigma: f64,
+) -> Result<Vec<f64>> {
+    pts.iter()
+        .enumerate()
+        .map(|(i, p)| image_mahalanobis_at(i, camera, p, pose, sigma))
+        .collect()
+}
+
+/// [`image_mahalanobis`] of one point, `i` naming it in errors.
+pub fn image_mahalanobis_at(
+    i: usize,
+    camera: &Camera,
+    p: &ImagePoint,
+    pose: &Pose,
+    sigma: f64,
+) -> Result<f64> {
+    let (r, c) = image_residual(camera, p, pose, sigma)?;
+    Ok(r.dot(&(image_weight(i, &c)? * r)).max(0.0).sqrt())
+}
+
+/// A whitening `A` of an image residual's covariance, `Aᵀ A = C⁻¹`
+/// (`A = L⁻¹`, `C = L Lᵀ`), so that `A r` has unit covariance.
+pub fn image_whitening(i: usize, c: &Matrix2<f64>) -> Result<Matrix2<f64>> {
+    c.cholesky()
+        .and_then(|ch| ch.l().try_inverse())
+        .filter(|a| a.iter().all(|v| v.is_finite()))
+        .ok_or_else(|| {
+            Error::singular_at(format!("image point {i}: its covariance is singular"), i)
+        })
 }
 
 struct WeightedPnp<'a> {
