@@ -577,7 +577,10 @@ async fn a_camera_noise_model_carries_the_joint_noise_into_the_image() {
     assert_eq!(found, vec![4, 11], "{}", r["outliers"]);
     for o in r["outliers"].as_array().unwrap() {
         let why = o["reason"].as_str().unwrap();
-        assert!(why.contains("σ of its own noise") && why.contains(" px"), "{why}");
+        assert!(
+            why.contains("σ of its own noise") && why.contains(" px"),
+            "{why}"
+        );
     }
     let x = expect_json(
         &srv.estimate(
@@ -587,7 +590,10 @@ async fn a_camera_noise_model_carries_the_joint_noise_into_the_image() {
         .await,
         200,
     );
-    let (a, b) = (Rigid::of_matrix(&r["transform"]), Rigid::of_matrix(&x["transform"]));
+    let (a, b) = (
+        Rigid::of_matrix(&r["transform"]),
+        Rigid::of_matrix(&x["transform"]),
+    );
     assert!(dist(&a.t, &b.t) < 1e-6 && angle_between(&a.r, &b.r) < 1e-9);
 }
 

@@ -107,13 +107,16 @@ pub struct SimulateArgs {
     #[arg(long, default_value_t = 0)]
     pub threads: usize,
     /// Gross outliers `FRACTION:SIZE` (e.g. `0.2:20`: 20% of the pairs
-    /// displaced by SIZE/2 to SIZE mm); reports the outlier sets recovered
-    /// and the error against the clean-data fit (method internal).
+    /// displaced by SIZE/2 to SIZE mm, or for method camera their image
+    /// points by SIZE/2 to SIZE px); reports the outlier sets recovered
+    /// and the error against the clean-data fit (methods internal and
+    /// camera).
     #[arg(long)]
     pub outliers: Option<String>,
     /// With `--outliers` and `--estimator robust`: give the robust
-    /// estimator the setting's joint noise as its noise model (as `noise`
-    /// in an estimate request): each pair is judged in σ of its own
+    /// estimator the setting's noise as its noise model (as `noise` in an
+    /// estimate request: the joint noise, and for method camera the image
+    /// noise too): each pair or image point is judged in σ of its own
     /// covariance, the fit on the inliers (and the clean-data fit) is the
     /// weighted one.
     #[arg(long)]
@@ -345,7 +348,11 @@ pub fn run(args: &SimulateArgs, out: &mut dyn Write) -> Result<(), SimError> {
     if let Some(o) = &args.outliers {
         let spec: outliers::OutlierSpec = o.parse().map_err(invalid)?;
         let setting = setting_of(&scenario, args)?;
-        let report = outliers::simulate(&setting, spec, &args.noise, args.known_noise)?;
+        let label = match &args.image_noise {
+            Some(im) => format!("{}, image {im}", args.noise),
+            None => args.noise.clone(),
+        };
+        let report = outliers::simulate(&setting, spec, &label, args.known_noise)?;
         match args.format {
             Format::Json => {
                 serde_json::to_writer_pretty(&mut *out, &report)?;

@@ -407,6 +407,102 @@ pub(crate) fn noisy_points(
     Ok(((o, c), with_covariances.then_some((co, cc))))
 }
 
+/// The camera points of trial `k`, as [`camera_trial`] draws them: each
+/// point in E_b1 (forward kinematics of the noisy current reading, mm)
+/// with its covariance `J_p Σ_θ J_pᵀ` when `with_covariances` (else zero),
+/// and its image, the true E_b point projected plus the trial's image
+/// noise (px).
+pub(crate) fn noisy_images(
+    setting: &Setting,
+    k: usize,
+    with_covariances: bool,
+) -> Result<Vec<weighted::ImagePoint>, String> {
+    let s = setting.scenario;
+    let cam = camera_of(setting)?;
+    let d = draw(setting, k);
+    let sig = joint_sigmas(setting);
+    d.current
+        .iter()
+        .zip(&s.original_points)
+        .enumerate()
+        .map(|(i, (q, p))| {
+            let (current, current_cov) = if with_covariances {
+                weighted::point_covariance(&s.chain, q, &sig)
+            } else {
+                s.chain
+                    .forward(q)
+                    .map(|t| (t.translation, Matrix3::zeros()))
+            }
+            .map_err(|e| e.to_string())?;
+            let image = cam.project(p).map_err(|e| e.to_string())? + d.image[i];
+            Ok(weighted::ImagePoint {
+                image,
+                current,
+                current_cov,
+            })
+        })
+        .collect()
+}
+
+/// PnP on a subset of image points: the weighted fit (the points' own
+/// noise carried into the image, pixel noise `image_sigma`) when given
+/// `Some`, else the ordinary one.
+pub(crate) fn pnp_on(
+    cam: &camera::Camera,
+    pts: &[weighted::ImagePoint],
+    idx: &[usize],
+    image_sigma: Option<f64>,
+) -> crate::core::Result<Pose> {
+    let sub: Vec<_> = idx.iter().map(|&i| pts[i]).collect();
+    match image_sigma {
+        Some(sigma) => {
+            weighted::estimate_pnp_weighted(cam, &sub, sigma, &weighted::WeightedOptions::default())
+                .map(|e| e.base_from_current)
+        }
+        None => {
+            let c: Vec<_> = sub.iter().map(|p| p.current).collect();
+            let m: Vec<_> = sub.iter().map(|p| p.image).collect();
+            camera::estimate_pnp(cam, &c, &m, &camera::CameraOptions::default())
+                .map(|e| e.estimate.base_from_current)
+        }
+    }
+}
+
+/// The robust PnP estimator as a camera session runs it: without a noise
+/// model (`image_sigma` `None`) the residuals' scale and the ordinary fit;
+/// with one, the weighted fit on the inliers and a cut of
+/// [`robust::THRESHOLD_SIGMAS`], in σ of each point's own covariance when
+/// the points have one ([`robust::WeightedImagePoints`]), else in σ of
+/// the pixel noise.
+pub(crate) fn robust_images_report(
+    cam: &camera::Camera,
+    pts: &[weighted::ImagePoint],
+    image_sigma: Option<f64>,
+) -> crate::core::Result<robust::RobustFit<Pose>> {
+    let current: Vec<_> = pts.iter().map(|p| p.current).collect();
+    let image: Vec<_> = pts.iter().map(|p| p.image).collect();
+    let fit = |idx: &[usize]| pnp_on(cam, pts, idx, image_sigma);
+    let point_noise = pts.iter().any(|p| p.current_cov != Matrix3::zeros());
+    match image_sigma {
+        Some(sigma) if point_noise => {
+            let problem = robust::WeightedImagePoints::new(cam, pts, &current, &image, sigma, fit);
+            let opts = robust::RobustOptions {
+                threshold: Some(robust::THRESHOLD_SIGMAS),
+                ..robust::RobustOptions::default()
+            };
+            robust::robust_fit(&problem, &opts)
+        }
+        _ => {
+            let problem = robust::ImagePoints::new(cam, &current, &image, fit);
+            let opts = robust::RobustOptions {
+                threshold: image_sigma.map(|s| robust::THRESHOLD_SIGMAS * s),
+                ..robust::RobustOptions::default()
+            };
+            robust::robust_fit(&problem, &opts)
+        }
+    }
+}
+
 /// Method 2 by perspective-n-point: the camera sees the true points in E_b
 /// (plus image noise); the points in E_b1 come from the noisy readings.
 fn camera_trial(setting: &Setting, cur: &[(Vector3<f64>, Matrix3<f64>)], d: &Draw) -> Trial {

@@ -1,30 +1,35 @@
-//! `recal simulate --outliers FRACTION:SIZE`: gross outliers in method 1.
+//! `recal simulate --outliers FRACTION:SIZE`: gross outliers in method 1
+//! and in method 2 (PnP).
 //!
 //! Each trial takes the setting's noisy points (forward kinematics of the
-//! noisy joint readings, as every trial does), then corrupts
+//! noisy joint readings, as every trial does; for the camera, the true
+//! points' images plus the image noise), then corrupts
 //! `round(FRACTION · N)` of the pairs chosen at random: their E_b point
 //! moves by a random direction times a length uniform in [SIZE/2, SIZE] mm
-//! (a probe touching the wrong spot; "gross" means at least half of SIZE).
-//! The *clean-data fit* is least squares on the uncorrupted pairs (the
-//! weighted fit with `--known-noise`, which gives the robust estimator
-//! the setting's joint noise as its noise model, as `noise` does in an
-//! estimate request: each pair is then judged in σ of its own covariance
-//! and the fit on the inliers is the weighted one). The
-//! report gives, for the chosen estimator, how often the reported outlier
-//! set was exactly the corrupted one (robust only) and the RMS over trials
-//! of the position and rotation difference to the clean-data fit; least
-//! squares on all pairs is always reported beside it for contrast.
+//! (a probe touching the wrong spot; "gross" means at least half of SIZE),
+//! or for the camera their image point by [SIZE/2, SIZE] px (a detection
+//! on the wrong spot). The *clean-data fit* is least squares (PnP) on the
+//! uncorrupted pairs (the weighted fit with `--known-noise`, which gives
+//! the robust estimator the setting's noise as its noise model, as `noise`
+//! does in an estimate request: each pair or image point is then judged in
+//! σ of its own covariance and the fit on the inliers is the weighted
+//! one). The report gives, for the chosen estimator, how often the
+//! reported outlier set was exactly the corrupted one (robust only) and
+//! the RMS over trials of the position and rotation difference to the
+//! clean-data fit; least squares on all pairs is always reported beside
+//! it for contrast.
 
 use std::io::Write;
 
-use nalgebra::Vector3;
+use nalgebra::{Vector2, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
 use super::montecarlo::{self, EstimatorKind, Method, Setting};
 use super::SimError;
-use crate::core::calib::weighted;
+use crate::core::calib::{robust, weighted};
+use crate::core::pose::Pose;
 
 /// `FRACTION:SIZE`.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -79,7 +84,12 @@ pub struct OutlierReport {
     pub trials: usize,
     pub seed: u64,
     pub fraction: f64,
-    pub size_mm: f64,
+    /// Internal: the largest displacement of an E_b point (mm).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub size_mm: Option<f64>,
+    /// Camera: the largest displacement of an image point (px).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub size_px: Option<f64>,
     /// Pairs corrupted per trial.
     pub corrupted: usize,
     /// Trials where an estimator failed (with the first message).
@@ -115,61 +125,53 @@ fn unit(rng: &mut ChaCha8Rng) -> Vector3<f64> {
     Vector3::new(r * t.cos(), r * t.sin(), z)
 }
 
-/// Runs the outlier experiment of a validated setting (method internal).
-pub fn simulate(
-    setting: &Setting,
-    spec: OutlierSpec,
-    noise_label: &str,
-    known_noise: bool,
-) -> Result<OutlierReport, SimError> {
-    if setting.method != Method::Internal {
-        return Err(SimError::Invalid(
-            "--outliers: only for --method internal".into(),
-        ));
-    }
-    if !matches!(
-        setting.estimator,
-        EstimatorKind::LeastSquares | EstimatorKind::Robust
-    ) {
-        return Err(SimError::Invalid(
-            "--outliers: use --estimator robust or least-squares".into(),
-        ));
-    }
-    if known_noise && setting.estimator != EstimatorKind::Robust {
-        return Err(SimError::Invalid(
-            "--known-noise: only with --estimator robust".into(),
-        ));
-    }
-    if known_noise && setting.noise.joints.sigma() <= 0.0 {
-        return Err(SimError::Invalid(
-            "--known-noise: the joint noise must not be zero (every weight would be singular)"
-                .into(),
-        ));
-    }
+/// One trial's outcome: the corrupted pairs, what the robust estimator
+/// flagged (robust only), and the chosen estimator's and least squares'
+/// difference to the clean-data fit (mm, rad).
+struct TrialOutcome {
+    bad: Vec<usize>,
+    found: Option<Vec<usize>>,
+    chosen: (f64, f64),
+    all_ls: (f64, f64),
+}
+
+/// The pairs trial `k` corrupts (ascending) and the random source that
+/// then draws their displacements.
+fn corrupt(setting: &Setting, k: usize, corrupted: usize) -> (Vec<usize>, ChaCha8Rng) {
     let n = setting.points;
-    let corrupted = (spec.fraction * n as f64).round() as usize;
-    let robust = setting.estimator == EstimatorKind::Robust;
-    let (mut exact, mut missed, mut false_alarms) = (0, 0, 0);
-    let (mut est, mut ls) = (Vec::new(), Vec::new());
-    let (mut failed, mut first_failure) = (0, None);
-    for k in 0..setting.trials {
-        let ((mut o, c), covs) = match montecarlo::noisy_points(setting, k, known_noise) {
-            Ok(p) => p,
-            Err(e) => {
-                failed += 1;
-                first_failure.get_or_insert(e.to_string());
-                continue;
-            }
-        };
-        let mut rng = ChaCha8Rng::seed_from_u64(setting.seed ^ 0x07_1e55);
-        rng.set_stream(k as u64);
-        let mut order: Vec<usize> = (0..n).collect();
-        for i in 0..corrupted {
-            let j = rng.gen_range(i..n);
-            order.swap(i, j);
-        }
-        let mut bad: Vec<usize> = order[..corrupted].to_vec();
-        bad.sort_unstable();
+    let mut rng = ChaCha8Rng::seed_from_u64(setting.seed ^ 0x07_1e55);
+    rng.set_stream(k as u64);
+    let mut order: Vec<usize> = (0..n).collect();
+    for i in 0..corrupted {
+        let j = rng.gen_range(i..n);
+        order.swap(i, j);
+    }
+    let mut bad: Vec<usize> = order[..corrupted].to_vec();
+    bad.sort_unstable();
+    (bad, rng)
+}
+
+/// One outlier experiment: its setting and corruption, `corrupted` pairs
+/// per trial.
+struct Experiment<'s, 'a> {
+    setting: &'s Setting<'a>,
+    spec: OutlierSpec,
+    corrupted: usize,
+    known_noise: bool,
+}
+
+impl Experiment<'_, '_> {
+    fn robust(&self) -> bool {
+        self.setting.estimator == EstimatorKind::Robust
+    }
+
+    /// Method 1: the E_b points of the corrupted pairs move by SIZE/2..SIZE mm.
+    fn internal_trial(&self, k: usize) -> Result<TrialOutcome, String> {
+        let (setting, spec, known_noise) = (self.setting, self.spec, self.known_noise);
+        let (n, robust) = (setting.points, self.robust());
+        let ((mut o, c), covs) =
+            montecarlo::noisy_points(setting, k, known_noise).map_err(|e| e.to_string())?;
+        let (bad, mut rng) = corrupt(setting, k, self.corrupted);
         for &i in &bad {
             let len = rng.gen_range(0.5 * spec.size..=spec.size);
             o[i] += unit(&mut rng) * len;
@@ -200,25 +202,144 @@ pub fn simulate(
             };
             Ok((clean, all_ls, chosen))
         };
-        match run() {
-            Ok((clean, all_ls, chosen)) => {
-                ls.push(all_ls.distance(&clean));
-                match chosen {
-                    Some(r) => {
-                        let found: Vec<usize> = r.outliers.iter().map(|x| x.index).collect();
-                        if found == bad {
-                            exact += 1;
-                        }
-                        missed += bad.iter().filter(|i| !found.contains(i)).count();
-                        false_alarms += found.iter().filter(|i| !bad.contains(i)).count();
-                        est.push(r.model.distance(&clean));
+        let (clean, all_ls, chosen) = run().map_err(|e| e.to_string())?;
+        Ok(outcome(bad, &clean, &all_ls, chosen))
+    }
+
+    /// Method 2 (PnP): the images of the corrupted points move by
+    /// SIZE/2..SIZE px in a random direction (a detection on the wrong spot).
+    fn camera_trial(&self, k: usize) -> Result<TrialOutcome, String> {
+        let (setting, spec, known_noise) = (self.setting, self.spec, self.known_noise);
+        let (n, robust) = (setting.points, self.robust());
+        let cam = setting
+            .scenario
+            .camera
+            .as_ref()
+            .ok_or("--outliers: the scenario has no camera")?;
+        let with_covariances = known_noise && setting.noise.joints.sigma() > 0.0;
+        let mut pts = montecarlo::noisy_images(setting, k, with_covariances)?;
+        let (bad, mut rng) = corrupt(setting, k, self.corrupted);
+        for &i in &bad {
+            let len = rng.gen_range(0.5 * spec.size..=spec.size);
+            let a: f64 = rng.gen_range(0.0..std::f64::consts::TAU);
+            pts[i].image += Vector2::new(a.cos(), a.sin()) * len;
+        }
+        let clean_idx: Vec<usize> = (0..n).filter(|i| bad.binary_search(i).is_err()).collect();
+        let all: Vec<usize> = (0..n).collect();
+        let sigma = known_noise.then(|| setting.noise.image.sigma());
+        let run = || -> crate::core::Result<_> {
+            let clean = montecarlo::pnp_on(cam, &pts, &clean_idx, sigma)?;
+            let all_ls = montecarlo::pnp_on(cam, &pts, &all, None)?;
+            let chosen = if robust {
+                Some(montecarlo::robust_images_report(cam, &pts, sigma)?)
+            } else {
+                None
+            };
+            Ok((clean, all_ls, chosen))
+        };
+        let (clean, all_ls, chosen) = run().map_err(|e| e.to_string())?;
+        Ok(outcome(bad, &clean, &all_ls, chosen))
+    }
+}
+
+fn outcome(
+    bad: Vec<usize>,
+    clean: &Pose,
+    all_ls: &Pose,
+    chosen: Option<robust::RobustFit<Pose>>,
+) -> TrialOutcome {
+    let all_ls = all_ls.distance(clean);
+    match chosen {
+        Some(r) => TrialOutcome {
+            bad,
+            found: Some(r.outliers.iter().map(|x| x.index).collect()),
+            chosen: r.model.distance(clean),
+            all_ls,
+        },
+        None => TrialOutcome {
+            bad,
+            found: None,
+            chosen: all_ls,
+            all_ls,
+        },
+    }
+}
+
+/// Runs the outlier experiment of a validated setting (methods internal
+/// and camera).
+pub fn simulate(
+    setting: &Setting,
+    spec: OutlierSpec,
+    noise_label: &str,
+    known_noise: bool,
+) -> Result<OutlierReport, SimError> {
+    let camera = match setting.method {
+        Method::Internal => false,
+        Method::Camera => true,
+        _ => {
+            return Err(SimError::Invalid(
+                "--outliers: only for --method internal or camera".into(),
+            ))
+        }
+    };
+    if !matches!(
+        setting.estimator,
+        EstimatorKind::LeastSquares | EstimatorKind::Robust
+    ) {
+        return Err(SimError::Invalid(
+            "--outliers: use --estimator robust or least-squares".into(),
+        ));
+    }
+    if known_noise && setting.estimator != EstimatorKind::Robust {
+        return Err(SimError::Invalid(
+            "--known-noise: only with --estimator robust".into(),
+        ));
+    }
+    if known_noise && !camera && setting.noise.joints.sigma() <= 0.0 {
+        return Err(SimError::Invalid(
+            "--known-noise: the joint noise must not be zero (every weight would be singular)"
+                .into(),
+        ));
+    }
+    if known_noise && camera && setting.noise.image.sigma() <= 0.0 {
+        return Err(SimError::Invalid(
+            "--known-noise: the image noise must not be zero (the camera's noise model is the image noise, px)"
+                .into(),
+        ));
+    }
+    let n = setting.points;
+    let corrupted = (spec.fraction * n as f64).round() as usize;
+    let robust = setting.estimator == EstimatorKind::Robust;
+    let (mut exact, mut missed, mut false_alarms) = (0, 0, 0);
+    let (mut est, mut ls) = (Vec::new(), Vec::new());
+    let (mut failed, mut first_failure) = (0, None);
+    let experiment = Experiment {
+        setting,
+        spec,
+        corrupted,
+        known_noise,
+    };
+    for k in 0..setting.trials {
+        let trial = if camera {
+            experiment.camera_trial(k)
+        } else {
+            experiment.internal_trial(k)
+        };
+        match trial {
+            Ok(t) => {
+                ls.push(t.all_ls);
+                est.push(t.chosen);
+                if let Some(found) = t.found {
+                    if found == t.bad {
+                        exact += 1;
                     }
-                    None => est.push(all_ls.distance(&clean)),
+                    missed += t.bad.iter().filter(|i| !found.contains(i)).count();
+                    false_alarms += found.iter().filter(|i| !t.bad.contains(i)).count();
                 }
             }
             Err(e) => {
                 failed += 1;
-                first_failure.get_or_insert(e.to_string());
+                first_failure.get_or_insert(e);
             }
         }
     }
@@ -231,7 +352,8 @@ pub fn simulate(
         trials: setting.trials,
         seed: setting.seed,
         fraction: spec.fraction,
-        size_mm: spec.size,
+        size_mm: (!camera).then_some(spec.size),
+        size_px: camera.then_some(spec.size),
         corrupted,
         failed_trials: failed,
         first_failure,
@@ -245,9 +367,13 @@ pub fn simulate(
 
 /// The human-readable form.
 pub fn write_table(r: &OutlierReport, out: &mut dyn Write) -> std::io::Result<()> {
+    let (size, unit) = match (r.size_mm, r.size_px) {
+        (Some(s), _) => (s, "mm"),
+        (None, s) => (s.unwrap_or(0.0), "px"),
+    };
     writeln!(
         out,
-        "scenario {}  estimator {:?}{}  noise {}  N = {}  outliers {} of {} (displaced {}..{} mm)  trials {}  seed {}",
+        "scenario {}  estimator {:?}{}  noise {}  N = {}  outliers {} of {} (displaced {}..{} {})  trials {}  seed {}",
         r.scenario,
         r.estimator,
         if r.known_noise {
@@ -259,8 +385,9 @@ pub fn write_table(r: &OutlierReport, out: &mut dyn Write) -> std::io::Result<()
         r.points,
         r.corrupted,
         r.points,
-        r.size_mm / 2.0,
-        r.size_mm,
+        size / 2.0,
+        size,
+        unit,
         r.trials,
         r.seed
     )?;

@@ -118,6 +118,24 @@ fn bad_flags_are_refused_with_a_reason() {
             },
             "must not be zero",
         ),
+        (
+            SimulateArgs {
+                method: Method::Camera,
+                known_noise: true,
+                outliers: Some("0.2:5".into()),
+                image_noise: Some("none".into()),
+                ..args("gaussian:0.001", 18, 1, EstimatorKind::Robust)
+            },
+            "the image noise must not be zero",
+        ),
+        (
+            SimulateArgs {
+                method: Method::Velocity,
+                outliers: Some("0.2:5".into()),
+                ..args("gaussian:0.001", 18, 1, EstimatorKind::LeastSquares)
+            },
+            "only for --method internal or camera",
+        ),
     ] {
         let mut out = Vec::new();
         let e = run(&a, &mut out).unwrap_err().to_string();
@@ -352,4 +370,37 @@ fn known_noise_finds_outliers_the_residual_scale_cannot() {
     );
     assert!(n(&with, "exact_recoveries") >= 38, "{with}");
     assert!(n(&without, "exact_recoveries") < n(&with, "exact_recoveries"));
+}
+
+/// `--outliers` for the camera: image points displaced by 10–20 px (about
+/// 11–22 times the per-axis σ of a point at 0.003 rad and 0.5 px) are
+/// found, every set exactly, and the robust estimate is the clean-data fit;
+/// at 5–10 px the noise model finds most of what the residuals' scale
+/// misses. 40 trials, seed 1.
+#[test]
+fn camera_outliers_are_found_in_the_image() {
+    let run_with = |o: &str, known_noise: bool| {
+        json_of(&SimulateArgs {
+            method: Method::Camera,
+            image_noise: Some("gaussian:0.5".into()),
+            outliers: Some(o.into()),
+            known_noise,
+            ..args("gaussian:0.003", 18, 40, EstimatorKind::Robust)
+        })
+    };
+    let n = |v: &serde_json::Value, k: &str| v[k].as_u64().unwrap();
+    for known_noise in [false, true] {
+        let gross = run_with("0.2:20", known_noise);
+        assert_eq!(gross["size_px"], 20.0, "{gross}");
+        assert!(gross.get("size_mm").is_none(), "{gross}");
+        assert_eq!(n(&gross, "exact_recoveries"), 40, "{gross}");
+        assert_eq!(gross["estimator_vs_clean"]["position_max"], 0.0, "{gross}");
+    }
+    let (without, with) = (run_with("0.4:10", false), run_with("0.4:10", true));
+    assert!(
+        n(&with, "missed") * 4 < n(&without, "missed"),
+        "missed {} with the noise model, {} without",
+        n(&with, "missed"),
+        n(&without, "missed")
+    );
 }
