@@ -8,7 +8,10 @@
 //!   its own covariance ([`WeightedPairs`], cut at 5σ), refit by the
 //!   weighted estimator;
 //! - PnP: 50 image points, 0.5 px noise, 20% on reflections (20 to 120 px
-//!   off), refit by the service's PnP.
+//!   off), refit by the service's PnP;
+//! - PnP with its noise model: the same points, known in E_b1 to 0.3 mm
+//!   per axis, each judged in σ of its own image covariance
+//!   ([`WeightedImagePoints`], cut at 5σ), refit by the weighted PnP.
 //!
 //! Run: `cargo bench --bench robust -- --warm-up-time 1 --measurement-time 3`.
 //! Goal: under 1 ms each.
@@ -20,9 +23,12 @@ use rand_distr::{Distribution, StandardNormal};
 use recal::core::calib::camera::{estimate_pnp, Camera, CameraOptions};
 use recal::core::calib::points;
 use recal::core::calib::robust::{
-    robust_fit, ImagePoints, PointPairs, RobustOptions, WeightedPairs, THRESHOLD_SIGMAS,
+    robust_fit, ImagePoints, PointPairs, RobustOptions, WeightedImagePoints, WeightedPairs,
+    THRESHOLD_SIGMAS,
 };
-use recal::core::calib::weighted::{estimate_weighted, WeightedOptions, WeightedPair};
+use recal::core::calib::weighted::{
+    estimate_pnp_weighted, estimate_weighted, ImagePoint, WeightedOptions, WeightedPair,
+};
 use recal::core::pose::Pose;
 use recal::core::rotation;
 
@@ -178,6 +184,34 @@ fn bench(c: &mut Criterion) {
     c.bench_function("robust PnP, 50 points, 20% outliers", |b| {
         b.iter(|| robust_fit(black_box(&problem), &RobustOptions::default()).expect("robust"))
     });
+
+    // the same image points with their noise model: 0.5 px, and the
+    // points in E_b1 known to 0.3 mm per axis
+    let pts: Vec<ImagePoint> = cur
+        .iter()
+        .zip(&image)
+        .map(|(c, m)| ImagePoint {
+            image: *m,
+            current: *c,
+            current_cov: Matrix3::identity() * 0.09,
+        })
+        .collect();
+    let fit = |idx: &[usize]| {
+        let sub: Vec<_> = idx.iter().map(|&i| pts[i]).collect();
+        estimate_pnp_weighted(&cam, &sub, 0.5, &WeightedOptions::default())
+            .map(|e| e.base_from_current)
+    };
+    let problem = WeightedImagePoints::new(&cam, &pts, &cur, &image, 0.5, fit);
+    let r = robust_fit(&problem, &opts).expect("robust");
+    assert_eq!(
+        r.outliers.len(),
+        10,
+        "the 10 corrupted image points are found"
+    );
+    c.bench_function(
+        "robust PnP with a noise model, 50 points, 20% outliers",
+        |b| b.iter(|| robust_fit(black_box(&problem), &opts).expect("robust")),
+    );
 }
 
 criterion_group!(benches, bench);
