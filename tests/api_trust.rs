@@ -516,3 +516,96 @@ async fn advice_ranks_by_d_optimality_and_names_unreachable_candidates() {
         "count",
     );
 }
+
+/// Outliers that mask each other (4 of 10 pairs displaced by 1–5 mm at
+/// 0.1 mm of noise, the session test's seeded scene 0): over HTTP too the
+/// points that left the fit together say so, name the group (every member
+/// among the outliers), and the estimate is the fit without the outliers.
+#[tokio::test]
+async fn outliers_that_left_as_a_group_say_so_over_http() {
+    use rand::{Rng, SeedableRng};
+    use rand_distr::{Distribution, StandardNormal};
+    let t = Pose::from_euler_zyz([8.0, -4.0, 3.0], [0.3, -0.2, 0.1]).unwrap();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+    let mut normal = || -> f64 { StandardNormal.sample(&mut rng) };
+    let noise: Vec<Vector3<f64>> = (0..10)
+        .map(|_| Vector3::new(normal(), normal(), normal()) * 0.1)
+        .collect();
+    let current: Vec<Vector3<f64>> = (0..10)
+        .map(|_| {
+            Vector3::new(
+                rng.gen_range(100.0..500.0),
+                rng.gen_range(-200.0..200.0),
+                rng.gen_range(0.0..240.0),
+            )
+        })
+        .collect();
+    let bad = [1usize, 4, 6, 8];
+    let grid: Vec<[f64; 3]> = current
+        .iter()
+        .zip(&noise)
+        .enumerate()
+        .map(|(i, (c, e))| {
+            let mut p = t.transform_point(c) + e;
+            if bad.contains(&i) {
+                let d = Vector3::new(
+                    rng.gen_range(-1.0..1.0),
+                    rng.gen_range(-1.0..1.0),
+                    rng.gen_range(-1.0..1.0),
+                );
+                p += d.normalize() * rng.gen_range(1.0..5.0);
+            }
+            [p.x, p.y, p.z]
+        })
+        .collect();
+    let srv = Server::start();
+    let id = srv
+        .create_session(&json!({"robot": "zebra-zero", "method": "internal", "grid": grid}))
+        .await;
+    let samples: Vec<Value> = current
+        .iter()
+        .enumerate()
+        .map(|(i, c)| json!({"point": i, "position": [c.x, c.y, c.z]}))
+        .collect();
+    expect_json(
+        &srv.upload(&id, &json!({"frame": "current", "samples": samples}), None)
+            .await,
+        201,
+    );
+    let r = expect_json(
+        &srv.estimate(&id, &json!({"estimator": "robust"})).await,
+        200,
+    );
+    let out = outlier_points(&r);
+    let want: Vec<i64> = bad.iter().map(|&i| i as i64).collect();
+    assert_eq!(out, want, "{}", r["outliers"]);
+    let mut grouped = 0;
+    for o in r["outliers"].as_array().unwrap() {
+        let why = o["reason"].as_str().unwrap();
+        let Some(rest) = why.strip_prefix("left the fit with points [") else {
+            continue;
+        };
+        grouped += 1;
+        let (list, rest) = rest.split_once(']').unwrap();
+        let members: Vec<i64> = list.split(", ").map(|x| x.parse().unwrap()).collect();
+        assert!(members.len() >= 2, "{why}");
+        assert!(members.contains(&o["point"].as_i64().unwrap()), "{why}");
+        assert!(members.iter().all(|m| out.contains(m)), "{why}");
+        assert!(
+            rest.contains("joint F-test") && rest.contains(" mm"),
+            "{why}"
+        );
+    }
+    assert!(
+        grouped >= 2,
+        "no outlier left as a group: {}",
+        r["outliers"]
+    );
+    let x = expect_json(&srv.estimate(&id, &json!({"exclude": want})).await, 200);
+    close(
+        &pose_of(&r["transform"]),
+        &pose_of(&x["transform"]),
+        1e-9,
+        1e-12,
+    );
+}
