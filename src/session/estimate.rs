@@ -3,7 +3,9 @@
 //! - `internal`: method 1 on the pairs ([`points::estimate`]), or maximum
 //!   likelihood with propagated covariances ([`weighted::estimate_weighted`]);
 //! - `camera`: perspective-n-point on the current samples' image points
-//!   ([`camera::estimate_pnp`]) or the thesis' lifted variant
+//!   ([`camera::estimate_pnp`]; weighted, with the points' own noise
+//!   carried into the image when the noise model gives it,
+//!   [`weighted::estimate_pnp_weighted`]) or the thesis' lifted variant
 //!   ([`camera::estimate_lifted`]), with method 1 alongside when the
 //!   samples also give pairs;
 //! - `velocity`: the Newton iteration in velocity space ([`velocity::estimate`]).
