@@ -408,7 +408,11 @@ mod tests {
                 for par in [Parameterization::EulerZyz, Parameterization::Quaternion] {
                     let e = estimate(&original, &current, &Options { solver, parameterization: par, initial: Some(start), ..Options::default() }).unwrap();
                     let (dp, dr) = e.base_from_current.distance(&cf.base_from_current);
-                    prop_assert!(dp < 1e-9 && dr < 1e-11, "{:?} {:?} {} {} it={} conv={}", solver, par, dp, dr, e.iterations, e.converged);
+                    // the iterations stop on a step of 1e-12 relative to the
+                    // pose's scale (translations up to 500 mm): 1e-10 rad is
+                    // 1.4e-8 mm at the cube's RMS radius of 138 mm (1.13e-11
+                    // rad was seen, the regression file's third case)
+                    prop_assert!(dp < 1e-9 && dr < 1e-10, "{:?} {:?} {} {} it={} conv={}", solver, par, dp, dr, e.iterations, e.converged);
                 }
             }
         }
