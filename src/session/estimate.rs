@@ -279,6 +279,9 @@ enum Data {
         image: Vec<Vector2<f64>>,
         /// Lifted points (E_b, mm) for the depth variant.
         lifted: Option<Vec<Vector3<f64>>>,
+        /// The depth variant's pairs (lifted, current) with their
+        /// covariances, for its weighted fit.
+        lifted_pairs: Option<Vec<WeightedPair>>,
         image_sigma: Option<f64>,
         /// For the weighted fit, when the noise model also gives the
         /// noise of the points in E_b1: each point with its covariance.
@@ -338,6 +341,10 @@ impl Prepared<'_> {
             } => ("levenberg-marquardt", "quaternion"),
             Data::Pairs { .. } => points_solver(&self.opts.points),
             Data::Image {
+                lifted_pairs: Some(_),
+                ..
+            } => ("levenberg-marquardt", "quaternion"),
+            Data::Image {
                 lifted: Some(_), ..
             } => points_solver(&self.opts.points),
             // the PnP refinement: Gauss–Newton with the Armijo rule, then
@@ -361,6 +368,10 @@ impl Prepared<'_> {
             )?)),
             Data::Pairs {
                 weighted: Some(wp), ..
+            }
+            | Data::Image {
+                lifted_pairs: Some(wp),
+                ..
             } => Ok(Fit::of(weighted::estimate_weighted(
                 &pick(wp, idx),
                 &weighted::WeightedOptions {
@@ -384,6 +395,7 @@ impl Prepared<'_> {
                 image_sigma,
                 lifted: None,
                 weighted: pts,
+                ..
             } => {
                 let e = camera::estimate_pnp(
                     cam,
@@ -478,6 +490,10 @@ impl Prepared<'_> {
         match &self.data {
             Data::Pairs {
                 weighted: Some(wp), ..
+            }
+            | Data::Image {
+                lifted_pairs: Some(wp),
+                ..
             } => {
                 let lmax =
                     |m: &Matrix3<f64>| nalgebra::SymmetricEigen::new(*m).eigenvalues.max().max(0.0);
@@ -516,6 +532,10 @@ impl Prepared<'_> {
                     Some(t),
                     Data::Pairs {
                         weighted: Some(_), ..
+                    }
+                    | Data::Image {
+                        lifted_pairs: Some(_),
+                        ..
                     },
                 ) => (Some(robust::THRESHOLD_SIGMAS), "noise-per-point", Some(t)),
                 (
@@ -555,6 +575,15 @@ impl Prepared<'_> {
             Data::Image {
                 current,
                 lifted: Some(lifted),
+                lifted_pairs: Some(wp),
+                ..
+            } if source == "noise-per-point" => robust::robust_fit(
+                &robust::WeightedPairs::new(wp, lifted, current, fit),
+                &ropts,
+            )?,
+            Data::Image {
+                current,
+                lifted: Some(lifted),
                 ..
             } => robust::robust_fit(
                 &robust::PointPairs {
@@ -571,6 +600,7 @@ impl Prepared<'_> {
                 lifted: None,
                 weighted: Some(pts),
                 image_sigma: Some(sigma),
+                ..
             } if source == "noise-per-point" => robust::robust_fit(
                 &robust::WeightedImagePoints::new(cam, pts, current, image, *sigma, fit),
                 &ropts,
@@ -720,6 +750,47 @@ fn prepare<'o>(
                 }
                 _ => None,
             };
+            // the depth variant's weighted fit: each lifted point's image
+            // noise (zero along the optical axis, the depth being exact)
+            // and its E_b1 point's own noise
+            let lifted_pairs = match (&lifted, opts.estimator) {
+                (Some(l), Estimator::Weighted) => {
+                    let n = opts.noise.as_ref().ok_or_else(|| {
+                        Error::invalid("noise", "the weighted estimator needs a noise model")
+                    })?;
+                    let sigma = n.image_sigma.ok_or_else(|| {
+                        Error::invalid(
+                            "noise.image_sigma",
+                            "the weighted depth variant needs the image noise (px)",
+                        )
+                    })?;
+                    if n.joints_sigma.is_none() && n.position_sigma.is_none() {
+                        return Err(Error::invalid(
+                            "noise.joints_sigma",
+                            "the weighted depth variant also needs the noise of the points in E_b1 (joints_sigma, or position_sigma for positions): a lifted point's depth is exact, so the image noise alone leaves each pair's covariance singular along the camera's axis",
+                        ));
+                    }
+                    let pairs = l
+                        .iter()
+                        .zip(&depth)
+                        .zip(used.iter().zip(&current))
+                        .map(|((lp, d), (s, c))| {
+                            // every depth is there: the points were lifted
+                            let d = d.ok_or_else(|| {
+                                Error::invalid("camera_estimator", "a depth is missing")
+                            })?;
+                            Ok(WeightedPair {
+                                original: *lp,
+                                original_cov: cam.lift_covariance(d, sigma),
+                                current: *c,
+                                current_cov: sample_covariance(spec, s, n)?.1,
+                            })
+                        })
+                        .collect::<Result<Vec<_>>>()?;
+                    Some(pairs)
+                }
+                _ => None,
+            };
             (
                 labels,
                 Data::Image {
@@ -727,6 +798,7 @@ fn prepare<'o>(
                     current,
                     image,
                     lifted,
+                    lifted_pairs,
                     image_sigma,
                     weighted,
                 },
@@ -765,6 +837,7 @@ fn prepare<'o>(
             current,
             image,
             lifted,
+            lifted_pairs,
             image_sigma,
             weighted,
         } => Data::Image {
@@ -772,6 +845,7 @@ fn prepare<'o>(
             current: pick(&current, &keep),
             image: pick(&image, &keep),
             lifted: lifted.map(|l| pick(&l, &keep)),
+            lifted_pairs: lifted_pairs.map(|l| pick(&l, &keep)),
             image_sigma,
             weighted: weighted.map(|w| pick(&w, &keep)),
         },
@@ -851,6 +925,10 @@ pub fn estimate(
             (
                 Data::Pairs {
                     weighted: Some(wp), ..
+                }
+                | Data::Image {
+                    lifted_pairs: Some(wp),
+                    ..
                 },
                 "noise-per-point",
             ) => weighted::mahalanobis(wp, &fit.pose).ok(),
@@ -976,7 +1054,9 @@ pub fn estimate(
     }
     let estimator = match &prepared.data {
         Data::Image {
-            lifted: Some(_), ..
+            lifted: Some(_),
+            lifted_pairs: None,
+            ..
         }
         | Data::Velocity { .. } => Estimator::LeastSquares,
         _ => opts.estimator,

@@ -112,6 +112,22 @@ fn bound_by_differences(
     info.try_inverse().unwrap()
 }
 
+/// The mean over `trials` seeded estimates of `eᵀ Σ⁻¹ e`, `e` the error
+/// of T_bb1 against the thesis' truth and `Σ` its reported covariance
+/// (6 when the covariance is right).
+fn mean_nees(trials: u64, estimate_of: impl Fn(u64) -> EstimateResult) -> f64 {
+    let truth = Scenario::thesis().unwrap().base_from_current;
+    let total: f64 = (0..trials)
+        .map(|seed| {
+            let e = estimate_of(seed);
+            let cov = e.quality.as_ref().unwrap().covariance;
+            let err = e.base_from_current.error_to(&truth);
+            (err.transpose() * cov.try_inverse().unwrap() * err)[0]
+        })
+        .sum();
+    total / trials as f64
+}
+
 /// With the joints' noise in the model, the covariance is the bound of
 /// the image and joint noise together, computed independently, to 1e-6
 /// (relative); the image noise alone would claim less (here 0.002 rad of
@@ -143,18 +159,12 @@ fn the_camera_covariance_carries_the_joint_noise_of_the_touched_points() {
 #[test]
 fn the_camera_covariance_matches_the_errors_it_claims() {
     let (js, is) = (0.002, 0.5);
-    let truth = Scenario::thesis().unwrap().base_from_current;
     let trials = 300;
-    let mut nees = 0.0;
-    for seed in 0..trials {
+    let mean = mean_nees(trials, |seed| {
         let (spec, samples) = camera_session(100 + seed, js, is);
         let dof = spec.chain.dof();
-        let e = estimate(&spec, &samples, &weighted(Some(js), is, dof)).unwrap();
-        let cov = e.quality.as_ref().unwrap().covariance;
-        let err = e.base_from_current.error_to(&truth);
-        nees += (err.transpose() * cov.try_inverse().unwrap() * err)[0];
-    }
-    let mean = nees / trials as f64;
+        estimate(&spec, &samples, &weighted(Some(js), is, dof)).unwrap()
+    });
     eprintln!("mean NEES over {trials} sessions: {mean:.3}");
     // χ²(6) has variance 12: the mean of 300 has a standard deviation of
     // 0.2; the first-order bound holds to a few percent at this noise
@@ -276,5 +286,97 @@ fn a_robust_camera_estimate_judges_each_point_by_its_own_noise() {
     );
     eprintln!(
         "{outliers_seen} outliers found; {flagged_by_pixels_alone} clean points past 5 σ of the pixel noise alone"
+    );
+}
+
+/// The thesis' depth variant: each current sample's image point lifted at
+/// its known depth. A session of it with both noises.
+fn depth_session(seed: u64, joints_sigma: f64, image_sigma: f64) -> (SessionSpec, Vec<Sample>) {
+    let (spec, mut samples) = camera_session(seed, joints_sigma, image_sigma);
+    let s = Scenario::thesis().unwrap();
+    let cam = spec.camera.unwrap();
+    for (x, p) in samples.iter_mut().zip(&s.original_points) {
+        x.depth = Some(cam.depth(p));
+    }
+    (spec, samples)
+}
+
+fn weighted_depth(joints_sigma: Option<f64>, image_sigma: f64, dof: usize) -> EstimateOptions {
+    EstimateOptions {
+        camera_variant: CameraVariant::Depth,
+        ..weighted(joints_sigma, image_sigma, dof)
+    }
+}
+
+/// The depth variant's weighted fit: its covariance is
+/// `(Σ A_iᵀ (Σ_λi + R Σ_ci Rᵀ)⁻¹ A_i)⁻¹`, `A_i = [I, −[R c_i]×]`, with the
+/// lifted point's covariance from central differences of the lift in the
+/// image coordinates and the touched point's from central differences of
+/// the forward kinematics (computed here), to 1e-6; over 300 sessions its
+/// errors have a mean `eᵀ Σ⁻¹ e` of 6 within the sampling error. Without
+/// the points' own noise in the model the request is refused by name.
+#[test]
+fn the_weighted_depth_variant_carries_both_noises() {
+    let (js, is) = (0.002, 0.5);
+    let (spec, samples) = depth_session(3, js, is);
+    let cam = spec.camera.unwrap();
+    let dof = spec.chain.dof();
+    let e = estimate(&spec, &samples, &weighted_depth(Some(js), is, dof)).unwrap();
+    assert_eq!(e.estimator_name(), "weighted");
+    assert_eq!(e.camera.as_ref().unwrap().variant, CameraVariant::Depth);
+    let pose = e.base_from_current;
+    let h = 1e-6;
+    let mut info = Matrix6::zeros();
+    for x in &samples {
+        let q = x.joints.as_ref().unwrap();
+        let c = spec.chain.forward(q).unwrap().translation;
+        let mut sc = nalgebra::Matrix3::zeros();
+        for j in 0..q.len() {
+            let (mut qp, mut qm) = (q.clone(), q.clone());
+            qp[j] += h;
+            qm[j] -= h;
+            let d = (spec.chain.forward(&qp).unwrap().translation
+                - spec.chain.forward(&qm).unwrap().translation)
+                / (2.0 * h);
+            sc += d * d.transpose() * js * js;
+        }
+        let im = x.image.unwrap();
+        let z = x.depth.unwrap();
+        let mut sl = nalgebra::Matrix3::zeros();
+        for k in 0..2 {
+            let mut du = Vector2::zeros();
+            du[k] = 1e-3;
+            let m = Vector2::new(im[0], im[1]);
+            let d = (cam.lift(&(m + du), z).unwrap() - cam.lift(&(m - du), z).unwrap()) / 2e-3;
+            sl += d * d.transpose() * is * is;
+        }
+        let rc = pose.rotation * c;
+        let mut a = nalgebra::Matrix3x6::zeros();
+        a.fixed_view_mut::<3, 3>(0, 0)
+            .copy_from(&nalgebra::Matrix3::identity());
+        a.fixed_view_mut::<3, 3>(0, 3)
+            .copy_from(&(-crate::core::rotation::skew(&rc)));
+        let w = (sl + pose.rotation * sc * pose.rotation.transpose())
+            .try_inverse()
+            .unwrap();
+        info += a.transpose() * w * a;
+    }
+    let want = info.try_inverse().unwrap();
+    let got = e.quality.as_ref().unwrap().covariance;
+    let rel = (got - want).norm() / want.norm();
+    assert!(rel < 1e-6, "relative difference {rel:e}");
+
+    let trials = 300;
+    let mean = mean_nees(trials, |seed| {
+        let (spec, samples) = depth_session(1000 + seed, js, is);
+        estimate(&spec, &samples, &weighted_depth(Some(js), is, dof)).unwrap()
+    });
+    eprintln!("depth variant: mean NEES over {trials} sessions: {mean:.3}");
+    assert!((5.2..6.8).contains(&mean), "mean NEES {mean}");
+
+    let refused = estimate(&spec, &samples, &weighted_depth(None, is, dof)).unwrap_err();
+    assert!(
+        refused.to_string().contains("noise.joints_sigma"),
+        "{refused}"
     );
 }

@@ -139,16 +139,6 @@ fn camera_of<'a>(setting: &Setting<'a>) -> Result<&'a camera::Camera, String> {
         .ok_or_else(|| format!("method {:?} needs a camera in the scenario", setting.method))
 }
 
-/// Covariance (mm², E_b) of a point lifted from an image point with known
-/// depth `z` and pixel noise σ: `R_bc diag((zσ/fα1)², (zσ/fα2)², 0) R_bcᵀ`.
-fn lift_covariance(cam: &camera::Camera, z: f64, sigma: f64) -> Matrix3<f64> {
-    let sx = z * sigma / (cam.focal_length * cam.scale[0]);
-    let sy = z * sigma / (cam.focal_length * cam.scale[1]);
-    let d = Matrix3::from_diagonal(&Vector3::new(sx * sx, sy * sy, 0.0));
-    let r = cam.base_from_camera.rotation;
-    r * d * r.transpose()
-}
-
 /// Checks that the setting can run at all (before any trial).
 pub fn validate(setting: &Setting) -> Result<(), String> {
     let s = setting.scenario;
@@ -253,10 +243,7 @@ pub fn run_trial(setting: &Setting, k: usize) -> Trial {
                         let uv = cam.project(p).ok()?;
                         let z = cam.depth(p);
                         let noisy = uv + d.image[offset + i];
-                        Some((
-                            cam.lift(&noisy, z).ok()?,
-                            c + lift_covariance(cam, z, sigma),
-                        ))
+                        Some((cam.lift(&noisy, z).ok()?, c + cam.lift_covariance(z, sigma)))
                     })
                     .collect::<Option<Vec<_>>>()
             };
@@ -655,8 +642,8 @@ pub fn bound(setting: &Setting) -> Result<Bound, String> {
             // the current point is projected as if in E_b, as the thesis does
             cam.project(&p.current).map_err(behind)?;
             let zc = cam.depth(&p.current);
-            p.original_cov += lift_covariance(cam, zo, sigma);
-            p.current_cov += lift_covariance(cam, zc, sigma);
+            p.original_cov += cam.lift_covariance(zo, sigma);
+            p.current_cov += cam.lift_covariance(zc, sigma);
         }
     }
     let cov = if setting.method == Method::Camera {

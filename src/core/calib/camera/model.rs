@@ -1,7 +1,7 @@
 //! The pinhole camera model (3.13–3.19): projection, its Jacobian, depth
 //! and the lift back to E_b (3.27–3.29). Units: mm, rad, pixels.
 
-use nalgebra::{Matrix2x3, Vector2, Vector3};
+use nalgebra::{Matrix2x3, Matrix3, Vector2, Vector3};
 
 use crate::core::error::{ensure_finite, Error, Result};
 use crate::core::pose::Pose;
@@ -133,6 +133,18 @@ impl Camera {
             depth_z_c,
         );
         Ok(self.base_from_camera.transform_point(&pc))
+    }
+
+    /// Covariance (mm², E_b) of a point lifted from an image point with
+    /// pixel noise σ (px per coordinate) at a known depth `z_c` (mm):
+    /// `R_bc diag((z σ / f α₁)², (z σ / f α₂)², 0) R_bcᵀ`, zero along the
+    /// camera's optical axis (the depth is taken as exact).
+    pub fn lift_covariance(&self, depth_z_c: f64, image_sigma: f64) -> Matrix3<f64> {
+        let sx = depth_z_c * image_sigma / (self.focal_length * self.scale[0]);
+        let sy = depth_z_c * image_sigma / (self.focal_length * self.scale[1]);
+        let d = Matrix3::from_diagonal(&Vector3::new(sx * sx, sy * sy, 0.0));
+        let r = self.base_from_camera.rotation;
+        r * d * r.transpose()
     }
 }
 
