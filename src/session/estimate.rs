@@ -512,21 +512,13 @@ impl Prepared<'_> {
         }
     }
 
-    /// Robust classification and where its cut came from:
-    /// `"outlier_threshold"` (the caller's, mm or px), `"noise"` (5σ of a
-    /// noise model of image points, px), `"noise-per-point"` (pairs with
-    /// covariances from the noise model: each judged in σ of its own
-    /// covariance, [`robust::WeightedPairs`]; the fit's `threshold` is
-    /// then in σ) or `"robust"` (the residuals' scale); and the threshold
-    /// to report (mm or px: for `"noise-per-point"` the cut along the
-    /// noisiest direction of the noisiest pair).
-    fn robust(
-        &self,
-        settings: &RobustSettings,
-    ) -> Result<(robust::RobustFit<Pose>, &'static str, f64)> {
+    /// Robust classification, where its cut came from ([`Cut`]) and the
+    /// threshold to report (mm or px; for [`Cut::OwnNoise`] the cut along
+    /// the noisiest direction of the noisiest point).
+    fn robust(&self, settings: &RobustSettings) -> Result<(robust::RobustFit<Pose>, Cut, f64)> {
         let (threshold, source, reported) =
             match (settings.threshold, self.noise_threshold(), &self.data) {
-                (Some(t), ..) => (Some(t), "outlier_threshold", None),
+                (Some(t), ..) => (Some(t), Cut::Given, None),
                 (
                     None,
                     Some(t),
@@ -537,16 +529,16 @@ impl Prepared<'_> {
                         lifted_pairs: Some(_),
                         ..
                     },
-                ) => (Some(robust::THRESHOLD_SIGMAS), "noise-per-point", Some(t)),
+                ) => (Some(robust::THRESHOLD_SIGMAS), Cut::OwnNoise, Some(t)),
                 (
                     None,
                     Some(_),
                     Data::Image {
                         weighted: Some(_), ..
                     },
-                ) => (Some(robust::THRESHOLD_SIGMAS), "noise-per-point", None),
-                (None, Some(t), _) => (Some(t), "noise", None),
-                (None, None, _) => (None, "robust", None),
+                ) => (Some(robust::THRESHOLD_SIGMAS), Cut::OwnNoise, None),
+                (None, Some(t), _) => (Some(t), Cut::Noise, None),
+                (None, None, _) => (None, Cut::Residuals, None),
             };
         let ropts = robust::RobustOptions {
             threshold,
@@ -558,7 +550,7 @@ impl Prepared<'_> {
                 original,
                 current,
                 weighted: Some(wp),
-            } if source == "noise-per-point" => robust::robust_fit(
+            } if source == Cut::OwnNoise => robust::robust_fit(
                 &robust::WeightedPairs::new(wp, original, current, fit),
                 &ropts,
             )?,
@@ -577,7 +569,7 @@ impl Prepared<'_> {
                 lifted: Some(lifted),
                 lifted_pairs: Some(wp),
                 ..
-            } if source == "noise-per-point" => robust::robust_fit(
+            } if source == Cut::OwnNoise => robust::robust_fit(
                 &robust::WeightedPairs::new(wp, lifted, current, fit),
                 &ropts,
             )?,
@@ -601,7 +593,7 @@ impl Prepared<'_> {
                 weighted: Some(pts),
                 image_sigma: Some(sigma),
                 ..
-            } if source == "noise-per-point" => robust::robust_fit(
+            } if source == Cut::OwnNoise => robust::robust_fit(
                 &robust::WeightedImagePoints::new(cam, pts, current, image, *sigma, fit),
                 &ropts,
             )?,
@@ -631,7 +623,7 @@ impl Prepared<'_> {
                     image_sigma: Some(sigma),
                     ..
                 },
-            ) if source == "noise-per-point" => {
+            ) if source == Cut::OwnNoise => {
                 let mut worst: f64 = 0.0;
                 for p in pts {
                     let (_, c) = weighted::image_residual(cam, p, &out.model, *sigma)?;
@@ -644,6 +636,22 @@ impl Prepared<'_> {
         };
         Ok((out, source, reported))
     }
+}
+
+/// Where the robust estimator's cut came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Cut {
+    /// The caller's `outlier_threshold` (mm, or px).
+    Given,
+    /// 5σ of a noise model of image points alone (px), the same for every
+    /// point.
+    Noise,
+    /// A noise model giving every pair or image point a covariance of its
+    /// own: each judged at 5σ of it ([`robust::WeightedPairs`],
+    /// [`robust::WeightedImagePoints`]; the fit's `threshold` is then in σ).
+    OwnNoise,
+    /// No noise model: the residuals' scale (the F-test).
+    Residuals,
 }
 
 /// The session's points for its method, without the excluded labels.
@@ -930,7 +938,7 @@ pub fn estimate(
                     lifted_pairs: Some(wp),
                     ..
                 },
-                "noise-per-point",
+                Cut::OwnNoise,
             ) => weighted::mahalanobis(wp, &fit.pose).ok(),
             (
                 Data::Image {
@@ -939,7 +947,7 @@ pub fn estimate(
                     image_sigma: Some(sigma),
                     ..
                 },
-                "noise-per-point",
+                Cut::OwnNoise,
             ) => weighted::image_mahalanobis(cam, pts, &fit.pose, *sigma).ok(),
             _ => None,
         };
@@ -948,8 +956,8 @@ pub fn estimate(
             _ => "mm",
         };
         let why = |o: Option<&robust::Outlier>| match (source, out.scale, out.critical) {
-            ("outlier_threshold", ..) => "the given outlier_threshold".to_string(),
-            ("noise" | "noise-per-point", ..) => {
+            (Cut::Given, ..) => "the given outlier_threshold".to_string(),
+            (Cut::Noise | Cut::OwnNoise, ..) => {
                 format!("{} σ of the noise model", robust::THRESHOLD_SIGMAS)
             }
             (_, Some(scale), Some(critical)) => {
