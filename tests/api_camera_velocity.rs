@@ -359,6 +359,32 @@ async fn thesis_depth_variant_recovers_the_truth() {
     );
     assert_eq!(e["camera"]["estimator"], "depth");
     assert_transform("depth variant", &e["transform"], &truth, 1e-6, 1e-9);
+    // Its weighted fit needs the points' own noise besides the image's.
+    let w = expect_json(
+        &srv.estimate(
+            &id,
+            &json!({"camera_estimator": "depth", "noise": {"image_sigma": 0.5, "position_sigma": 0.2}}),
+        )
+        .await,
+        200,
+    );
+    assert_eq!(w["estimator"], "weighted");
+    assert_eq!(w["camera"]["estimator"], "depth");
+    assert_transform(
+        "weighted depth variant",
+        &w["transform"],
+        &truth,
+        1e-6,
+        1e-9,
+    );
+    expect_invalid(
+        &srv.estimate(
+            &id,
+            &json!({"camera_estimator": "depth", "noise": {"image_sigma": 0.5}}),
+        )
+        .await,
+        "noise.joints_sigma",
+    );
 
     // Without depths the variant says which point lacks one.
     let id2 = camera_session(&srv, &case["camera"]).await;
