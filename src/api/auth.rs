@@ -136,7 +136,7 @@ pub struct Auth {
     tokens: std::sync::Arc<TokenCache>,
 }
 
-/// Most token rows [`TokenCache`] keeps.
+/// Most token rows `TokenCache` keeps.
 pub const TOKEN_CACHE: usize = 4096;
 
 /// The stored rows of tokens recently presented, so that a request need

@@ -44,7 +44,7 @@ pub struct CpuQueue {
 }
 
 /// Refusals counted and told in the log at most once per
-/// [`WARN_EVERY_MS`], with their count: a burst of hundreds of refusals is
+/// `WARN_EVERY_MS`, with their count: a burst of hundreds of refusals is
 /// one line, not hundreds.
 #[derive(Debug, Default)]
 pub struct Refusals {

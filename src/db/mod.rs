@@ -16,7 +16,7 @@
 //! read-only connections of their own (see [`readers`]).
 //!
 //! The WAL is checkpointed by a task on a connection of its own, not by
-//! the commit that fills it (see [`checkpoint`]).
+//! the commit that fills it (see `checkpoint`).
 //!
 //! A session's measurement counts (batches, samples per frame, pairs) are
 //! counters kept with the session (`session_counters`, with the per-point

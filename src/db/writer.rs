@@ -278,7 +278,7 @@ impl Writer {
     }
 
     /// The flag by which the checkpointer asks the writer to let the WAL
-    /// start over (see [`super::checkpoint`]).
+    /// start over (see `super::checkpoint`).
     pub fn wal_restart(&self) -> Arc<AtomicBool> {
         self.stats.wal_restart.clone()
     }

@@ -60,7 +60,9 @@
 //!      ([`WeightedPairs`]) and `t = 5` σ of each point's own covariance
 //!      (one cut in mm at 5σ of the noisiest point missed 93 of 800
 //!      outliers of 10–20 mm with the thesis noise where this misses 1;
-//!      docs/results.md).
+//!      docs/results.md). Image points whose E_b1 points carry noise are
+//!      whitened likewise by their covariance in the image,
+//!      `σ² I + H R Σ_c Rᵀ Hᵀ` ([`WeightedImagePoints`]).
 //! 4. **Groups that fail together** (no threshold given; [`groups`]).
 //!    Outliers inside the stable set can pass one by one while together
 //!    they inflate σ̂ and pull the fit (masking). The set's most
