@@ -659,9 +659,9 @@ pub enum Sigmas {
 /// Measurement noise model (standard deviations). Internal sessions need
 /// the noise of every kind of sample they hold (`joints_sigma` for joint
 /// readings, `position_sigma` for positions). Camera sessions need
-/// `image_sigma`; the points in E_b1 are exact unless `joints_sigma` (or
-/// `position_sigma`) is also given, which carries their own noise into the
-/// image (`C_i = σ² I + H_i R Σ_i Rᵀ H_iᵀ`) for the fit, its covariance
+/// `image_sigma`; the points in E_b1 are exact unless the model also gives
+/// their noise (then every kind of sample needs its own, as in internal
+/// sessions), which carries it into the image (`C_i = σ² I + H_i R Σ_i Rᵀ H_iᵀ`) for the fit, its covariance
 /// and the robust estimator's cut. The depth variant's weighted fit needs
 /// both: each lifted point's image noise at its depth, and the E_b1
 /// point's own noise.

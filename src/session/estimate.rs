@@ -739,7 +739,9 @@ fn prepare<'o>(
                 ),
                 _ => None,
             };
-            // the points' own noise, when the model gives it for their kind
+            // the points' own noise, when the model gives any: then every
+            // point's kind needs it (as in internal sessions); an image
+            // noise model alone keeps the points exact
             let weighted = match (image_sigma, opts.noise.as_ref()) {
                 (Some(_), Some(n)) if n.joints_sigma.is_some() || n.position_sigma.is_some() => {
                     Some(
@@ -750,7 +752,7 @@ fn prepare<'o>(
                                 Ok(weighted::ImagePoint {
                                     image: *m,
                                     current: *c,
-                                    current_cov: camera_point_covariance(spec, s, n)?,
+                                    current_cov: sample_covariance(spec, s, n)?.1,
                                 })
                             })
                             .collect::<Result<Vec<_>>>()?,
@@ -1117,27 +1119,6 @@ fn sample_covariance(
             "samples",
             "a sample has neither joints nor position",
         )),
-    }
-}
-
-/// Covariance (mm²) of a camera session's point in E_b1 from the noise
-/// model ([`sample_covariance`]), zero (the point taken as exact) when the
-/// model has no noise for its kind of sample: an image noise model alone
-/// keeps the points exact, as before the points' noise was modelled.
-fn camera_point_covariance(
-    spec: &SessionSpec,
-    s: &Sample,
-    noise: &NoiseModel,
-) -> Result<Matrix3<f64>> {
-    let modelled = match (&s.joints, &s.position) {
-        (Some(_), _) => noise.joints_sigma.is_some(),
-        (None, Some(_)) => noise.position_sigma.is_some(),
-        (None, None) => false,
-    };
-    if modelled {
-        Ok(sample_covariance(spec, s, noise)?.1)
-    } else {
-        Ok(Matrix3::zeros())
     }
 }
 

@@ -171,8 +171,9 @@ fn the_camera_covariance_matches_the_errors_it_claims() {
     assert!((5.2..6.8).contains(&mean), "mean NEES {mean}");
 }
 
-/// Without the joints' noise in the model the points are taken as exact:
-/// the fit is the PnP fit and the covariance is σ² (JᵀJ)⁻¹, as before.
+/// Without the points' noise in the model the points are taken as exact:
+/// the fit is the PnP fit and the covariance is σ² (JᵀJ)⁻¹, as before; a
+/// model of the points' noise that misses their kind is refused.
 #[test]
 fn an_image_noise_model_alone_keeps_the_pnp_fit() {
     let (spec, samples) = camera_session(7, 0.0, 0.5);
@@ -182,6 +183,12 @@ fn an_image_noise_model_alone_keeps_the_pnp_fit() {
     let (dp, dr) = w.base_from_current.distance(&ls.base_from_current);
     assert!(dp < 1e-6 && dr < 1e-9, "{dp:e} mm, {dr:e} rad");
     assert!(w.camera.is_some(), "the camera report is kept");
+    // a model of the points' noise must cover their kind: positions'
+    // noise for joint readings is refused by name, not taken as exact
+    let mut wrong_kind = weighted(None, 0.5, dof);
+    wrong_kind.noise.as_mut().unwrap().position_sigma = Some(0.2);
+    let e = estimate(&spec, &samples, &wrong_kind).unwrap_err();
+    assert!(e.to_string().contains("noise.joints_sigma"), "{e}");
 }
 
 /// A robust camera estimate with the joints' noise in its model judges
