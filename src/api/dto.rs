@@ -661,10 +661,11 @@ pub enum Sigmas {
 /// readings, `position_sigma` for positions). Camera sessions need
 /// `image_sigma`; the points in E_b1 are exact unless the model also gives
 /// their noise (then every kind of sample needs its own, as in internal
-/// sessions), which carries it into the image (`C_i = σ² I + H_i R Σ_i Rᵀ H_iᵀ`) for the fit, its covariance
-/// and the robust estimator's cut. The depth variant's weighted fit needs
-/// both: each lifted point's image noise at its depth, and the E_b1
-/// point's own noise.
+/// sessions), which carries it into the image
+/// (`C_i = σ² I + H_i R Σ_i Rᵀ H_iᵀ`) for the fit, its covariance and the
+/// robust estimator's cut. The depth variant's weighted fit needs both:
+/// each lifted point's image noise at its depth, and the E_b1 point's own
+/// noise.
 #[derive(Debug, Clone, Default, Serialize, Deserialize, ToSchema)]
 #[schema(example = json!({"joints_sigma": 0.003}))]
 #[serde(deny_unknown_fields)]
