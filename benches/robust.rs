@@ -13,6 +13,11 @@
 //!   per axis, each judged in σ of its own image covariance
 //!   ([`WeightedImagePoints`], cut at 5σ), refit by the weighted PnP.
 //!
+//! Each at 50 points (the benchmark; the consensus samples
+//! minimal sets at random) and at 18 (the thesis grid's size; 40% is then
+//! 7 pairs and 20% 4 image points, and the consensus tries every minimal
+//! set: 816 of 3 pairs, 3 060 of 4 image points).
+//!
 //! Run: `cargo bench --bench robust -- --warm-up-time 1 --measurement-time 3`.
 //! Goal: under 1 ms each.
 
@@ -41,13 +46,13 @@ fn unit(rng: &mut impl Rng) -> Vector3<f64> {
     v.normalize()
 }
 
-fn pairs_scene() -> (Vec<Vector3<f64>>, Vec<Vector3<f64>>) {
+fn pairs_scene(n: usize) -> (Vec<Vector3<f64>>, Vec<Vector3<f64>>) {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
     let t = Pose::new(
         rotation::exp_so3(&Vector3::new(0.1, -0.2, 0.3)),
         Vector3::new(40.0, -25.0, 10.0),
     );
-    let current: Vec<Vector3<f64>> = (0..50)
+    let current: Vec<Vector3<f64>> = (0..n)
         .map(|_| {
             Vector3::new(
                 rng.gen_range(100.0..600.0),
@@ -66,7 +71,8 @@ fn pairs_scene() -> (Vec<Vector3<f64>>, Vec<Vector3<f64>>) {
                 StandardNormal.sample(&mut rng),
             ) * 0.1;
             let mut p = t.transform_point(c) + noise;
-            if i % 5 < 2 {
+            // 40%: two of every five, the first round(0.4 n) of them
+            if i % 5 < 2 && (i / 5) * 2 + i % 5 < (2 * n + 2) / 5 {
                 p += unit(&mut rng) * rng.gen_range(5.0..25.0);
             }
             p
@@ -75,13 +81,13 @@ fn pairs_scene() -> (Vec<Vector3<f64>>, Vec<Vector3<f64>>) {
     (original, current)
 }
 
-fn pnp_scene() -> (Camera, Vec<Vector3<f64>>, Vec<Vector2<f64>>) {
+fn pnp_scene(n: usize) -> (Camera, Vec<Vector3<f64>>, Vec<Vector2<f64>>) {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(12);
     let t = Pose::new(
         rotation::exp_so3(&Vector3::new(0.02, -0.03, 0.05)),
         Vector3::new(10.0, -5.0, 3.0),
     );
-    let current: Vec<Vector3<f64>> = (0..50)
+    let current: Vec<Vector3<f64>> = (0..n)
         .map(|_| {
             Vector3::new(
                 rng.gen_range(100.0..500.0),
@@ -121,8 +127,8 @@ fn pnp_scene() -> (Camera, Vec<Vector3<f64>>, Vec<Vector2<f64>>) {
     (cam, current, image)
 }
 
-fn bench(c: &mut Criterion) {
-    let (o, cur) = pairs_scene();
+fn bench_n(c: &mut Criterion, n: usize) {
+    let (o, cur) = pairs_scene(n);
     let fit = |idx: &[usize]| {
         let oo: Vec<_> = idx.iter().map(|&i| o[i]).collect();
         let cc: Vec<_> = idx.iter().map(|&i| cur[i]).collect();
@@ -134,8 +140,12 @@ fn bench(c: &mut Criterion) {
         fit,
     };
     let r = robust_fit(&problem, &RobustOptions::default()).expect("robust");
-    assert_eq!(r.outliers.len(), 20, "the 20 corrupted pairs are found");
-    c.bench_function("robust method 1, 50 pairs, 40% outliers", |b| {
+    assert_eq!(
+        r.outliers.len(),
+        (2 * n + 2) / 5,
+        "the corrupted pairs are found"
+    );
+    c.bench_function(&format!("robust method 1, {n} pairs, 40% outliers"), |b| {
         b.iter(|| robust_fit(black_box(&problem), &RobustOptions::default()).expect("robust"))
     });
 
@@ -161,13 +171,17 @@ fn bench(c: &mut Criterion) {
         ..RobustOptions::default()
     };
     let r = robust_fit(&problem, &opts).expect("robust");
-    assert_eq!(r.outliers.len(), 20, "the 20 corrupted pairs are found");
+    assert_eq!(
+        r.outliers.len(),
+        (2 * n + 2) / 5,
+        "the corrupted pairs are found"
+    );
     c.bench_function(
-        "robust method 1 with a noise model, 50 pairs, 40% outliers",
+        &format!("robust method 1 with a noise model, {n} pairs, 40% outliers"),
         |b| b.iter(|| robust_fit(black_box(&problem), &opts).expect("robust")),
     );
 
-    let (cam, cur, image) = pnp_scene();
+    let (cam, cur, image) = pnp_scene(n);
     let fit = |idx: &[usize]| {
         let cc: Vec<_> = idx.iter().map(|&i| cur[i]).collect();
         let mm: Vec<_> = idx.iter().map(|&i| image[i]).collect();
@@ -178,10 +192,10 @@ fn bench(c: &mut Criterion) {
     let r = robust_fit(&problem, &RobustOptions::default()).expect("robust");
     assert_eq!(
         r.outliers.len(),
-        10,
-        "the 10 corrupted image points are found"
+        n.div_ceil(5),
+        "the corrupted points are found"
     );
-    c.bench_function("robust PnP, 50 points, 20% outliers", |b| {
+    c.bench_function(&format!("robust PnP, {n} points, 20% outliers"), |b| {
         b.iter(|| robust_fit(black_box(&problem), &RobustOptions::default()).expect("robust"))
     });
 
@@ -205,13 +219,20 @@ fn bench(c: &mut Criterion) {
     let r = robust_fit(&problem, &opts).expect("robust");
     assert_eq!(
         r.outliers.len(),
-        10,
-        "the 10 corrupted image points are found"
+        n.div_ceil(5),
+        "the corrupted points are found"
     );
     c.bench_function(
-        "robust PnP with a noise model, 50 points, 20% outliers",
+        &format!("robust PnP with a noise model, {n} points, 20% outliers"),
         |b| b.iter(|| robust_fit(black_box(&problem), &opts).expect("robust")),
     );
+}
+
+fn bench(c: &mut Criterion) {
+    // 50 points: the benchmark; 18: the thesis grid's size, where
+    // the consensus tries every minimal set
+    bench_n(c, 50);
+    bench_n(c, 18);
 }
 
 criterion_group!(benches, bench);

@@ -824,7 +824,7 @@ pub struct CameraReportDto {
 }
 
 /// The velocity profile of a velocity-session estimate: integrating
-/// ṗ = v, Ṙ = [ω]× R from (0, I) with these piecewise-constant values gives
+/// `ṗ = v`, `Ṙ = [ω]× R` from (0, I) with these piecewise-constant values gives
 /// `transform`.
 #[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
 pub struct VelocityDto {

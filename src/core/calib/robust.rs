@@ -8,13 +8,27 @@
 //!
 //! 1. **Consensus over minimal sets.** Deterministically seeded random
 //!    minimal sets (3 pairs for method 1, 4 image points for PnP: P3P on
-//!    three, the fourth choosing among its roots), or all of them when there
-//!    are few. Each hypothesis is scored by the MSAC cost
-//!    `Σ min(r_i², t²)` when the threshold `t` is known, else by the median
-//!    of `r_i²` (least median of squares, which needs no scale and breaks
-//!    down only at 50% outliers). The number of sets adapts to the best
-//!    inlier ratio `w` found so far: `N = log(1 − p) / log(1 − w^s)` with
-//!    `p = 1 − 10⁻⁶`, between [`MIN_SAMPLES`] and `max_samples`.
+//!    three, the fourth choosing among its roots). Each hypothesis is
+//!    scored by the MSAC cost `Σ min(r_i², t²)` when the threshold `t` is
+//!    known, else by the median of `r_i²` (least median of squares, which
+//!    needs no scale and breaks down only at 50% outliers). The number of
+//!    sets adapts to the best inlier ratio `w` found so far:
+//!    `N = log(1 − p) / log(1 − w^s)` with `p = 1 − 10⁻⁶`, between
+//!    [`MIN_SAMPLES`] and `max_samples`. When `N` reaches the number of
+//!    sets `C(n, s)` (after [`MIN_SAMPLES`] draws, or from the start when
+//!    there are no more sets than that), every set is tried instead, and
+//!    the hypothesis is the exact consensus optimum. Without a threshold
+//!    each new best hypothesis is locally optimised (LO-RANSAC) by up to
+//!    three C-steps of least trimmed squares: the ordinary fit on the
+//!    `⌈(n + s) / 2⌉` points it fits best, kept while the median falls. A
+//!    minimal set of clean points close together fits the rest badly (the
+//!    camera seen from 1.2 m), and from such a start the median can rank
+//!    a contaminated set first; exhaustive search found the well-spread
+//!    clean sets by trying them all. (Trying every set whenever
+//!    `C(n, s) ≤ max_samples`, as until 23 Dec, cost 44 ms for 18 image
+//!    points, 3 060 sets, where about 100 random ones do at 40% outliers;
+//!    random sets without the C-steps missed 15 of 1 400 outliers of
+//!    10–20 px at 40% where the exhaustive search missed 1; docs/results.md.)
 //! 2. **Initial set.** With no threshold given, an LTS step refits on the
 //!    half of the points the best hypothesis fits best, and a first scale
 //!    is the median residual norm against that fit divided by the median
@@ -132,6 +146,9 @@ pub const MAX_GROUP_SIZE: usize = 12;
 
 /// Most refit/reclassify rounds (plus two per point).
 pub const MAX_ROUNDS: usize = 30;
+
+/// Most C-steps of the local optimisation of a new best hypothesis.
+const LO_STEPS: usize = 3;
 
 /// Probability that an all-inlier minimal set is drawn at least once.
 const CONFIDENCE: f64 = 1.0 - 1e-6;
@@ -332,6 +349,40 @@ fn median(v: &mut [f64]) -> f64 {
     }
 }
 
+/// The inlier cut of a hypothesis of score `sc`: the threshold, or
+/// without one [`SCALE_SIGMAS`] robust σ (from the median of r²).
+fn consensus_cut(sc: f64, opts: &RobustOptions, dof: usize) -> f64 {
+    match opts.threshold {
+        Some(t) => t,
+        None => {
+            let sigma = sc.sqrt() / median_norm_of_unit_gaussian(dof);
+            (SCALE_SIGMAS * sigma).max(opts.min_threshold)
+        }
+    }
+}
+
+/// The number of random minimal sets that draws an all-inlier one with
+/// probability [`CONFIDENCE`], from the inlier ratio `w` of the best
+/// hypothesis so far (its residuals `r`, its inliers within `cut`):
+/// `log(1 − p) / log(1 − w^s)`, between [`MIN_SAMPLES`] and `cap`.
+fn adaptive_count(r: &[f64], cut: f64, s: usize, cap: usize) -> usize {
+    let w = r.iter().filter(|x| **x <= cut).count() as f64 / r.len() as f64;
+    let ws = w.powi(s as i32);
+    let k = if ws >= 1.0 {
+        0.0
+    } else if ws <= 0.0 {
+        f64::INFINITY
+    } else {
+        (1.0 - CONFIDENCE).ln() / (1.0 - ws).ln()
+    };
+    let k = if k.is_finite() && k < cap as f64 {
+        k.ceil() as usize
+    } else {
+        cap
+    };
+    k.clamp(MIN_SAMPLES, cap)
+}
+
 /// Score of a hypothesis: MSAC with a threshold, else the median of r².
 fn score(r: &[f64], threshold: Option<f64>, scratch: &mut Vec<f64>) -> f64 {
     match threshold {
@@ -380,17 +431,17 @@ pub fn robust_fit<P: RobustProblem>(
     // 1. consensus over minimal sets
     let mut rng = SplitMix(opts.seed ^ (n as u64).wrapping_mul(0x2545_f491_4f6c_dd1d));
     let total = binomial(n, s);
-    let exhaustive = total <= opts.max_samples.max(MIN_SAMPLES);
+    let cap = opts.max_samples.max(MIN_SAMPLES);
+    // every set from the start when they are fewer than the fewest draws
+    let mut exhaustive = total <= MIN_SAMPLES;
     let mut comb: Vec<usize> = (0..s).collect();
     let mut set = vec![0usize; s];
     let mut r = vec![0.0; n];
     let mut scratch = Vec::with_capacity(n);
+    let mut r2 = vec![0.0; n];
+    let mut inl: Vec<usize> = Vec::with_capacity(n);
     let mut best: Option<(f64, P::Model)> = None;
-    let mut needed = if exhaustive {
-        total
-    } else {
-        opts.max_samples.max(MIN_SAMPLES)
-    };
+    let mut needed = if exhaustive { total } else { cap };
     let mut drawn = 0usize;
     let mut exhausted = false;
     while drawn < needed && !exhausted {
@@ -408,39 +459,50 @@ pub fn robust_fit<P: RobustProblem>(
             }
         }
         drawn += 1;
-        let Some(m) = problem.minimal(&set) else {
-            continue;
-        };
-        problem.residuals(&m, &mut r);
-        let sc = score(&r, opts.threshold, &mut scratch);
-        if !sc.is_finite() || matches!(&best, Some((b, _)) if *b <= sc) {
-            continue;
-        }
-        best = Some((sc, m));
-        if !exhaustive {
-            // inlier ratio of the new best: within t, or within K robust σ
-            let cut = match opts.threshold {
-                Some(t) => t,
-                None => {
-                    let sigma = sc.sqrt() / median_norm_of_unit_gaussian(dof);
-                    (SCALE_SIGMAS * sigma).max(opts.min_threshold)
+        if let Some(m) = problem.minimal(&set) {
+            problem.residuals(&m, &mut r);
+            let sc = score(&r, opts.threshold, &mut scratch);
+            if sc.is_finite() && !matches!(&best, Some((b, _)) if *b <= sc) {
+                best = Some((sc, m));
+                if !exhaustive {
+                    // local optimisation without a threshold: C-steps of
+                    // least trimmed squares, the ordinary fit on the h
+                    // points of smallest residual, kept while the median
+                    // falls
+                    if opts.threshold.is_none() {
+                        let h = (n + s).div_ceil(2);
+                        for _ in 0..LO_STEPS {
+                            let cur = best.as_ref().map_or(sc, |b| b.0);
+                            inl.clear();
+                            inl.extend(0..n);
+                            inl.sort_by(|&a, &b| r[a].total_cmp(&r[b]));
+                            inl.truncate(h);
+                            inl.sort_unstable();
+                            if inl.len() <= s || inl.len() < problem.min_fit_points() {
+                                break;
+                            }
+                            let Ok(m2) = problem.fit(&inl) else { break };
+                            problem.residuals(&m2, &mut r2);
+                            let sc2 = score(&r2, None, &mut scratch);
+                            if !(sc2.is_finite() && sc2 < cur) {
+                                break;
+                            }
+                            best = Some((sc2, m2));
+                            std::mem::swap(&mut r, &mut r2);
+                        }
+                    }
+                    let sc = best.as_ref().map_or(sc, |b| b.0);
+                    needed = adaptive_count(&r, consensus_cut(sc, opts, dof), s, cap);
                 }
-            };
-            let w = r.iter().filter(|x| **x <= cut).count() as f64 / n as f64;
-            let ws = w.powi(s as i32);
-            let k = if ws >= 1.0 {
-                0.0
-            } else if ws <= 0.0 {
-                f64::INFINITY
-            } else {
-                (1.0 - CONFIDENCE).ln() / (1.0 - ws).ln()
-            };
-            let k = if k.is_finite() {
-                k.ceil() as usize
-            } else {
-                usize::MAX
-            };
-            needed = k.clamp(MIN_SAMPLES, opts.max_samples.max(MIN_SAMPLES));
+            }
+        }
+        // Random draws that would need as many sets as there are: try
+        // every set instead (after the fewest draws, so the count comes
+        // from a fair estimate of the inlier ratio), which is then the
+        // exact consensus optimum.
+        if !exhaustive && drawn >= MIN_SAMPLES && needed >= total && total <= cap {
+            exhaustive = true;
+            needed = drawn + total;
         }
     }
     let Some((_, hypothesis)) = best else {
@@ -1267,6 +1329,20 @@ mod tests {
         }
         assert_eq!(count, binomial(6, 3));
         assert_eq!(binomial(50, 3), 19600);
+    }
+
+    #[test]
+    fn adaptive_count_is_the_ransac_formula_within_its_bounds() {
+        // 12 of 20 residuals within the cut: w = 0.6, w⁴ = 0.1296,
+        // log(10⁻⁶) / log(1 − 0.1296) = 99.5…
+        let r: Vec<f64> = (0..20).map(|i| if i < 12 { 0.5 } else { 9.0 }).collect();
+        assert_eq!(adaptive_count(&r, 1.0, 4, 5000), 100);
+        // every point within: the fewest draws; none: the cap
+        assert_eq!(adaptive_count(&r, 10.0, 4, 5000), MIN_SAMPLES);
+        assert_eq!(adaptive_count(&r, 0.1, 4, 5000), 5000);
+        // w = 0.6 with 3-point sets: log(10⁻⁶) / log(0.784) = 56.9…
+        assert_eq!(adaptive_count(&r, 1.0, 3, 5000), 57);
+        assert_eq!(adaptive_count(&r, 1.0, 3, 40), 40);
     }
 
     #[test]
