@@ -13,10 +13,10 @@
 //!   per axis, each judged in σ of its own image covariance
 //!   ([`WeightedImagePoints`], cut at 5σ), refit by the weighted PnP.
 //!
-//! Each at 50 points (the benchmark; the consensus samples
-//! minimal sets at random) and at 18 (the thesis grid's size; 40% is then
-//! 7 pairs and 20% 4 image points, and the consensus tries every minimal
-//! set: 816 of 3 pairs, 3 060 of 4 image points).
+//! Each at 50 points (the benchmark) and at 18 (the thesis grid's
+//! size; 40% is then 7 pairs and 20% 4 image points; until 23 Dec the
+//! consensus tried every minimal set there, 816 of 3 pairs and 3 060 of 4
+//! image points, and now draws them at random as at 50).
 //!
 //! Run: `cargo bench --bench robust -- --warm-up-time 1 --measurement-time 3`.
 //! Goal: under 1 ms each.
@@ -229,8 +229,7 @@ fn bench_n(c: &mut Criterion, n: usize) {
 }
 
 fn bench(c: &mut Criterion) {
-    // 50 points: the benchmark; 18: the thesis grid's size, where
-    // the consensus tries every minimal set
+    // 50 points: the benchmark; 18: the thesis grid's size
     bench_n(c, 50);
     bench_n(c, 18);
 }

@@ -383,6 +383,66 @@ fn adaptive_count(r: &[f64], cut: f64, s: usize, cap: usize) -> usize {
     k.clamp(MIN_SAMPLES, cap)
 }
 
+/// The `h` points of smallest residual in `r`, ascending by index, into
+/// `out` (ties in index order).
+fn best_fitting(r: &[f64], h: usize, out: &mut Vec<usize>) {
+    out.clear();
+    out.extend(0..r.len());
+    out.sort_by(|&a, &b| r[a].total_cmp(&r[b]));
+    out.truncate(h);
+    out.sort_unstable();
+}
+
+/// Buffers of [`c_steps`], kept across the consensus loop.
+struct CStepWork {
+    subset: Vec<usize>,
+    residuals: Vec<f64>,
+    scratch: Vec<f64>,
+}
+
+impl CStepWork {
+    fn new(n: usize) -> Self {
+        Self {
+            subset: Vec::with_capacity(n),
+            residuals: vec![0.0; n],
+            scratch: Vec::with_capacity(n),
+        }
+    }
+}
+
+/// Local optimisation of a new best hypothesis `(score, model)` without a
+/// threshold: up to [`LO_STEPS`] C-steps of least trimmed squares, each
+/// the ordinary fit on the `⌈(n + s) / 2⌉` points of smallest residual,
+/// kept while the median of r² falls. `r` holds the hypothesis' residuals
+/// on entry and the returned one's on exit.
+fn c_steps<P: RobustProblem>(
+    problem: &P,
+    start: (f64, P::Model),
+    r: &mut Vec<f64>,
+    work: &mut CStepWork,
+) -> (f64, P::Model) {
+    let s = problem.sample_size();
+    let h = (problem.len() + s).div_ceil(2);
+    let mut best = start;
+    for _ in 0..LO_STEPS {
+        best_fitting(r, h, &mut work.subset);
+        if work.subset.len() <= s || work.subset.len() < problem.min_fit_points() {
+            break;
+        }
+        let Ok(m) = problem.fit(&work.subset) else {
+            break;
+        };
+        problem.residuals(&m, &mut work.residuals);
+        let sc = score(&work.residuals, None, &mut work.scratch);
+        if !(sc.is_finite() && sc < best.0) {
+            break;
+        }
+        best = (sc, m);
+        std::mem::swap(r, &mut work.residuals);
+    }
+    best
+}
+
 /// Score of a hypothesis: MSAC with a threshold, else the median of r².
 fn score(r: &[f64], threshold: Option<f64>, scratch: &mut Vec<f64>) -> f64 {
     match threshold {
@@ -438,8 +498,7 @@ pub fn robust_fit<P: RobustProblem>(
     let mut set = vec![0usize; s];
     let mut r = vec![0.0; n];
     let mut scratch = Vec::with_capacity(n);
-    let mut r2 = vec![0.0; n];
-    let mut inl: Vec<usize> = Vec::with_capacity(n);
+    let mut work = CStepWork::new(n);
     let mut best: Option<(f64, P::Model)> = None;
     let mut needed = if exhaustive { total } else { cap };
     let mut drawn = 0usize;
@@ -463,37 +522,16 @@ pub fn robust_fit<P: RobustProblem>(
             problem.residuals(&m, &mut r);
             let sc = score(&r, opts.threshold, &mut scratch);
             if sc.is_finite() && !matches!(&best, Some((b, _)) if *b <= sc) {
-                best = Some((sc, m));
+                // a random best is refined (no threshold) and sets the count
+                let (sc, m) = if !exhaustive && opts.threshold.is_none() {
+                    c_steps(problem, (sc, m), &mut r, &mut work)
+                } else {
+                    (sc, m)
+                };
                 if !exhaustive {
-                    // local optimisation without a threshold: C-steps of
-                    // least trimmed squares, the ordinary fit on the h
-                    // points of smallest residual, kept while the median
-                    // falls
-                    if opts.threshold.is_none() {
-                        let h = (n + s).div_ceil(2);
-                        for _ in 0..LO_STEPS {
-                            let cur = best.as_ref().map_or(sc, |b| b.0);
-                            inl.clear();
-                            inl.extend(0..n);
-                            inl.sort_by(|&a, &b| r[a].total_cmp(&r[b]));
-                            inl.truncate(h);
-                            inl.sort_unstable();
-                            if inl.len() <= s || inl.len() < problem.min_fit_points() {
-                                break;
-                            }
-                            let Ok(m2) = problem.fit(&inl) else { break };
-                            problem.residuals(&m2, &mut r2);
-                            let sc2 = score(&r2, None, &mut scratch);
-                            if !(sc2.is_finite() && sc2 < cur) {
-                                break;
-                            }
-                            best = Some((sc2, m2));
-                            std::mem::swap(&mut r, &mut r2);
-                        }
-                    }
-                    let sc = best.as_ref().map_or(sc, |b| b.0);
                     needed = adaptive_count(&r, consensus_cut(sc, opts, dof), s, cap);
                 }
+                best = Some((sc, m));
             }
         }
         // Random draws that would need as many sets as there are: try
@@ -518,11 +556,9 @@ pub fn robust_fit<P: RobustProblem>(
         Some(t) => (t, true),
         None => {
             // LTS step: refit on the better half, robust scale against it
-            let mut order: Vec<usize> = (0..n).collect();
-            order.sort_by(|&a, &b| r[a].total_cmp(&r[b]));
             let h = (n / 2 + 1).max(min_fit).min(n);
-            let mut half: Vec<usize> = order[..h].to_vec();
-            half.sort_unstable();
+            let mut half = Vec::with_capacity(h);
+            best_fitting(&r, h, &mut half);
             if let Ok(m) = problem.fit(&half) {
                 problem.residuals(&m, &mut r);
             }
