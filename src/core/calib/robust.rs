@@ -388,8 +388,14 @@ fn adaptive_count(r: &[f64], cut: f64, s: usize, cap: usize) -> usize {
 fn best_fitting(r: &[f64], h: usize, out: &mut Vec<usize>) {
     out.clear();
     out.extend(0..r.len());
-    out.sort_by(|&a, &b| r[a].total_cmp(&r[b]));
-    out.truncate(h);
+    if h < out.len() {
+        // the h first in the order (r, index): those a stable sort by r
+        // puts first
+        if h > 0 {
+            out.select_nth_unstable_by(h - 1, |&a, &b| r[a].total_cmp(&r[b]).then(a.cmp(&b)));
+        }
+        out.truncate(h);
+    }
     out.sort_unstable();
 }
 
@@ -1365,6 +1371,25 @@ mod tests {
         }
         assert_eq!(count, binomial(6, 3));
         assert_eq!(binomial(50, 3), 19600);
+    }
+
+    #[test]
+    fn best_fitting_is_the_first_h_of_a_stable_sort() {
+        // residuals with ties (the same value at several indices), and h
+        // over the whole range
+        let mut rng = SplitMix(7);
+        for n in [0usize, 1, 2, 5, 17, 50] {
+            let r: Vec<f64> = (0..n).map(|_| rng.below(6) as f64).collect();
+            for h in 0..=n + 1 {
+                let mut want: Vec<usize> = (0..n).collect();
+                want.sort_by(|&a, &b| r[a].total_cmp(&r[b]));
+                want.truncate(h);
+                want.sort_unstable();
+                let mut got = Vec::new();
+                best_fitting(&r, h, &mut got);
+                assert_eq!(got, want, "n {n}, h {h}, r {r:?}");
+            }
+        }
     }
 
     #[test]
