@@ -14,6 +14,7 @@ pub mod error;
 pub mod lsq;
 pub mod motion;
 pub mod notation;
+pub mod poly;
 pub mod pose;
 pub mod rotation;
 #[cfg(test)]

@@ -11,6 +11,7 @@ use crate::core::calib::geometry::centroid;
 pub(crate) use crate::core::calib::geometry::PrincipalAxes as Axes;
 use crate::core::calib::points;
 use crate::core::lsq;
+use crate::core::poly;
 use crate::core::pose::Pose;
 use crate::core::rotation;
 
@@ -266,19 +267,13 @@ const P3P_CANDIDATES: usize = 8;
 /// near the camera plane the largest one may have none).
 const P3P_TRIPLES: usize = 20;
 
-/// Samples per branch of the P3P depth search.
-const P3P_SAMPLES: usize = 96;
-
 /// P3P start for small sets with depth (where EPnP's null space is too
 /// large): the triple spanning the largest triangle among spread-out
 /// candidates (or the next largest, see [`P3P_TRIPLES`]) is solved
 /// exactly from the law of cosines on its three rays, and the solution that
 /// best reprojects all the points is kept (`camera_from_current`).
 ///
-/// With depths `s_k` along the unit rays `j_k`, `c_kl = j_k·j_l` and the
-/// side lengths `d_kl`: `s_k² + s_l² − 2 s_k s_l c_kl = d_kl²`. For a trial
-/// `s_1` the first two equations give `s_2`, `s_3` (two branches each); the
-/// roots of the third over `s_1` are bracketed by sampling and bisected.
+/// The triple's depths are [`p3p_depths`] (a quartic in closed form).
 pub(crate) fn p3p(current: &[Vector3<f64>], normalised: &[Vector2<f64>]) -> Option<Pose> {
     // Candidates: up to P3P_CANDIDATES points spread over the set by
     // farthest-point sampling from the point farthest from the centroid, so
@@ -321,22 +316,231 @@ pub(crate) fn p3p(current: &[Vector3<f64>], normalised: &[Vector2<f64>]) -> Opti
         .find_map(|&(_, t)| p3p_triple(current, normalised, t))
 }
 
-/// [`p3p`] on one triple; `None` when none of its solutions puts every
-/// point in front of the camera.
+/// [`p3p`] on one triple: of the solutions with every point in front of
+/// the camera, the one that best reprojects all of `current`; `None` when
+/// there is none. The depths are [`p3p_depths`]; only when it gives no
+/// pose (a triple next to one of its degenerate configurations) is the
+/// search of [`p3p_depths_bracketed`] tried.
 pub(crate) fn p3p_triple(
     current: &[Vector3<f64>],
     normalised: &[Vector2<f64>],
     [i1, i2, i3]: [usize; 3],
 ) -> Option<Pose> {
     let ray = |i: usize| Vector3::new(normalised[i].x, normalised[i].y, 1.0).normalize();
-    let (j1, j2, j3) = (ray(i1), ray(i2), ray(i3));
-    let (c12, c13, c23) = (j1.dot(&j2), j1.dot(&j3), j2.dot(&j3));
-    let d12 = (current[i1] - current[i2]).norm_squared();
-    let d13 = (current[i1] - current[i3]).norm_squared();
-    let d23 = (current[i2] - current[i3]).norm_squared();
+    let rays = [ray(i1), ray(i2), ray(i3)];
+    let world = [current[i1], current[i2], current[i3]];
+    let triple = P3pTriple::new(&rays, &world);
+    let best_of = |depths: &[[f64; 3]]| {
+        let mut best: Option<(f64, Pose)> = None;
+        for s in depths {
+            let in_camera = [rays[0] * s[0], rays[1] * s[1], rays[2] * s[2]];
+            if let Ok(x) = points::closed_form(&in_camera, &world) {
+                let cost = normalised_cost(&x, current, normalised);
+                if cost.is_finite() && !matches!(best, Some((c, _)) if c <= cost) {
+                    best = Some((cost, x));
+                }
+            }
+        }
+        best.map(|(_, x)| x)
+    };
+    let (depths, n) = p3p_depths(&triple);
+    best_of(&depths[..n]).or_else(|| best_of(&p3p_depths_bracketed(&triple)))
+}
+
+/// The rays (and points) of the equations 12, 13, 23 of a [`P3pTriple`].
+const PAIRS: [(usize, usize); 3] = [(0, 1), (0, 2), (1, 2)];
+
+/// A P3P problem: the cosines `c_kl = j_k·j_l` of the angles between the
+/// unit rays and the squared side lengths `d_kl` (mm²) of the triangle,
+/// in the order 12, 13, 23. A solution is the depths `s_k > 0` (mm) along
+/// the rays with `f_kl(s) = s_k² + s_l² − 2 c_kl s_k s_l − d_kl = 0`.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct P3pTriple {
+    pub c: [f64; 3],
+    pub d: [f64; 3],
+}
+
+impl P3pTriple {
+    /// The problem of three unit rays and the points they see.
+    pub fn new(rays: &[Vector3<f64>; 3], world: &[Vector3<f64>; 3]) -> Self {
+        Self {
+            c: [
+                rays[0].dot(&rays[1]),
+                rays[0].dot(&rays[2]),
+                rays[1].dot(&rays[2]),
+            ],
+            d: [
+                (world[0] - world[1]).norm_squared(),
+                (world[0] - world[2]).norm_squared(),
+                (world[1] - world[2]).norm_squared(),
+            ],
+        }
+    }
+
+    /// `[f_12, f_13, f_23]` at the depths `s` (mm²).
+    pub fn equations(&self, s: &[f64; 3]) -> Vector3<f64> {
+        Vector3::from_fn(|k, _| {
+            let (a, b) = (s[PAIRS[k].0], s[PAIRS[k].1]);
+            a * a + b * b - 2.0 * self.c[k] * a * b - self.d[k]
+        })
+    }
+
+    /// The largest `|f_kl|` at `s` relative to the size of its terms,
+    /// `s_k² + s_l² + 2 |c_kl| s_k s_l + d_kl`: 0 at a solution, a few
+    /// ulps at a rounded one. (Relative to `d_kl` alone, two points
+    /// 0.5 mm apart seen from 900 mm could not meet any tolerance: their
+    /// equation is a difference of terms 10⁶ times larger.)
+    pub fn relative_error(&self, s: &[f64; 3]) -> f64 {
+        let f = self.equations(s);
+        (0..3)
+            .map(|k| {
+                let (a, b) = (s[PAIRS[k].0], s[PAIRS[k].1]);
+                let size = a * a + b * b + 2.0 * self.c[k].abs() * (a * b).abs() + self.d[k];
+                f[k].abs() / size
+            })
+            .fold(0.0, f64::max)
+    }
+
+    /// Gauss–Newton on the three equations from `s`, whose
+    /// [`relative_error`](Self::relative_error) is `err`, while the error
+    /// falls: the depths reached and their error.
+    fn polish(&self, mut s: [f64; 3], mut err: f64) -> ([f64; 3], f64) {
+        for _ in 0..6 {
+            let f = self.equations(&s);
+            let mut j = Matrix3::zeros();
+            for (k, &(a, b)) in PAIRS.iter().enumerate() {
+                j[(k, a)] = 2.0 * (s[a] - self.c[k] * s[b]);
+                j[(k, b)] = 2.0 * (s[b] - self.c[k] * s[a]);
+            }
+            let Some(step) = j.lu().solve(&f) else { break };
+            let next = [s[0] - step[0], s[1] - step[1], s[2] - step[2]];
+            let e = self.relative_error(&next);
+            if e < err {
+                (s, err) = (next, e);
+            } else {
+                break;
+            }
+        }
+        (s, err)
+    }
+}
+
+/// Solutions a P3P triple can have (4), with room for the candidates of
+/// near-double roots (see [`p3p_depths`]).
+const P3P_MAX_SOLUTIONS: usize = 8;
+
+/// A candidate is polished when every equation holds to this fraction of
+/// the size of its terms ([`P3pTriple::relative_error`]); the other root
+/// `u` of the first relation does not, except near the double root (see
+/// [`p3p_depths`]).
+const P3P_START_TOLERANCE: f64 = 1e-4;
+
+/// A solution is kept when every equation holds to this fraction of the
+/// size of its terms after the polish (a few ulps at a solution; the
+/// critical point between two roots of the system that nearly coincide,
+/// a candidate of [`poly::real_roots_in`], stays above it unless the two
+/// are closer than rounding can separate).
+const P3P_TOLERANCE: f64 = 1e-10;
+
+/// Every solution of a P3P triple with positive depths, in closed form
+/// (Grunert's elimination): with the ratios `u = s_2 / s_1`,
+/// `v = s_3 / s_1` and the sides relative to `d_12` (`ρ_13 = d_13 / d_12`,
+/// `ρ_23 = d_23 / d_12`), the equations over `f_12` give
+///
+/// - `1 + u² − 2 c_12 u = K(v)`, `K(v) = (1 + v² − 2 c_13 v) / ρ_13`
+///   (from 12 and 13), and
+/// - `u · D(v) = N(v)` with `D(v) = 2 (c_12 − c_23 v)` and
+///   `N(v) = (ρ_23 − 1) K(v) + 1 − v²` (from 12 and 23, `u²` replaced by
+///   the first),
+///
+/// so `v` is a root of the quartic `N² − 2 c_12 N D + (1 − K) D² = 0`
+/// (the first with `u = N / D`, times `D²`). Where `N` and `D` vanish
+/// together (an isosceles triangle seen along its axis, as a regular
+/// grid often is) that root is double and `N / D` is 0 / 0; so for each
+/// positive root both `u = c_12 ± √(c_12² − 1 + K(v))` of the first
+/// relation are tried, `s_1 = √(d_12 / (1 + u² − 2 c_12 u))`; a candidate
+/// whose equations hold to [`P3P_START_TOLERANCE`] is polished by
+/// Gauss–Newton on the three, and kept when every depth is positive, the
+/// equations hold to [`P3P_TOLERANCE`] and it is not one already kept.
+/// The quartic's roots are [`poly::real_roots_in`] on `[0, B]`, `B` its
+/// [`poly::cauchy_bound`], with its near-double roots.
+pub(crate) fn p3p_depths(t: &P3pTriple) -> ([[f64; 3]; P3P_MAX_SOLUTIONS], usize) {
+    let mut out = ([[0.0; 3]; P3P_MAX_SOLUTIONS], 0);
+    let [c12, c13, c23] = t.c;
+    let [d12, d13, d23] = t.d;
+    if !(d12 > 0.0 && d13 > 0.0 && d23 > 0.0) {
+        return out;
+    }
+    let (r13, r23) = (d13 / d12, d23 / d12);
+    let k = [1.0 / r13, -2.0 * c13 / r13, 1.0 / r13];
+    let n = [
+        (r23 - 1.0) * k[0] + 1.0,
+        (r23 - 1.0) * k[1],
+        (r23 - 1.0) * k[2] - 1.0,
+    ];
+    let dd = [2.0 * c12, -2.0 * c23];
+    let one_minus_k = [1.0 - k[0], -k[1], -k[2]];
+    let (nn, nd) = (poly::product(&n, &n), poly::product(&n, &dd));
+    let kdd = poly::product(&one_minus_k, &poly::product(&dd, &dd)[..3]);
+    let q: [f64; 5] = std::array::from_fn(|i| nn[i] - 2.0 * c12 * nd[i] + kdd[i]);
+    let Some(bound) = poly::cauchy_bound(&q) else {
+        return out;
+    };
+    let (roots, count) = poly::real_roots_in(&q, 0.0, bound);
+    for &v in &roots[..count] {
+        // u from the first relation, both roots; the tolerances keep the
+        // one (or, where N and D vanish together, both) that solves the
+        // third
+        let disc = c12 * c12 - 1.0 + poly::eval(&k, v);
+        if !(v > 0.0 && disc >= -1e-12) {
+            continue;
+        }
+        let root = disc.max(0.0).sqrt();
+        for u in [c12 - root, c12 + root] {
+            let den = 1.0 + u * u - 2.0 * c12 * u;
+            if !(u > 0.0 && den > 0.0) {
+                continue;
+            }
+            let s1 = (d12 / den).sqrt();
+            let start = [s1, u * s1, v * s1];
+            let start_error = t.relative_error(&start);
+            if start_error.is_nan() || start_error > P3P_START_TOLERANCE {
+                continue;
+            }
+            let (s, error) = t.polish(start, start_error);
+            let new = !out.0[..out.1]
+                .iter()
+                .any(|f| (0..3).all(|i| (f[i] - s[i]).abs() <= 1e-9 * f[i].abs().max(s[i].abs())));
+            if new
+                && s.iter().all(|x| *x > 0.0)
+                && error <= P3P_TOLERANCE
+                && out.1 < P3P_MAX_SOLUTIONS
+            {
+                out.0[out.1] = s;
+                out.1 += 1;
+            }
+        }
+    }
+    out
+}
+
+/// Samples per branch of [`p3p_depths_bracketed`].
+const P3P_SAMPLES: usize = 96;
+
+/// The positive solutions of a P3P triple by search: for a trial `s_1` the
+/// equations 12 and 13 give `s_2`, `s_3` (two branches each), and the roots
+/// of `f_23` over `s_1 ∈ [0, min(√(d_12 / sin²), √(d_13 / sin²))]` are
+/// bracketed by [`P3P_SAMPLES`] samples per branch and bisected. Slower
+/// than [`p3p_depths`] (about 700 evaluations) and blind to two roots
+/// within one sample step; the fallback where the closed form's ratios
+/// degenerate.
+pub(crate) fn p3p_depths_bracketed(t: &P3pTriple) -> Vec<[f64; 3]> {
+    let [c12, c13, c23] = t.c;
+    let [d12, d13, d23] = t.d;
+    let mut out = Vec::new();
     let (sin12, sin13) = ((1.0 - c12 * c12).max(0.0), (1.0 - c13 * c13).max(0.0));
     if !(sin12 > 0.0 && sin13 > 0.0) {
-        return None;
+        return out;
     }
     // s_1 ≤ d / sin for both of the first two equations to have real roots
     let s_max = (d12 / sin12).min(d13 / sin13).sqrt();
@@ -349,8 +553,6 @@ pub(crate) fn p3p_triple(
         let (s2, s3) = depths(s1, b2, b3);
         s2 * s2 + s3 * s3 - 2.0 * s2 * s3 * c23 - d23
     };
-    let mut best: Option<(f64, Pose)> = None;
-    let world = [current[i1], current[i2], current[i3]];
     for (b2, b3) in [(1.0, 1.0), (1.0, -1.0), (-1.0, 1.0), (-1.0, -1.0)] {
         let mut prev_s = 0.0;
         let mut prev_g = g(0.0, b2, b3);
@@ -373,20 +575,14 @@ pub(crate) fn p3p_triple(
                 let s1 = 0.5 * (lo + hi);
                 let (s2, s3) = depths(s1, b2, b3);
                 if s1 > 0.0 && s2 > 0.0 && s3 > 0.0 {
-                    let in_camera = [j1 * s1, j2 * s2, j3 * s3];
-                    if let Ok(x) = points::closed_form(&in_camera, &world) {
-                        let cost = normalised_cost(&x, current, normalised);
-                        if cost.is_finite() && !matches!(best, Some((c, _)) if c <= cost) {
-                            best = Some((cost, x));
-                        }
-                    }
+                    out.push([s1, s2, s3]);
                 }
             }
             prev_s = s;
             prev_g = gs;
         }
     }
-    best.map(|(_, x)| x)
+    out
 }
 
 /// Homography start for a (nearly) coplanar set: `camera_from_current` from

@@ -627,3 +627,99 @@ proptest! {
         prop_assert!((back - p).amax() < 1e-9);
     }
 }
+
+/// Three points in front of a camera: their unit rays and their positions
+/// in E_b1 (mm), from directions `[x, y, 1]` at depths `z` (mm).
+fn p3p_scene(
+    camera_from_current: &Pose,
+    dirs: [[f64; 2]; 3],
+    z: [f64; 3],
+) -> ([Vector3<f64>; 3], [Vector3<f64>; 3], [f64; 3]) {
+    let in_camera = [0, 1, 2].map(|k| Vector3::new(dirs[k][0], dirs[k][1], 1.0) * z[k]);
+    let current_from_camera = camera_from_current.inverse();
+    let rays = in_camera.map(|p| p.normalize());
+    let world = in_camera.map(|p| current_from_camera.transform_point(&p));
+    (rays, world, in_camera.map(|p| p.norm()))
+}
+
+/// The depth triples `a` and `b` agree to `tol` relative to their size.
+fn same_depths(a: &[f64; 3], b: &[f64; 3], tol: f64) -> bool {
+    (0..3).all(|k| (a[k] - b[k]).abs() <= tol * a[k].abs().max(b[k].abs()))
+}
+
+#[test]
+fn p3p_depths_of_a_known_triangle() {
+    // an equilateral triangle of side 100 mm, 500 mm straight ahead
+    let world = [
+        Vector3::new(0.0, 57.735026918962575, 500.0),
+        Vector3::new(-50.0, -28.867513459481287, 500.0),
+        Vector3::new(50.0, -28.867513459481287, 500.0),
+    ];
+    let rays = world.map(|p| p.normalize());
+    let t = starts::P3pTriple::new(&rays, &world);
+    let (depths, n) = starts::p3p_depths(&t);
+    let truth = world.map(|p| p.norm());
+    assert!(
+        depths[..n].iter().any(|s| same_depths(s, &truth, 1e-12)),
+        "{:?} vs {truth:?}",
+        &depths[..n]
+    );
+    // the camera itself gives the same pose
+    let x = starts::p3p_triple(
+        &world,
+        &world.map(|p| Vector2::new(p.x / p.z, p.y / p.z)),
+        [0, 1, 2],
+    )
+    .unwrap();
+    assert!(x.distance(&Pose::identity()).0 < 1e-9);
+    // a triangle of zero size has no solution
+    let t0 = starts::P3pTriple::new(&rays, &[world[0]; 3]);
+    assert_eq!(starts::p3p_depths(&t0).1, 0);
+}
+
+proptest! {
+    /// The closed-form P3P finds the true depths, every solution the
+    /// search finds, and nothing that does not solve the equations.
+    #[test]
+    fn p3p_closed_form_finds_every_solution(
+        camera_from_current in crate::core::test_support::any_pose(2000.0, 3.0),
+        dirs in proptest::array::uniform3(proptest::array::uniform2(-0.6f64..0.6)),
+        z in proptest::array::uniform3(200.0f64..3000.0),
+    ) {
+        let (rays, world, truth) = p3p_scene(&camera_from_current, dirs, z);
+        // a triangle of some size, seen at some angle
+        let area = (world[1] - world[0]).cross(&(world[2] - world[0])).norm();
+        prop_assume!(area > 100.0);
+        let t = starts::P3pTriple::new(&rays, &world);
+        let (depths, n) = starts::p3p_depths(&t);
+        let found = &depths[..n];
+        prop_assert!(found.iter().any(|s| same_depths(s, &truth, 1e-8)),
+            "truth {:?} not in {:?}", truth, found);
+        // each solution is a pose that puts the points on their rays (the
+        // pose of a needle-like triangle turns about its long side with
+        // the depths' last digits: checked on the others)
+        let longest2 = (0..3).map(|k| t.d[k]).fold(0.0, f64::max);
+        let well_shaped = area >= 1e-3 * longest2;
+        for s in found {
+            prop_assert!(s.iter().all(|x| *x > 0.0));
+            if !well_shaped {
+                continue;
+            }
+            let in_camera = [rays[0] * s[0], rays[1] * s[1], rays[2] * s[2]];
+            let x = points::closed_form(&in_camera, &world).unwrap();
+            for (r, w) in rays.iter().zip(&world) {
+                let seen = x.transform_point(w).normalize();
+                prop_assert!((seen - r).norm() < 1e-7, "{:?}: {}", s, (seen - r).norm());
+            }
+        }
+        for s in starts::p3p_depths_bracketed(&t) {
+            // the search's roots are bisected in s_1 alone; its s_2, s_3
+            // follow through a square root that loses digits near its
+            // branch point
+            if t.relative_error(&s) < 1e-8 {
+                prop_assert!(found.iter().any(|f| same_depths(f, &s, 1e-6)),
+                    "searched {:?} not in {:?}", s, found);
+            }
+        }
+    }
+}
