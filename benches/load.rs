@@ -18,7 +18,11 @@
 //!   with `Priority: u=1`, and on the control listener (`--control-listen`,
 //!   skipped for a build without one);
 //!
-//! and prints each figure with the ratios the issue sets as targets.
+//! and prints each figure with the ratios the issue sets as targets, and
+//! for each phase the share of the machine's CPU time the hypervisor gave
+//! to other guests (`steal` in `/proc/stat`): on a shared virtual machine
+//! the same build's control round trip p99 was 13 ms at 5% steal and
+//! 98–140 ms at 21–53% (24 Dec), so a figure means little without it.
 //! `LOAD_TOKENS=1` runs the server with an admin token and the clients with
 //! a cell's write token (each request then checks the token and the
 //! session's owner), instead of open.
@@ -174,6 +178,53 @@ struct Stats {
     micros: Vec<u64>,
     /// Server CPU seconds used during the phase, if measured.
     cpu: Option<f64>,
+    /// Share of the machine's CPU time the hypervisor gave to others
+    /// during the phase (steal, [`CpuTicks`]), if measured.
+    steal: Option<f64>,
+}
+
+/// The machine's CPU time so far, from the `cpu` line of `/proc/stat`
+/// (clock ticks summed over all cores): `steal` is the time a virtual
+/// machine's cores were ready to run but the hypervisor ran another guest,
+/// which no process of this machine can see otherwise.
+#[derive(Clone, Copy)]
+struct CpuTicks {
+    steal: u64,
+    total: u64,
+}
+
+impl CpuTicks {
+    /// Now; `None` where there is no `/proc/stat`.
+    fn now() -> Option<CpuTicks> {
+        let stat = std::fs::read_to_string("/proc/stat").ok()?;
+        let line = stat.lines().find(|l| l.starts_with("cpu "))?;
+        // user nice system idle iowait irq softirq steal guest guest_nice;
+        // guest time is already counted in user and nice (proc(5))
+        let f: Vec<u64> = line
+            .split_whitespace()
+            .skip(1)
+            .take(8)
+            .map(|x| x.parse().ok())
+            .collect::<Option<_>>()?;
+        Some(CpuTicks {
+            steal: *f.get(7)?,
+            total: f.iter().sum(),
+        })
+    }
+
+    /// The share of the CPU time from `self` to `later` that was stolen.
+    fn steal_until(self, later: Option<CpuTicks>) -> Option<f64> {
+        let later = later?;
+        let total = later.total.checked_sub(self.total)?;
+        (total > 0).then(|| later.steal.saturating_sub(self.steal) as f64 / total as f64)
+    }
+}
+
+/// `" (CPU stolen by the hypervisor: N%)"`, or nothing if not measured.
+fn stolen(steal: Option<f64>) -> String {
+    steal.map_or(String::new(), |s| {
+        format!(" (CPU stolen by the hypervisor: {:.0}%)", 100.0 * s)
+    })
 }
 
 impl Stats {
@@ -185,6 +236,7 @@ impl Stats {
             seconds,
             micros,
             cpu: None,
+            steal: None,
         }
     }
     fn count(&self) -> usize {
@@ -214,8 +266,11 @@ impl Stats {
             }
             _ => String::new(),
         };
+        let steal = self
+            .steal
+            .map_or(String::new(), |s| format!(", steal {:.0}%", 100.0 * s));
         format!(
-            "{what:<58} {:>9.0} /s  p50 {} ms  p99 {} ms  ({} ok, {} failed{cpu})",
+            "{what:<58} {:>9.0} /s  p50 {} ms  p99 {} ms  ({} ok, {} failed{cpu}{steal})",
             self.rate(),
             p(self.pct(0.5)),
             p(self.pct(0.99)),
@@ -230,6 +285,7 @@ impl Stats {
 type Step = Arc<dyn Fn(usize, u64) -> futures_util::future::BoxFuture<'static, bool> + Send + Sync>;
 
 async fn drive(clients: usize, secs: f64, step: Step) -> Stats {
+    let ticks = CpuTicks::now();
     let deadline = Instant::now() + Duration::from_secs_f64(secs);
     let t0 = Instant::now();
     let mut tasks = Vec::new();
@@ -256,7 +312,9 @@ async fn drive(clients: usize, secs: f64, step: Step) -> Stats {
         micros.extend(l);
         errors += e;
     }
-    Stats::of(micros, errors, t0.elapsed().as_secs_f64())
+    let mut stats = Stats::of(micros, errors, t0.elapsed().as_secs_f64());
+    stats.steal = ticks.and_then(|t| t.steal_until(CpuTicks::now()));
+    stats
 }
 
 /// [`drive`], with the server CPU used during the phase.
@@ -283,6 +341,7 @@ async fn raw_commits(dir: &Path, secs: f64) -> Stats {
         .await
         .unwrap();
     let body = "x".repeat(1700);
+    let ticks = CpuTicks::now();
     let deadline = Instant::now() + Duration::from_secs_f64(secs);
     let t0 = Instant::now();
     let mut micros = Vec::new();
@@ -295,7 +354,9 @@ async fn raw_commits(dir: &Path, secs: f64) -> Stats {
             .unwrap();
         micros.push(t.elapsed().as_micros() as u64);
     }
-    Stats::of(micros, 0, t0.elapsed().as_secs_f64())
+    let mut stats = Stats::of(micros, 0, t0.elapsed().as_secs_f64());
+    stats.steal = ticks.and_then(|t| t.steal_until(CpuTicks::now()));
+    stats
 }
 
 struct Ctx {
@@ -449,6 +510,7 @@ async fn bench() {
         out.push(s);
     };
     say(&mut out, format!("database directory: {}", dir.display()));
+    let run_ticks = CpuTicks::now();
     let load = || std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
     say(
         &mut out,
@@ -634,7 +696,7 @@ async fn bench() {
         for (what, l) in ["upload", "estimate", "replan(200)"].iter().zip(&legs) {
             say(&mut out, l.line(&format!("  of which {what}")));
         }
-        trips.push((tag, rt));
+        trips.push((tag, rt, bg.steal));
     }
 
     // GET session (50,000 samples, an estimate, a replan) vs /health.
@@ -663,7 +725,11 @@ async fn bench() {
 
     say(
         &mut out,
-        format!("load average at the end: {}", load().trim()),
+        format!(
+            "load average at the end: {}{}",
+            load().trim(),
+            stolen(run_ticks.and_then(|t| t.steal_until(CpuTicks::now())))
+        ),
     );
     say(&mut out, String::new());
     say(&mut out, "ratios against the issue's targets:".into());
@@ -712,7 +778,7 @@ async fn bench() {
             r3 >= 0.5,
         ),
     );
-    for (tag, rt) in &trips {
+    for (tag, rt, steal) in &trips {
         let p = rt.pct(0.99);
         say(
             &mut out,
@@ -721,7 +787,7 @@ async fn bench() {
                 p,
                 "< 20",
                 p < 20.0,
-            ),
+            ) + &stolen(*steal),
         );
     }
     drop(server);
