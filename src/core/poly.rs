@@ -289,12 +289,7 @@ mod tests {
             prop_assume!((r - s).abs() > 1e-2);
             let lin = from_roots(1.0, &[r, s]);
             let quad = [re * re + im * im, -2.0 * re, 1.0];
-            let mut a = [0.0; 5];
-            for (i, x) in lin.iter().enumerate() {
-                for (j, y) in quad.iter().enumerate() {
-                    a[i + j] += x * y;
-                }
-            }
+            let a = product(&lin, &quad);
             let (got, n) = real_roots_in(&a, -100.0, 100.0);
             prop_assert!(are_the_roots(&a, &[r, s], &got[..n]), "{:?} for {} {}", &got[..n], r, s);
         }

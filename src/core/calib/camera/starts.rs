@@ -508,9 +508,7 @@ pub(crate) fn p3p_depths(t: &P3pTriple) -> ([[f64; 3]; P3P_MAX_SOLUTIONS], usize
                 continue;
             }
             let (s, error) = t.polish(start, start_error);
-            let new = !out.0[..out.1]
-                .iter()
-                .any(|f| (0..3).all(|i| (f[i] - s[i]).abs() <= 1e-9 * f[i].abs().max(s[i].abs())));
+            let new = !out.0[..out.1].iter().any(|f| same_depths(f, &s, 1e-9));
             if new
                 && s.iter().all(|x| *x > 0.0)
                 && error <= P3P_TOLERANCE
@@ -522,6 +520,11 @@ pub(crate) fn p3p_depths(t: &P3pTriple) -> ([[f64; 3]; P3P_MAX_SOLUTIONS], usize
         }
     }
     out
+}
+
+/// The depth triples `a` and `b` agree to `tol` relative to their size.
+pub(crate) fn same_depths(a: &[f64; 3], b: &[f64; 3], tol: f64) -> bool {
+    (0..3).all(|k| (a[k] - b[k]).abs() <= tol * a[k].abs().max(b[k].abs()))
 }
 
 /// Samples per branch of [`p3p_depths_bracketed`].

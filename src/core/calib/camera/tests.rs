@@ -642,11 +642,6 @@ fn p3p_scene(
     (rays, world, in_camera.map(|p| p.norm()))
 }
 
-/// The depth triples `a` and `b` agree to `tol` relative to their size.
-fn same_depths(a: &[f64; 3], b: &[f64; 3], tol: f64) -> bool {
-    (0..3).all(|k| (a[k] - b[k]).abs() <= tol * a[k].abs().max(b[k].abs()))
-}
-
 #[test]
 fn p3p_depths_of_a_known_triangle() {
     // an equilateral triangle of side 100 mm, 500 mm straight ahead
@@ -660,7 +655,9 @@ fn p3p_depths_of_a_known_triangle() {
     let (depths, n) = starts::p3p_depths(&t);
     let truth = world.map(|p| p.norm());
     assert!(
-        depths[..n].iter().any(|s| same_depths(s, &truth, 1e-12)),
+        depths[..n]
+            .iter()
+            .any(|s| starts::same_depths(s, &truth, 1e-12)),
         "{:?} vs {truth:?}",
         &depths[..n]
     );
@@ -693,7 +690,7 @@ proptest! {
         let t = starts::P3pTriple::new(&rays, &world);
         let (depths, n) = starts::p3p_depths(&t);
         let found = &depths[..n];
-        prop_assert!(found.iter().any(|s| same_depths(s, &truth, 1e-8)),
+        prop_assert!(found.iter().any(|s| starts::same_depths(s, &truth, 1e-8)),
             "truth {:?} not in {:?}", truth, found);
         // each solution is a pose that puts the points on their rays (the
         // pose of a needle-like triangle turns about its long side with
@@ -717,7 +714,7 @@ proptest! {
             // follow through a square root that loses digits near its
             // branch point
             if t.relative_error(&s) < 1e-8 {
-                prop_assert!(found.iter().any(|f| same_depths(f, &s, 1e-6)),
+                prop_assert!(found.iter().any(|f| starts::same_depths(f, &s, 1e-6)),
                     "searched {:?} not in {:?}", s, found);
             }
         }
