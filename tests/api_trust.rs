@@ -609,3 +609,141 @@ async fn outliers_that_left_as_a_group_say_so_over_http() {
         1e-12,
     );
 }
+
+/// 18 grid points with touches whose readings carry Gaussian
+/// joint noise of `sigma` rad (seeded), the touch of greatest reach (the
+/// one whose joints move it most) instead 4σ off along its noisiest joint
+/// direction: χ²₃ = 16 in its own covariance, within the noise of 18
+/// touches, but far from the grid's mean per-axis noise. Returns the
+/// scene and that touch's label.
+fn joint_noise_scene(seed: u64, sigma: f64) -> (Scene, usize) {
+    use rand::Rng;
+    use rand::SeedableRng;
+    use rand_distr::{Distribution, StandardNormal};
+    let chain = zebra_zero();
+    let t = truth();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    // configurations over much of the arm's range, where the joints move
+    // some points 3–4 times more along one axis than others
+    let q: Vec<Vec<f64>> = (0..18)
+        .map(|_| (0..6).map(|_| rng.gen_range(-1.2..1.2)).collect())
+        .collect();
+    let position_jacobian = |q: &[f64]| {
+        let (_, j) = chain.forward_and_jacobian(q).unwrap();
+        j.fixed_view::<3, 6>(0, 0).into_owned()
+    };
+    let reach = |q: &[f64]| position_jacobian(q).singular_values().max();
+    let k = (0..q.len())
+        .max_by(|&a, &b| reach(&q[a]).total_cmp(&reach(&q[b])))
+        .unwrap();
+    let read: Vec<Vec<f64>> = q
+        .iter()
+        .enumerate()
+        .map(|(i, q)| {
+            let dq: Vec<f64> = if i == k {
+                let svd = position_jacobian(q).svd(false, true);
+                let top = svd.singular_values.imax();
+                let v_t = svd.v_t.unwrap();
+                (0..6).map(|c| v_t[(top, c)] * 4.0 * sigma).collect()
+            } else {
+                (0..6)
+                    .map(|_| {
+                        let z: f64 = StandardNormal.sample(&mut rng);
+                        z * sigma
+                    })
+                    .collect()
+            };
+            q.iter().zip(&dq).map(|(a, d)| a + d).collect()
+        })
+        .collect();
+    let truth_points: Vec<Vector3<f64>> = q
+        .iter()
+        .map(|q| chain.forward(q).unwrap().translation)
+        .collect();
+    let scene = Scene {
+        grid: truth_points.iter().map(|c| t.transform_point(c)).collect(),
+        current: read
+            .iter()
+            .map(|q| chain.forward(q).unwrap().translation)
+            .collect(),
+        joints: read,
+        outliers: Vec::new(),
+    };
+    (scene, k)
+}
+
+#[tokio::test]
+async fn a_touch_noisy_through_its_joints_is_not_an_outlier() {
+    use recal::core::calib::robust::{robust_fit, PointPairs, RobustOptions};
+    let srv = Server::start();
+    let mut one_sigma_flags = 0;
+    for seed in 0..4 {
+        let (s, k) = joint_noise_scene(seed, 1e-3);
+        // one σ̂ for every touch (the classification of touches given as
+        // positions) calls the noisy touch an outlier
+        let fit = |idx: &[usize]| {
+            let o: Vec<_> = idx.iter().map(|&i| s.grid[i]).collect();
+            let c: Vec<_> = idx.iter().map(|&i| s.current[i]).collect();
+            points::estimate(&o, &c, &points::Options::default()).map(|e| e.base_from_current)
+        };
+        let problem = PointPairs {
+            original: &s.grid,
+            current: &s.current,
+            fit,
+        };
+        let plain = robust_fit(&problem, &RobustOptions::default()).unwrap();
+        if plain.outliers.iter().any(|o| o.index == k) {
+            one_sigma_flags += 1;
+        }
+        // the session, from the joint readings, keeps it
+        let id = session_with(&srv, &s, None).await;
+        let r = expect_json(
+            &srv.estimate(&id, &json!({"estimator": "robust"})).await,
+            200,
+        );
+        assert_eq!(r["outliers"], json!([]), "seed {seed}, touch {k}");
+        let all: Vec<usize> = (0..18).collect();
+        let ordinary = expect_json(&srv.estimate(&id, &json!({})).await, 200);
+        close(
+            &pose_of(&r["transform"]),
+            &pose_of(&ordinary["transform"]),
+            1e-9,
+            1e-12,
+        );
+        close(
+            &pose_of(&r["transform"]),
+            &closed_form_on(&s, &all),
+            1e-6,
+            1e-9,
+        );
+    }
+    assert!(one_sigma_flags >= 2, "{one_sigma_flags} of 4");
+}
+
+#[tokio::test]
+async fn a_gross_outlier_among_joint_readings_is_named_with_its_noise_structure() {
+    let srv = Server::start();
+    let (mut s, _) = joint_noise_scene(9, 1e-3);
+    let bad = [2usize, 7, 13];
+    for (j, &i) in bad.iter().enumerate() {
+        s.grid[i] += Vector3::new(0.3, -1.0, 0.5 + j as f64).normalize() * (20.0 + 5.0 * j as f64);
+    }
+    let id = session_with(&srv, &s, None).await;
+    let r = expect_json(
+        &srv.estimate(&id, &json!({"estimator": "robust"})).await,
+        200,
+    );
+    assert_eq!(outlier_points(&r), vec![2, 7, 13], "{}", r["outliers"]);
+    let inliers: Vec<usize> = (0..18).filter(|i| !bad.contains(i)).collect();
+    close(
+        &pose_of(&r["transform"]),
+        &closed_form_on(&s, &inliers),
+        1e-6,
+        1e-9,
+    );
+    for o in r["outliers"].as_array().unwrap() {
+        let reason = o["reason"].as_str().unwrap();
+        assert!(reason.contains("joint readings"), "{reason}");
+        assert!(reason.contains("log-likelihood ratio"), "{reason}");
+    }
+}

@@ -730,7 +730,13 @@ pub struct EstimateRequest {
     /// 1e-5 over all points): clean data stay whole; an outlier is found
     /// once it is past the cut, about 6.5σ̂ at 50 points, 7.7σ̂ at 18 pairs
     /// with 40% outliers and 25σ̂ at 6 pairs (the scale of few points is
-    /// uncertain).
+    /// uncertain). Internal sessions whose points all come from joint
+    /// readings (or the grid) are judged, without a noise model, both with
+    /// one σ for every direction and in the noise shape of each point's
+    /// readings (`J_p J_pᵀ`, one σ for every joint); a point is an outlier
+    /// only if it is one in both, unless the residuals favour one of the
+    /// two by a likelihood ratio over 1000 (each outlier's reason says
+    /// which).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub outlier_threshold: Option<f64>,
     /// Point labels left out of any estimator.
@@ -915,11 +921,15 @@ pub struct EstimateResponse {
     /// it). With a noise model of joint readings (or positions) each pair,
     /// or each image point of a camera session, is judged at 5σ of its own
     /// covariance (its Mahalanobis norm, given in its reason), and this is
-    /// that cut along the noisiest direction of the noisiest point.
+    /// that cut along the noisiest direction of the noisiest point; so it
+    /// is, without a noise model, where the joint readings' noise shape
+    /// alone judged the pairs (the outliers' reasons say so).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub outlier_threshold: Option<f64>,
     /// Robust estimator without a given threshold or noise model: σ̂, the
-    /// per-axis residual scale of the fit on the inliers (mm; px).
+    /// per-axis residual scale of the fit on the inliers (mm; px); where
+    /// the joint readings' noise shape alone judged the pairs, the per-axis
+    /// σ of an average pair.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub outlier_scale: Option<f64>,
     /// Leave-one-out prediction error over the fitted points; null when no

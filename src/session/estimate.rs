@@ -325,6 +325,10 @@ struct Prepared<'o> {
     labels: Vec<i64>,
     data: Data,
     opts: &'o EstimateOptions,
+    /// Method 1 without a noise model, every point from joint readings (or
+    /// the grid): each pair's noise shape `J_p J_pᵀ` at 1 rad on every
+    /// joint, for the robust classification ([`robust::shape`]).
+    shapes: Option<Vec<WeightedPair>>,
 }
 
 impl Prepared<'_> {
@@ -513,9 +517,8 @@ impl Prepared<'_> {
     }
 
     /// Robust classification, where its cut came from ([`Cut`]) and the
-    /// threshold to report (mm or px; for [`Cut::OwnNoise`] the cut along
-    /// the noisiest direction of the noisiest point).
-    fn robust(&self, settings: &RobustSettings) -> Result<(robust::RobustFit<Pose>, Cut, f64)> {
+    /// threshold to report.
+    fn robust(&self, settings: &RobustSettings) -> Result<Classification> {
         let (threshold, source, reported) =
             match (settings.threshold, self.noise_threshold(), &self.data) {
                 (Some(t), ..) => (Some(t), Cut::Given, None),
@@ -545,6 +548,18 @@ impl Prepared<'_> {
             ..robust::RobustOptions::default()
         };
         let fit = |idx: &[usize]| self.fit(idx).map(|f| f.pose);
+        if let (Cut::Residuals, Data::Pairs { weighted: None, .. }, Some(shapes)) =
+            (source, &self.data, &self.shapes)
+        {
+            let shaped = robust::shape::robust_fit_shaped(shapes, fit, &ropts)?;
+            let threshold = shaped.fit.threshold;
+            return Ok(Classification {
+                fit: shaped.fit,
+                cut: Cut::Shaped(shaped.structure, shaped.log_likelihood_ratio),
+                threshold,
+                shape_studentized: shaped.shape_studentized,
+            });
+        }
         let out = match &self.data {
             Data::Pairs {
                 original,
@@ -634,12 +649,30 @@ impl Prepared<'_> {
             }
             (None, _) => out.threshold,
         };
-        Ok((out, source, reported))
+        Ok(Classification {
+            fit: out,
+            cut: source,
+            threshold: reported,
+            shape_studentized: Vec::new(),
+        })
     }
 }
 
+/// A robust classification and how to report it.
+struct Classification {
+    fit: robust::RobustFit<Pose>,
+    /// Where its cut came from.
+    cut: Cut,
+    /// The threshold to report (mm or px; for [`Cut::OwnNoise`] the cut
+    /// along the noisiest direction of the noisiest point).
+    threshold: f64,
+    /// [`Cut::Shaped`]: per outlier index, its studentised prediction
+    /// error in the joint readings' noise shape (σ̂ units).
+    shape_studentized: Vec<(usize, f64)>,
+}
+
 /// Where the robust estimator's cut came from.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 enum Cut {
     /// The caller's `outlier_threshold` (mm, or px).
     Given,
@@ -652,6 +685,11 @@ enum Cut {
     OwnNoise,
     /// No noise model: the residuals' scale (the F-test).
     Residuals,
+    /// No noise model, method 1 from joint readings: the F-test in the
+    /// noise structure the data favour, or in both (isotropic and the
+    /// readings' shape `J_p J_pᵀ`) when they do not decide; with the
+    /// log-likelihood ratio of the two ([`robust::shape`]).
+    Shaped(robust::shape::Structure, Option<f64>),
 }
 
 /// The session's points for its method, without the excluded labels.
@@ -660,9 +698,16 @@ fn prepare<'o>(
     samples: &[Sample],
     opts: &'o EstimateOptions,
 ) -> Result<Prepared<'o>> {
+    let mut shapes = None;
     let (labels, data) = match spec.method {
         Method::Internal | Method::Velocity => {
             let pairs = pairs_for(spec, samples)?;
+            if spec.method == Method::Internal
+                && opts.noise.is_none()
+                && matches!(&opts.robust, Some(r) if r.threshold.is_none())
+            {
+                shapes = noise_shapes(spec, &pairs)?;
+            }
             let weighted = match (spec.method, opts.estimator) {
                 (Method::Internal, Estimator::Weighted) => {
                     let noise = opts.noise.as_ref().ok_or_else(|| {
@@ -828,6 +873,7 @@ fn prepare<'o>(
         .filter(|&i| !opts.exclude.contains(&labels[i]))
         .collect();
     let labels = pick(&labels, &keep);
+    let shapes = shapes.map(|w| pick(&w, &keep));
     let data = match data {
         Data::Pairs {
             original,
@@ -879,7 +925,46 @@ fn prepare<'o>(
     if let Data::Velocity { original, current } = &data {
         crate::core::calib::geometry::check_pairs(original, current)?;
     }
-    Ok(Prepared { labels, data, opts })
+    Ok(Prepared {
+        labels,
+        data,
+        opts,
+        shapes,
+    })
+}
+
+/// Each pair's noise shape for the robust classification without a noise
+/// model: `J_p J_pᵀ` of its readings at 1 rad on every joint (mm² per
+/// rad²), zero for a grid point; `None` when a point was given as a
+/// position (whose noise has no shape the session knows).
+fn noise_shapes(spec: &SessionSpec, pairs: &Pairs) -> Result<Option<Vec<WeightedPair>>> {
+    let unit = vec![1.0; spec.chain.dof()];
+    let shape = |s: &Sample| -> Result<Option<Matrix3<f64>>> {
+        match &s.joints {
+            Some(q) => Ok(Some(weighted::point_covariance(&spec.chain, q, &unit)?.1)),
+            None => Ok(None),
+        }
+    };
+    let mut out = Vec::with_capacity(pairs.labels.len());
+    for i in 0..pairs.labels.len() {
+        let original_cov = match &pairs.original_sample[i] {
+            Some(s) => match shape(s)? {
+                Some(c) => c,
+                None => return Ok(None),
+            },
+            None => Matrix3::zeros(),
+        };
+        let Some(current_cov) = shape(&pairs.current_sample[i])? else {
+            return Ok(None);
+        };
+        out.push(WeightedPair {
+            original: pairs.original[i],
+            original_cov,
+            current: pairs.current[i],
+            current_cov,
+        });
+    }
+    Ok(Some(out))
 }
 
 /// Whether the options fit the session's method: the camera's reprojection
@@ -924,12 +1009,18 @@ pub fn estimate(
     let (fitted, robust_report) = match &opts.robust {
         None => (all, None),
         Some(settings) => {
-            let (out, source, threshold) = prepared.robust(settings)?;
-            (out.inliers.clone(), Some((out, source, threshold)))
+            let c = prepared.robust(settings)?;
+            (c.fit.inliers.clone(), Some(c))
         }
     };
     let fit = prepared.fit(&fitted)?;
-    let robust = robust_report.map(|(out, source, threshold)| {
+    let robust = robust_report.map(|c| {
+        let Classification {
+            fit: out,
+            cut: source,
+            threshold,
+            shape_studentized,
+        } = c;
         // each pair's residual in σ of its own covariance, against the fit
         let own_sigmas = match (&prepared.data, source) {
             (
@@ -975,6 +1066,29 @@ pub fn estimate(
             }
             _ => "the inliers' residual scale".to_string(),
         };
+        // method 1 from joint readings without a noise model: which noise
+        // structure judged the point
+        let structure = |i: usize| -> Option<String> {
+            let Cut::Shaped(structure, lr) = source else {
+                return None;
+            };
+            let lr = lr.map_or(String::new(), |l| format!("{l:.1}"));
+            let in_shape = shape_studentized
+                .iter()
+                .find(|(k, _)| *k == i)
+                .map_or(String::new(), |(_, z)| format!("{z:.1} σ̂ "));
+            Some(match structure {
+                robust::shape::Structure::JointShape => format!(
+                    "the noise taken in the shape of each point's joint readings (J_p J_pᵀ, one σ for every joint), which the data favour over one σ for every direction (log-likelihood ratio {lr}); σ̂ is the per-axis σ of an average pair, and the threshold the cut along the noisiest direction of the noisiest pair"
+                ),
+                robust::shape::Structure::Both => format!(
+                    "also an outlier with the noise in the shape of its joint readings (J_p J_pᵀ, one σ for every joint: {in_shape}off the fit in that shape); the data do not tell that shape from one σ for every direction (log-likelihood ratio {lr}), so a point is an outlier only if it is one in both"
+                ),
+                robust::shape::Structure::Isotropic => format!(
+                    "the data favour one σ for every direction over the shape of the joint readings (log-likelihood ratio {lr})"
+                ),
+            })
+        };
         RobustReport {
             inliers: pick(&prepared.labels, &fitted),
             outliers: (0..prepared.len())
@@ -984,7 +1098,8 @@ pub fn estimate(
                     let o = out.outliers.iter().find(|o| o.index == i);
                     let group = o.and_then(|o| o.group).and_then(|g| out.groups.get(g));
                     let reason = match group {
-                        Some(g) => format!(
+                        Some(g) => {
+                            let mut text = format!(
                             "left the fit with points {:?}: together they fail the joint F-test (F = {:.1}, cut {:.1}: the level {:e} over every group of {} of those {} points); residual {r:.6} {unit}, per-point threshold {threshold:.6} {unit} ({})",
                             pick(&prepared.labels, &g.members),
                             g.statistic,
@@ -993,6 +1108,16 @@ pub fn estimate(
                             g.members.len(),
                             g.among,
                             why(o)
+                            );
+                            if let Some(x) = structure(i) {
+                                text = format!("{text}; {x}");
+                            }
+                            text
+                        }
+                        None if matches!(source, Cut::Shaped(..)) => format!(
+                            "residual {r:.6} {unit}, threshold {threshold:.6} {unit} ({}; {})",
+                            why(o),
+                            structure(i).unwrap_or_default()
                         ),
                         None => match own_sigmas.as_ref().and_then(|z| z.get(i)) {
                             Some(z) => format!(

@@ -212,7 +212,9 @@ pub fn run_trial(setting: &Setting, k: usize) -> Trial {
     let chain = &s.chain;
     let d = draw(setting, k);
     let sig = joint_sigmas(setting);
-    let weighted = setting.estimator == EstimatorKind::Weighted;
+    // the robust estimator of method 1 classifies in the covariances' shape
+    let shaped = setting.estimator == EstimatorKind::Robust && setting.method == Method::Internal;
+    let weighted = setting.estimator == EstimatorKind::Weighted || shaped;
     // points (and covariances) from forward kinematics of the noisy readings
     let fk = |qs: &[Vec<f64>]| -> crate::core::Result<Vec<(Vector3<f64>, Matrix3<f64>)>> {
         qs.iter()
@@ -275,27 +277,40 @@ pub fn run_trial(setting: &Setting, k: usize) -> Trial {
                 Err(e) => outcome(Err(e), false, setting),
             }
         }
+        (Method::Internal, EstimatorKind::Robust) => {
+            match robust_shaped_report(&with_covariances(&orig, &cur), &o, &c) {
+                Ok(r) => outcome(Ok(r.model), true, setting),
+                Err(e) => outcome(Err(e), false, setting),
+            }
+        }
         (_, EstimatorKind::Robust) => match robust_pairs(&o, &c) {
             Ok(p) => outcome(Ok(p), true, setting),
             Err(e) => outcome(Err(e), false, setting),
         },
         (_, EstimatorKind::Weighted) => {
-            let pairs: Vec<_> = orig
-                .iter()
-                .zip(&cur)
-                .map(|(a, b)| weighted::WeightedPair {
-                    original: a.0,
-                    original_cov: a.1,
-                    current: b.0,
-                    current_cov: b.1,
-                })
-                .collect();
+            let pairs = with_covariances(&orig, &cur);
             match weighted::estimate_weighted(&pairs, &weighted::WeightedOptions::default()) {
                 Ok(e) => outcome(Ok(e.base_from_current), e.converged, setting),
                 Err(e) => outcome(Err(e), false, setting),
             }
         }
     }
+}
+
+/// Method-1 pairs from points with their covariances, E_b and E_b1.
+fn with_covariances(
+    orig: &[(Vector3<f64>, Matrix3<f64>)],
+    cur: &[(Vector3<f64>, Matrix3<f64>)],
+) -> Vec<weighted::WeightedPair> {
+    orig.iter()
+        .zip(cur)
+        .map(|(a, b)| weighted::WeightedPair {
+            original: a.0,
+            original_cov: a.1,
+            current: b.0,
+            current_cov: b.1,
+        })
+        .collect()
 }
 
 /// Least squares on a subset of pairs.
@@ -346,6 +361,19 @@ pub(crate) fn robust_weighted_report(
         ..robust::RobustOptions::default()
     };
     robust::robust_fit(&problem, &opts)
+}
+
+/// The robust estimator of method 1 without a noise model, as a session
+/// with joint readings runs it: the classification in the covariances'
+/// shape (`pairs`' covariances, any common scale; [`robust::shape`]),
+/// least squares on the inliers.
+pub(crate) fn robust_shaped_report(
+    pairs: &[weighted::WeightedPair],
+    o: &[Vector3<f64>],
+    c: &[Vector3<f64>],
+) -> crate::core::Result<robust::RobustFit<Pose>> {
+    let fit = |idx: &[usize]| least_squares_on(o, c, idx);
+    robust::shape::robust_fit_shaped(pairs, fit, &robust::RobustOptions::default()).map(|r| r.fit)
 }
 
 fn robust_pairs(o: &[Vector3<f64>], c: &[Vector3<f64>]) -> crate::core::Result<Pose> {

@@ -169,8 +169,10 @@ impl Experiment<'_, '_> {
     fn internal_trial(&self, k: usize) -> Result<TrialOutcome, String> {
         let (setting, spec, known_noise) = (self.setting, self.spec, self.known_noise);
         let (n, robust) = (setting.points, self.robust());
-        let ((mut o, c), covs) =
-            montecarlo::noisy_points(setting, k, known_noise).map_err(|e| e.to_string())?;
+        // without the noise model the robust estimator still gets the
+        // covariances' shape from the readings, as a session does
+        let ((mut o, c), covs) = montecarlo::noisy_points(setting, k, known_noise || robust)
+            .map_err(|e| e.to_string())?;
         let (bad, mut rng) = corrupt(setting, k, self.corrupted);
         for &i in &bad {
             let len = rng.gen_range(0.5 * spec.size..=spec.size);
@@ -190,14 +192,15 @@ impl Experiment<'_, '_> {
                 .collect()
         });
         let run = || -> crate::core::Result<_> {
-            let clean = match &pairs {
-                Some(p) => montecarlo::weighted_on(p, &clean_idx)?,
-                None => montecarlo::least_squares_on(&o, &c, &clean_idx)?,
+            let clean = match (&pairs, known_noise) {
+                (Some(p), true) => montecarlo::weighted_on(p, &clean_idx)?,
+                _ => montecarlo::least_squares_on(&o, &c, &clean_idx)?,
             };
             let all_ls = montecarlo::least_squares_on(&o, &c, &all)?;
-            let chosen = match (&pairs, robust) {
-                (Some(p), true) => Some(montecarlo::robust_weighted_report(p, &o, &c)?),
-                (None, true) => Some(montecarlo::robust_pairs_report(&o, &c)?),
+            let chosen = match (&pairs, robust, known_noise) {
+                (Some(p), true, true) => Some(montecarlo::robust_weighted_report(p, &o, &c)?),
+                (Some(p), true, false) => Some(montecarlo::robust_shaped_report(p, &o, &c)?),
+                (None, true, _) => Some(montecarlo::robust_pairs_report(&o, &c)?),
                 _ => None,
             };
             Ok((clean, all_ls, chosen))

@@ -1353,6 +1353,9 @@ impl<F: Fn(&[usize]) -> Result<Pose>> RobustProblem for WeightedImagePoints<'_, 
 #[path = "robust_groups.rs"]
 pub mod groups;
 
+#[path = "robust_shape.rs"]
+pub mod shape;
+
 #[cfg(test)]
 #[path = "robust_sweep.rs"]
 mod sweep;
