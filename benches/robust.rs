@@ -13,6 +13,13 @@
 //!   per axis, each judged in σ of its own image covariance
 //!   ([`WeightedImagePoints`], cut at 5σ), refit by the weighted PnP.
 //!
+//! - method 1 from joint readings without a noise model: the same
+//!   points, each pair's noise drawn in a shape of its own (up to 3 times
+//!   larger along one axis than another, as `J_p J_pᵀ` is on the thesis
+//!   grid), classified both with one σ and in those shapes
+//!   ([`robust_fit_shaped`], what a session of joint readings runs), refit
+//!   by least squares.
+//!
 //! Each at 50 points (the benchmark) and at 18 (the thesis grid's
 //! size; 40% is then 7 pairs and 20% 4 image points; until 23 Dec the
 //! consensus tried every minimal set there, 816 of 3 pairs and 3 060 of 4
@@ -27,6 +34,7 @@ use rand::{Rng, SeedableRng};
 use rand_distr::{Distribution, StandardNormal};
 use recal::core::calib::camera::{estimate_pnp, Camera, CameraOptions};
 use recal::core::calib::points;
+use recal::core::calib::robust::shape::robust_fit_shaped;
 use recal::core::calib::robust::{
     robust_fit, ImagePoints, PointPairs, RobustOptions, WeightedImagePoints, WeightedPairs,
     THRESHOLD_SIGMAS,
@@ -46,12 +54,17 @@ fn unit(rng: &mut impl Rng) -> Vector3<f64> {
     v.normalize()
 }
 
-fn pairs_scene(n: usize) -> (Vec<Vector3<f64>>, Vec<Vector3<f64>>) {
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
-    let t = Pose::new(
+/// `base_from_current` of [`pairs_scene`].
+fn pairs_pose() -> Pose {
+    Pose::new(
         rotation::exp_so3(&Vector3::new(0.1, -0.2, 0.3)),
         Vector3::new(40.0, -25.0, 10.0),
-    );
+    )
+}
+
+fn pairs_scene(n: usize) -> (Vec<Vector3<f64>>, Vec<Vector3<f64>>) {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+    let t = pairs_pose();
     let current: Vec<Vector3<f64>> = (0..n)
         .map(|_| {
             Vector3::new(
@@ -127,6 +140,39 @@ fn pnp_scene(n: usize) -> (Camera, Vec<Vector3<f64>>, Vec<Vector2<f64>>) {
     (cam, current, image)
 }
 
+/// The pairs of [`pairs_scene`] with each pair's noise (0.1 mm per axis on
+/// average) drawn from a covariance of its own, `A Aᵀ` with `A` 1 plus up
+/// to ±0.5 in each entry, given as the pair's shape on the E_b side.
+fn shaped_scene(n: usize) -> Vec<WeightedPair> {
+    let (o, cur) = pairs_scene(n);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(12);
+    let t = pairs_pose();
+    o.iter()
+        .zip(&cur)
+        .map(|(a, c)| {
+            let m = Matrix3::from_fn(|i, j| f64::from(u8::from(i == j)) + rng.gen_range(-0.5..0.5));
+            let z: Vector3<f64> = Vector3::new(
+                StandardNormal.sample(&mut rng),
+                StandardNormal.sample(&mut rng),
+                StandardNormal.sample(&mut rng),
+            );
+            // an outlier of pairs_scene stays one: its displacement kept
+            let planted = a - t.transform_point(c);
+            let gross = if planted.norm() > 2.0 {
+                planted
+            } else {
+                Vector3::zeros()
+            };
+            WeightedPair {
+                original: t.transform_point(c) + gross + m * z * 0.1,
+                original_cov: m * m.transpose(),
+                current: *c,
+                current_cov: Matrix3::zeros(),
+            }
+        })
+        .collect()
+}
+
 fn bench_n(c: &mut Criterion, n: usize) {
     let (o, cur) = pairs_scene(n);
     let fit = |idx: &[usize]| {
@@ -179,6 +225,29 @@ fn bench_n(c: &mut Criterion, n: usize) {
     c.bench_function(
         &format!("robust method 1 with a noise model, {n} pairs, 40% outliers"),
         |b| b.iter(|| robust_fit(black_box(&problem), &opts).expect("robust")),
+    );
+
+    // joint readings: each pair's noise in a shape of its own
+    let shapes = shaped_scene(n);
+    let fit = |idx: &[usize]| {
+        let oo: Vec<_> = idx.iter().map(|&i| shapes[i].original).collect();
+        let cc: Vec<_> = idx.iter().map(|&i| shapes[i].current).collect();
+        points::estimate(&oo, &cc, &points::Options::default()).map(|e| e.base_from_current)
+    };
+    let r = robust_fit_shaped(&shapes, fit, &RobustOptions::default()).expect("robust");
+    assert_eq!(
+        r.fit.outliers.len(),
+        (2 * n + 2) / 5,
+        "the corrupted pairs are found"
+    );
+    c.bench_function(
+        &format!("robust method 1 from joint readings, {n} pairs, 40% outliers"),
+        |b| {
+            b.iter(|| {
+                robust_fit_shaped(black_box(&shapes), fit, &RobustOptions::default())
+                    .expect("robust")
+            })
+        },
     );
 
     let (cam, cur, image) = pnp_scene(n);

@@ -474,9 +474,28 @@ pub fn robust_fit<P: RobustProblem>(
     problem: &P,
     opts: &RobustOptions,
 ) -> Result<RobustFit<P::Model>> {
+    check(problem, opts)?;
+    let (hypothesis, drawn) = consensus(problem, opts)?;
+    classify_from(problem, opts, hypothesis, drawn)
+}
+
+/// Steps 2–4 of [`robust_fit`] (module doc) from a hypothesis found
+/// elsewhere instead of the consensus: for a second classification of the
+/// same points under another noise model ([`shape`]), started from the
+/// first one's fit. `samples_drawn` is 0.
+pub fn robust_fit_from<P: RobustProblem>(
+    problem: &P,
+    opts: &RobustOptions,
+    hypothesis: P::Model,
+) -> Result<RobustFit<P::Model>> {
+    check(problem, opts)?;
+    classify_from(problem, opts, hypothesis, 0)
+}
+
+/// The options and the number of points, checked.
+fn check<P: RobustProblem>(problem: &P, opts: &RobustOptions) -> Result<()> {
     let n = problem.len();
     let s = problem.sample_size();
-    let dof = problem.residual_dof();
     if let Some(t) = opts.threshold {
         if !(t.is_finite() && t > 0.0) {
             return Err(Error::invalid(
@@ -494,6 +513,14 @@ pub fn robust_fit<P: RobustProblem>(
             problem.min_fit_points().max(s)
         )));
     }
+    Ok(())
+}
+
+/// Step 1: the best hypothesis over minimal sets, and how many were drawn.
+fn consensus<P: RobustProblem>(problem: &P, opts: &RobustOptions) -> Result<(P::Model, usize)> {
+    let n = problem.len();
+    let s = problem.sample_size();
+    let dof = problem.residual_dof();
     // 1. consensus over minimal sets
     let mut rng = SplitMix(opts.seed ^ (n as u64).wrapping_mul(0x2545_f491_4f6c_dd1d));
     let total = binomial(n, s);
@@ -549,11 +576,26 @@ pub fn robust_fit<P: RobustProblem>(
             needed = drawn + total;
         }
     }
-    let Some((_, hypothesis)) = best else {
-        return Err(Error::degenerate(
+    match best {
+        Some((_, hypothesis)) => Ok((hypothesis, drawn)),
+        None => Err(Error::degenerate(
             "no minimal set of the points determines a pose",
-        ));
-    };
+        )),
+    }
+}
+
+/// Steps 2–4 from `hypothesis`, `drawn` minimal sets having been tried.
+fn classify_from<P: RobustProblem>(
+    problem: &P,
+    opts: &RobustOptions,
+    hypothesis: P::Model,
+    drawn: usize,
+) -> Result<RobustFit<P::Model>> {
+    let n = problem.len();
+    let s = problem.sample_size();
+    let dof = problem.residual_dof();
+    let mut r = vec![0.0; n];
+    let mut scratch = Vec::with_capacity(n);
     problem.residuals(&hypothesis, &mut r);
 
     // 2. initial threshold and inlier set

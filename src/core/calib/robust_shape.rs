@@ -47,7 +47,9 @@
 use nalgebra::{Matrix3, Vector3};
 
 use super::weighted::{self, WeightedOptions, WeightedPair};
-use super::{robust_fit, Outlier, PointPairs, RobustFit, RobustOptions, WeightedPairs};
+use super::{
+    robust_fit, robust_fit_from, Outlier, PointPairs, RobustFit, RobustOptions, WeightedPairs,
+};
 use crate::core::error::Result;
 use crate::core::pose::Pose;
 
@@ -198,20 +200,23 @@ where
         let sub: Vec<_> = idx.iter().map(|&i| pairs[i]).collect();
         weighted::estimate_weighted(&sub, &WeightedOptions::default()).map(|e| e.base_from_current)
     };
-    let lr = weighted_fit(&plain.inliers)
-        .ok()
-        .and_then(|w| log_likelihood_ratio(&pairs, &plain.inliers, &w, &plain.model));
-    let Some(lr) = lr else {
+    let Ok(start) = weighted_fit(&plain.inliers) else {
+        return Ok(isotropic(plain, None));
+    };
+    let Some(lr) = log_likelihood_ratio(&pairs, &plain.inliers, &start, &plain.model) else {
         return Ok(isotropic(plain, None));
     };
     let decisive = DECISIVE.ln();
     if lr < -decisive {
         return Ok(isotropic(plain, Some(lr)));
     }
-    let shaped = robust_fit(
+    // from the weighted fit on the first classification's inliers
+    let mut shaped = robust_fit_from(
         &WeightedPairs::new(&pairs, &original, &current, weighted_fit),
         &opts,
+        start,
     )?;
+    shaped.samples_drawn = plain.samples_drawn;
     let shape_studentized: Vec<(usize, f64)> = shaped
         .outliers
         .iter()
