@@ -444,20 +444,7 @@ mod tests {
                 .into_owned();
             e[k] = t.transform_vector(&thin) * (4.0 * 0.3);
             let pairs = scene(&chain, &q, &vec![vec![0.0; 6]; N], &e);
-            let o: Vec<_> = pairs.iter().map(|p| p.original).collect();
-            let c: Vec<_> = pairs.iter().map(|p| p.current).collect();
-            let shaped_pairs = normalized(&pairs).unwrap();
-            let weighted_fit = |idx: &[usize]| {
-                let sub: Vec<_> = idx.iter().map(|&i| shaped_pairs[i]).collect();
-                weighted::estimate_weighted(&sub, &WeightedOptions::default())
-                    .map(|e| e.base_from_current)
-            };
-            let shape_alone = robust_fit(
-                &WeightedPairs::new(&shaped_pairs, &o, &c, weighted_fit),
-                &RobustOptions::default(),
-            )
-            .unwrap();
-            if !shape_alone.outliers.is_empty() {
+            if !shape_alone(&pairs).outliers.is_empty() {
                 flagged_by_the_shape += 1;
             }
             let s = kept_whole(&pairs, seed);
@@ -472,26 +459,9 @@ mod tests {
         for (seed, joint_noise) in (0..12u64).map(|s| (s, s % 2 == 0)) {
             let mut rng = ChaCha8Rng::seed_from_u64(200 + seed);
             let q = readings(&mut rng);
-            let (dq, mut e): (Vec<Vec<f64>>, Vec<Vector3<f64>>) = if joint_noise {
-                (
-                    (0..N).map(|_| gaussian(&mut rng, 6, SIGMA)).collect(),
-                    vec![Vector3::zeros(); N],
-                )
-            } else {
-                (
-                    vec![vec![0.0; 6]; N],
-                    (0..N)
-                        .map(|_| Vector3::from_iterator(gaussian(&mut rng, 3, 0.3)))
-                        .collect(),
-                )
-            };
+            let (dq, mut e) = noise(&mut rng, joint_noise);
             // 40% of the points 15–30 mm off (over 30σ of any of them)
-            let mut bad: Vec<usize> = rand::seq::index::sample(&mut rng, N, 7).into_vec();
-            bad.sort_unstable();
-            for &i in &bad {
-                let d = Vector3::from_iterator(gaussian(&mut rng, 3, 1.0)).normalize();
-                e[i] += d * rng.gen_range(15.0..30.0);
-            }
+            let bad = move_some(&mut rng, &mut e, 7);
             let pairs = scene(&chain, &q, &dq, &e);
             let s = robust_fit_shaped(&pairs, least_squares(&pairs), &RobustOptions::default())
                 .unwrap();
@@ -508,6 +478,94 @@ mod tests {
                 .norm();
                 assert!((o.residual - r).abs() < 1e-9);
             }
+        }
+    }
+
+    /// A scene's noise: Gaussian joint noise of [`SIGMA`] on every reading,
+    /// or none there and 0.3 mm per axis on the grid's points.
+    fn noise(rng: &mut ChaCha8Rng, joint_noise: bool) -> (Vec<Vec<f64>>, Vec<Vector3<f64>>) {
+        if joint_noise {
+            (
+                (0..N).map(|_| gaussian(rng, 6, SIGMA)).collect(),
+                vec![Vector3::zeros(); N],
+            )
+        } else {
+            (
+                vec![vec![0.0; 6]; N],
+                (0..N)
+                    .map(|_| Vector3::from_iterator(gaussian(rng, 3, 0.3)))
+                    .collect(),
+            )
+        }
+    }
+
+    /// Moves `count` random points of `e` 15–30 mm in random directions;
+    /// their indices, ascending.
+    fn move_some(rng: &mut ChaCha8Rng, e: &mut [Vector3<f64>], count: usize) -> Vec<usize> {
+        let mut bad: Vec<usize> = rand::seq::index::sample(rng, N, count).into_vec();
+        bad.sort_unstable();
+        for &i in &bad {
+            let d = Vector3::from_iterator(gaussian(rng, 3, 1.0)).normalize();
+            e[i] += d * rng.gen_range(15.0..30.0);
+        }
+        bad
+    }
+
+    /// The shape-alone classification (for comparison).
+    fn shape_alone(pairs: &[WeightedPair]) -> RobustFit<Pose> {
+        let o: Vec<_> = pairs.iter().map(|p| p.original).collect();
+        let c: Vec<_> = pairs.iter().map(|p| p.current).collect();
+        let shaped_pairs = normalized(pairs).unwrap();
+        let weighted_fit = |idx: &[usize]| {
+            let sub: Vec<_> = idx.iter().map(|&i| shaped_pairs[i]).collect();
+            weighted::estimate_weighted(&sub, &WeightedOptions::default())
+                .map(|e| e.base_from_current)
+        };
+        robust_fit(
+            &WeightedPairs::new(&shaped_pairs, &o, &c, weighted_fit),
+            &RobustOptions::default(),
+        )
+        .unwrap()
+    }
+
+    /// `RECAL_SHAPE_TRIALS=K cargo test --release --lib shape::tests::rates
+    /// -- --nocapture`: over K clean scenes of 18 random configurations
+    /// with joint noise (1 mrad) and K with noise alike in every direction
+    /// (0.3 mm), and as many with 7 of the 18 pairs moved 15–30 mm, in how
+    /// many each classification (one σ̂, the joint shape alone, both as
+    /// shipped) does not return the outlier set exactly. Measures only;
+    /// skipped without it.
+    #[test]
+    fn rates() {
+        let Some(k) = std::env::var("RECAL_SHAPE_TRIALS")
+            .ok()
+            .and_then(|v| v.parse::<u64>().ok())
+        else {
+            return;
+        };
+        let chain = zebra_zero();
+        for (joint_noise, outliers) in [(true, 0), (false, 0), (true, 7), (false, 7)] {
+            let (mut one, mut alone, mut both) = (0, 0, 0);
+            let mut structures = [0; 3];
+            for seed in 0..k {
+                let mut rng = ChaCha8Rng::seed_from_u64(10_000 + seed);
+                let q = readings(&mut rng);
+                let (dq, mut e) = noise(&mut rng, joint_noise);
+                let bad = move_some(&mut rng, &mut e, outliers);
+                let pairs = scene(&chain, &q, &dq, &e);
+                // a dataset whose outlier set is not exactly `bad`
+                let wrong = |f: &RobustFit<Pose>| usize::from(outlier_set(f) != bad);
+                one += wrong(&plain(&pairs));
+                alone += wrong(&shape_alone(&pairs));
+                let s = robust_fit_shaped(&pairs, least_squares(&pairs), &RobustOptions::default())
+                    .unwrap();
+                both += wrong(&s.fit);
+                structures[s.structure as usize] += 1;
+            }
+            eprintln!(
+                "{} noise, {k} scenes with {outliers} of {N} moved 15–30 mm: outlier set not exact with one σ̂ {one}, the joint shape alone {alone}, as shipped {both} (decided isotropic / joint shape / both: {structures:?})",
+                if joint_noise { "joint" } else { "isotropic" }
+            );
         }
     }
 
