@@ -103,6 +103,12 @@
 //! masking hid below that. A known noise model (`noise`, or `outlier_threshold`) removes the
 //! scale's uncertainty and finds anything past 5σ at any n.
 //!
+//! **Joint readings without a noise model** ([`shape`]): one σ̂ for every
+//! pair is the wrong model for noise that reaches each point through the
+//! arm; method 1 from joint readings classifies both with one σ̂ and in
+//! the readings' own noise shape `J_p J_pᵀ`, and a point is an outlier
+//! only where both say so (or where the data clearly favour one of them).
+//!
 //! The core knows nothing of what a hypothesis is: the caller gives the
 //! minimal solver, the residuals and the ordinary fit as closures.
 

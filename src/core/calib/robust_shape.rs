@@ -1,7 +1,7 @@
 //! Method 1 without a noise model, from joint readings: which shape the
 //! noise has, and a classification that holds for either.
 //!
-//! Without a noise model [`robust_fit`](super::robust_fit) judges every
+//! Without a noise model [`robust_fit`] judges every
 //! pair against one per-axis σ̂ for all pairs (*isotropic*). A touch
 //! recorded as joint readings is not noisy alike in every direction,
 //! though: joint noise reaches the point through the arm, `J_p Σ_θ J_pᵀ`,
@@ -14,7 +14,7 @@
 //! residual `λ_i − T c_i` has covariance `σ² G_i`, `G_i = G_λi + R G_ci
 //! Rᵀ`, `G = J_p J_pᵀ` at each reading (zero for a grid point known
 //! exactly). Whitened by `G_i` the same F-test applies (*joint shape*,
-//! [`WeightedPairs`](super::WeightedPairs) without a threshold, the
+//! [`WeightedPairs`] without a threshold, the
 //! weighted fit in the loop).
 //!
 //! Which of the two is right the session cannot know either: a probe's
@@ -24,18 +24,32 @@
 //! far below its noise there). So:
 //!
 //! 1. the isotropic classification runs as before;
-//! 2. on its inliers S, against its fit, the log-likelihood ratio of the
-//!    two structures with σ² profiled out,
+//! 2. on its inliers S, the log-likelihood ratio of the two structures,
+//!    each at its own maximum-likelihood fit on S (least squares; the
+//!    weighted fit in the shape) with σ² profiled out,
 //!    `Λ = ℓ_shape − ℓ_iso`, `ℓ = −(3m/2) ln Σ_S e_iᵀ Σ_i⁻¹ e_i − ½ Σ_S ln
 //!    det Σ_i` (each `Σ_i` scaled so that its mean per-axis variance over
-//!    the pairs is 1);
+//!    the pairs is 1; evaluated at the least-squares fit, the shape lost
+//!    to residuals the wrong fit leaves along its thin directions);
 //! 3. where the data decide (`|Λ| > ln` [`DECISIVE`], a likelihood ratio
 //!    of 1 000), the structure they favour classifies alone; where they do
 //!    not, a point is an outlier only if **both** classifications call it
-//!    one. On the thesis grid (18 pairs) the data rarely decide (|Λ| of
-//!    2–8 on clean joint-noise data), so a clean point is flagged only if
-//!    it is out in both structures, while an outlier that is gross in both
-//!    is found by both.
+//!    one (the one in the shape started from that weighted fit,
+//!    [`robust_fit_from`]). So a clean point is
+//!    flagged only if it is out in the structure the data favour, or in
+//!    both, while an outlier gross in both is found by both.
+//!
+//! Measured (`rates` below, `RECAL_SHAPE_TRIALS=2000`; 18 random
+//! configurations of the Zebra Zero over ±1.2 rad per joint): on 2 000
+//! clean scenes with 1 mrad of joint noise one σ̂ flagged a point in 24,
+//! the joint shape alone and this in none (the data decided for the
+//! shape in 1 963); with 0.3 mm alike in every direction instead, one σ̂
+//! in none, the shape alone in 502, this in none (decided isotropic in
+//! 1 872). With 7 of the 18 pairs 15–30 mm off, this returned the outlier
+//! set exactly in all 4 000 scenes (one σ̂ missed it in 4, the shape
+//! alone in 128). On the thesis grid (clean, 2 000 trials of
+//! `recal simulate`) the data decided for the shape in 659–664 of the
+//! datasets, for one σ in 0–1 and for neither in the rest.
 //!
 //! The fit returned is the session's least squares on the inliers, as
 //! always; outliers' residuals are mm against it. `scale`, `critical` and
