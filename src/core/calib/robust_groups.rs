@@ -24,10 +24,15 @@
 //! outliers in it (swamping). So every member must earn its place: given
 //! the other members out, its own deleted residual, `(Q_G − Q_{G∖g}) / d`
 //! over the group-free σ̂², must exceed the F(d, ν − d k) quantile at
-//! [`MEMBER_P`]; the weakest member that does not leaves the group, one at
-//! a time, and the group that is left is tested again. A masked outlier
-//! is far past that quantile even when it passes the per-point test at
-//! `α / n`; a clean point is past it with probability 10⁻⁵.
+//! [`MEMBER_P`]; the members that do not leave the group together, every
+//! one judged against the fit without the whole candidate, and the group
+//! that is left is tested again. A masked outlier is far past that
+//! quantile even when it passes the per-point test at `α / n`; a clean
+//! point is past it with probability 10⁻⁵. (Until 24 Dec the weakest
+//! member left one at a time and the rest were judged again with it back
+//! in the fit: a weak outlier just past the quantile, put back, lifted σ̂
+//! for the next, and a group of 7 outliers of 18 fell apart member by
+//! member; docs/results.md.)
 //!
 //! Cost: the greedy path downdates the fit once per size (6 × 6), each
 //! candidate costing one 3 × 3 solve (`Q_{G+c} = Q_G + e_cᵀ (I − J_c N_G
@@ -188,35 +193,29 @@ pub fn failing_group<P: RobustProblem>(
             }
         }
     }
-    let (_, mut positions) = best?;
+    let (_, candidate) = best?;
     // every member must add to the group: one that, given the others out,
     // is an ordinary point of the fit (its conditional statistic below the
-    // MEMBER_P quantile) leaves it, the weakest first
-    loop {
-        let k = positions.len();
-        if k < 2 {
-            return None;
+    // MEMBER_P quantile) leaves it. All are judged against the fit without
+    // the whole candidate, so that a weak outlier put back does not lift
+    // σ̂ for the next (one at a time, a member just past the quantile
+    // returned and took the others with it).
+    let k = candidate.len();
+    let (_, _, q) = lin.without(&candidate)?;
+    let d2 = (nu - d * k) as f64;
+    let rest = lin.rss - q;
+    let mut positions = Vec::with_capacity(k);
+    for g in 0..k {
+        let mut others = candidate.clone();
+        others.remove(g);
+        let (_, _, q_others) = lin.without(&others)?;
+        let f = f_ratio(q - q_others, d as f64, rest, d2);
+        if f_survival(d as f64, d2, f) <= MEMBER_P {
+            positions.push(candidate[g]);
         }
-        let (_, _, q) = lin.without(&positions)?;
-        let d2 = (nu - d * k) as f64;
-        let rest = lin.rss - q;
-        let mut weakest: Option<(usize, f64)> = None;
-        for g in 0..k {
-            let mut others = positions.clone();
-            others.remove(g);
-            let (_, _, q_others) = lin.without(&others)?;
-            let f = f_ratio(q - q_others, d as f64, rest, d2);
-            let p = f_survival(d as f64, d2, f);
-            if weakest.map_or(true, |(_, wp)| p > wp) {
-                weakest = Some((g, p));
-            }
-        }
-        match weakest {
-            Some((g, p)) if p > MEMBER_P => {
-                positions.remove(g);
-            }
-            _ => break,
-        }
+    }
+    if positions.len() < 2 {
+        return None;
     }
     let k = positions.len();
     let (_, _, q) = lin.without(&positions)?;

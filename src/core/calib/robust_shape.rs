@@ -44,10 +44,10 @@
 //! clean scenes with 1 mrad of joint noise one σ̂ flagged a point in 24,
 //! the joint shape alone and this in none (the data decided for the
 //! shape in 1 963); with 0.3 mm alike in every direction instead, one σ̂
-//! in none, the shape alone in 502, this in none (decided isotropic in
+//! in none, the shape alone in 518, this in none (decided isotropic in
 //! 1 872). With 7 of the 18 pairs 15–30 mm off, this returned the outlier
 //! set exactly in all 4 000 scenes (one σ̂ missed it in 4, the shape
-//! alone in 128). On the thesis grid (clean, 2 000 trials of
+//! alone in 127). On the thesis grid (clean, 2 000 trials of
 //! `recal simulate`) the data decided for the shape in 659–664 of the
 //! datasets, for one σ in 0–1 and for neither in the rest.
 //!
