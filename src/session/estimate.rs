@@ -1084,6 +1084,9 @@ pub fn estimate(
                 robust::shape::Structure::Both => format!(
                     "also an outlier with the noise in the shape of its joint readings (J_p J_pᵀ, one σ for every joint: {in_shape}off the fit in that shape); the data do not tell that shape from one σ for every direction (log-likelihood ratio {lr}), so a point is an outlier only if it is one in both"
                 ),
+                robust::shape::Structure::Isotropic if lr.is_empty() => {
+                    "the joint readings' noise shapes could not be compared with one σ for every direction (no shape, or no weighted fit on the inliers), so one σ judged".to_string()
+                }
                 robust::shape::Structure::Isotropic => format!(
                     "the data favour one σ for every direction over the shape of the joint readings (log-likelihood ratio {lr})"
                 ),

@@ -214,12 +214,12 @@ pub fn run_trial(setting: &Setting, k: usize) -> Trial {
     let sig = joint_sigmas(setting);
     // the robust estimator of method 1 classifies in the covariances' shape
     let shaped = setting.estimator == EstimatorKind::Robust && setting.method == Method::Internal;
-    let weighted = setting.estimator == EstimatorKind::Weighted || shaped;
+    let covariances = setting.estimator == EstimatorKind::Weighted || shaped;
     // points (and covariances) from forward kinematics of the noisy readings
     let fk = |qs: &[Vec<f64>]| -> crate::core::Result<Vec<(Vector3<f64>, Matrix3<f64>)>> {
         qs.iter()
             .map(|q| {
-                if weighted {
+                if covariances {
                     weighted::point_covariance(chain, q, &sig)
                 } else {
                     chain.forward(q).map(|p| (p.translation, Matrix3::zeros()))

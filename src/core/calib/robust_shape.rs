@@ -135,7 +135,7 @@ fn mean_axis_variance(shapes: &[WeightedPair]) -> f64 {
 }
 
 /// `ℓ` of the residual vectors of the pairs `set` against
-/// `base_from_current`, each pair's covariance `cov(i)` (up to the common
+/// `base_from_current`, each pair's covariance `cov(pair)` (up to the common
 /// σ², profiled out); `None` where one is not positive definite or every
 /// residual is zero.
 fn profile_likelihood(
@@ -310,7 +310,7 @@ mod tests {
     }
 
     /// The pairs of touches at `q + dq` (grid known exactly in E_b) and
-    /// their shapes `J_p J_pᵀ` at 1 rad; `moved` displaces E_b points.
+    /// their shapes `J_p J_pᵀ` at 1 rad; `cartesian` displaces E_b points.
     fn scene(
         chain: &Chain,
         q: &[Vec<f64>],
