@@ -31,6 +31,13 @@ pub fn run(cli: Cli) -> i32 {
                 eprintln!("recal: {e}");
                 return 2;
             }
+            if let Err(e) = config.resolve_database(
+                std::env::var("RECAL_DATABASE_URL").ok(),
+                std::env::var("RECAL_DATABASE").ok(),
+            ) {
+                eprintln!("recal: {e}");
+                return 2;
+            }
             init_tracing();
             let rt = match tokio::runtime::Builder::new_multi_thread()
                 .enable_all()

@@ -1,6 +1,9 @@
 //! Service configuration: flags and environment (`RECAL_*`).
 
 use std::path::PathBuf;
+use std::time::Duration;
+
+use crate::db::Location;
 
 /// Default body limit (bytes).
 pub const DEFAULT_MAX_BODY_BYTES: usize = 8 * 1024 * 1024;
@@ -28,9 +31,28 @@ pub struct Config {
     #[arg(long, env = "RECAL_CRITICAL_NICE", allow_hyphen_values = true,
           value_parser = clap::value_parser!(i32).range(-20..=19))]
     pub critical_nice: Option<i32>,
-    /// SQLite database file, created if missing.
-    #[arg(long, env = "RECAL_DATABASE", default_value = "./recal.db")]
-    pub database: PathBuf,
+    /// The database: `sqlite://PATH` or a bare file path (SQLite, created
+    /// if missing; one recal process per file), or
+    /// `postgres://user[:password]@host[:port]/db[?sslmode=…]` (also
+    /// `postgresql://`; the database must exist; any number of recal
+    /// instances may share it). Default `sqlite://recal.db`. v1's
+    /// `RECAL_DATABASE` is read too when neither this flag nor
+    /// `RECAL_DATABASE_URL` is set.
+    #[arg(long, env = "RECAL_DATABASE_URL", value_name = "URL")]
+    pub database: Option<Location>,
+    /// Longest wait for a database connection (a new one included), e.g.
+    /// `2s`, `500ms` or `2` (seconds): when the database cannot be reached,
+    /// requests that need it are answered 503 `database_unavailable` within
+    /// it.
+    #[arg(long, env = "RECAL_DATABASE_TIMEOUT", default_value = "2s",
+          value_parser = parse_timeout, value_name = "DURATION")]
+    pub database_timeout: Duration,
+    /// Most connections this instance opens to PostgreSQL (each instance
+    /// has its own pool; keep their sum under the server's
+    /// `max_connections`). Not used with SQLite.
+    #[arg(long, env = "RECAL_DATABASE_POOL", default_value_t = crate::db::DEFAULT_POOL,
+          value_parser = clap::value_parser!(u32).range(2..=1000))]
+    pub database_pool: u32,
     /// Largest request body accepted (bytes); larger ones get 413.
     #[arg(long, env = "RECAL_MAX_BODY_BYTES", default_value_t = DEFAULT_MAX_BODY_BYTES)]
     pub max_body_bytes: usize,
@@ -81,7 +103,67 @@ impl std::fmt::Debug for Secret {
     }
 }
 
+/// A duration given as `2s`, `500ms`, `1m` or a bare number of seconds
+/// (`2`, `0.5`); more than zero, at most an hour.
+fn parse_timeout(s: &str) -> Result<Duration, String> {
+    let s = s.trim();
+    let d = match s.parse::<f64>() {
+        Ok(secs) if secs.is_finite() && secs > 0.0 && secs <= 3600.0 => {
+            Duration::from_secs_f64(secs)
+        }
+        Ok(_) => return Err(format!("{s}: give more than 0 and at most 3600 seconds")),
+        Err(_) => humantime::parse_duration(s).map_err(|e| format!("{s}: {e} (e.g. 2s, 500ms)"))?,
+    };
+    if d.is_zero() || d > Duration::from_secs(3600) {
+        return Err(format!("{s}: give more than 0 and at most an hour"));
+    }
+    Ok(d)
+}
+
 impl Config {
+    /// The database to open: `--database` / `RECAL_DATABASE_URL`, else
+    /// v1's `RECAL_DATABASE`, else `sqlite://recal.db` (see
+    /// [`Config::resolve_database`]).
+    pub fn location(&self) -> Location {
+        self.database.clone().unwrap_or_default()
+    }
+
+    /// How to open the database.
+    pub fn db_options(&self) -> crate::db::Options {
+        crate::db::Options {
+            timeout: self.database_timeout,
+            pool: self.database_pool,
+        }
+    }
+
+    /// Takes v1's `RECAL_DATABASE` (`alias`) when neither `--database` nor
+    /// `RECAL_DATABASE_URL` gave the database. Both variables set to
+    /// different databases is an error saying to keep one (`url` is
+    /// `RECAL_DATABASE_URL`'s value).
+    pub fn resolve_database(
+        &mut self,
+        url: Option<String>,
+        alias: Option<String>,
+    ) -> Result<(), String> {
+        let alias = alias.filter(|a| !a.trim().is_empty());
+        let Some(alias) = alias else { return Ok(()) };
+        let from_alias: Location = alias.parse().map_err(|e| format!("RECAL_DATABASE: {e}"))?;
+        if let Some(url) = url.filter(|u| !u.trim().is_empty()) {
+            let from_url: Location = url
+                .parse()
+                .map_err(|e| format!("RECAL_DATABASE_URL: {e}"))?;
+            if from_url != from_alias {
+                return Err(format!(
+                    "RECAL_DATABASE_URL ({from_url}) and RECAL_DATABASE ({from_alias}) name different databases: keep one (RECAL_DATABASE is v1's name of RECAL_DATABASE_URL)"
+                ));
+            }
+        }
+        if self.database.is_none() {
+            self.database = Some(from_alias);
+        }
+        Ok(())
+    }
+
     /// Jobs that may wait for a CPU worker.
     pub fn queue_len(&self) -> usize {
         self.queue.unwrap_or(4 * self.cpu_workers.max(1))
@@ -128,13 +210,20 @@ fn default_workers() -> usize {
 }
 
 impl Config {
-    /// A configuration for tests: the given database, any free port.
+    /// A configuration for tests: the given SQLite file, any free port.
     pub fn for_database(database: PathBuf) -> Self {
+        Config::for_location(Location::Sqlite(database))
+    }
+
+    /// A configuration for tests: the given database, any free port.
+    pub fn for_location(database: Location) -> Self {
         Config {
             listen: "127.0.0.1:0".into(),
             control_listen: None,
             critical_nice: None,
-            database,
+            database: Some(database),
+            database_timeout: crate::db::DEFAULT_TIMEOUT,
+            database_pool: crate::db::DEFAULT_POOL,
             max_body_bytes: DEFAULT_MAX_BODY_BYTES,
             cpu_workers: default_workers(),
             queue: None,
@@ -142,6 +231,88 @@ impl Config {
             request_timeout: DEFAULT_REQUEST_TIMEOUT_SECS,
             admin_token_file: None,
             admin_token: None,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Cmd {
+        #[command(flatten)]
+        config: Config,
+    }
+
+    fn parse(args: &[&str]) -> Result<Config, clap::Error> {
+        Cmd::try_parse_from(std::iter::once("serve").chain(args.iter().copied())).map(|c| c.config)
+    }
+
+    #[test]
+    fn the_database_defaults_to_sqlite_and_takes_v1_s_variable() {
+        // (The environment of the test process may hold RECAL_DATABASE_URL
+        // only if a developer set it; these cases pass the flag or read no
+        // variable through clap.)
+        let mut c = parse(&["--database", "/tmp/x.db"]).unwrap();
+        assert_eq!(c.location(), Location::Sqlite("/tmp/x.db".into()));
+        c.resolve_database(None, Some("/tmp/other.db".into()))
+            .unwrap();
+        assert_eq!(
+            c.location(),
+            Location::Sqlite("/tmp/x.db".into()),
+            "the flag wins"
+        );
+
+        let mut c = Config::for_database("a.db".into());
+        c.database = None;
+        assert_eq!(c.location(), Location::default());
+        c.resolve_database(None, Some("sqlite:///var/lib/recal/recal.db".into()))
+            .unwrap();
+        assert_eq!(
+            c.location(),
+            Location::Sqlite("/var/lib/recal/recal.db".into())
+        );
+
+        let mut c = Config::for_database("a.db".into());
+        c.database = None;
+        let e = c
+            .resolve_database(Some("postgres://h/db".into()), Some("/tmp/r.db".into()))
+            .unwrap_err();
+        assert!(e.contains("keep one"), "{e}");
+        c.resolve_database(Some("/tmp/r.db".into()), Some("sqlite:///tmp/r.db".into()))
+            .unwrap();
+    }
+
+    #[test]
+    fn database_flags_parse_and_refuse_what_they_cannot_use() {
+        let c = parse(&[
+            "--database",
+            "postgres://recal:pw@db:5432/recal?sslmode=disable",
+            "--database-timeout",
+            "500ms",
+            "--database-pool",
+            "8",
+        ])
+        .unwrap();
+        assert_eq!(c.location().engine(), "postgres");
+        assert_eq!(c.db_options().timeout, Duration::from_millis(500));
+        assert_eq!(c.db_options().pool, 8);
+        assert_eq!(
+            parse(&["--database-timeout", "3"])
+                .unwrap()
+                .database_timeout,
+            Duration::from_secs(3)
+        );
+        assert_eq!(parse(&[]).unwrap().database_timeout, Duration::from_secs(2));
+        for bad in [
+            vec!["--database", "mysql://h/db"],
+            vec!["--database-timeout", "0"],
+            vec!["--database-timeout", "soon"],
+            vec!["--database-pool", "0"],
+        ] {
+            assert!(parse(&bad).is_err(), "{bad:?}");
         }
     }
 }

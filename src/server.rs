@@ -4,7 +4,7 @@ use std::future::Future;
 
 use crate::api::{self, AppState};
 use crate::config::Config;
-use crate::db::Db;
+use crate::db::{Db, OpenError};
 
 /// Errors of start-up.
 #[derive(Debug, thiserror::Error)]
@@ -81,11 +81,17 @@ pub async fn serve(
         })?;
         crate::sched::set_critical_nice(nice);
     }
-    let db = Db::open(&config.database)
+    let location = config.location();
+    let db = Db::connect(&location, config.db_options())
         .await
-        .map_err(|source| ServeError::Database {
-            path: config.database.display().to_string(),
-            source,
+        .map_err(|e| match e {
+            // Another process serves this SQLite file: a configuration to
+            // fix, not a failure to retry.
+            OpenError::InUse(why) => ServeError::Config(why),
+            other => ServeError::Database {
+                path: location.to_string(),
+                source: other.into(),
+            },
         })?;
     let listener = bind(&config.listen)
         .await
@@ -101,7 +107,7 @@ pub async fn serve(
         None => None,
     };
     let addr = listener.local_addr()?;
-    tracing::info!(%addr, database = %config.database.display(),
+    tracing::info!(%addr, database = %location,
         auth = if config.admin_token.is_some() { "tokens" } else { "open (loopback only)" },
         "recal listening");
     println!("listening on {addr}");

@@ -129,63 +129,12 @@ impl<S: Send + Sync> FromRequestParts<S> for Caller {
     }
 }
 
-/// The auth configuration: the admin token's hash, if any.
+/// The auth configuration: the admin token's hash, if any. Token rows
+/// are the database's to read ([`crate::db::Db::token`]): it never
+/// answers a row older than a revocation, on any instance.
 #[derive(Clone, Default)]
 pub struct Auth {
     admin_hash: Option<[u8; 32]>,
-    tokens: std::sync::Arc<TokenCache>,
-}
-
-/// Most token rows `TokenCache` keeps.
-pub const TOKEN_CACHE: usize = 4096;
-
-/// The stored rows of tokens recently presented, so that a request need
-/// not read its token from the database. Revocation goes through
-/// [`TokenCache::forget`], which the revoke handler calls once the
-/// revocation is stored: the next request reads the row afresh. A request
-/// that read a row before a revocation cannot put it back: a row read is
-/// kept only if no revocation happened since before it was read (the
-/// `epoch`). Tokens are revoked through the API only (recal is the only
-/// writer of its database).
-#[derive(Default)]
-struct TokenCache {
-    inner: std::sync::Mutex<TokenCacheInner>,
-}
-
-#[derive(Default)]
-struct TokenCacheInner {
-    /// Revocations so far.
-    epoch: u64,
-    rows: HashMap<String, crate::db::cells::TokenRecord>,
-}
-
-impl TokenCache {
-    /// A cached row, or the epoch to give [`TokenCache::keep`] with the row
-    /// read from the database.
-    fn get(&self, id: &str) -> Result<crate::db::cells::TokenRecord, u64> {
-        let inner = self.inner.lock().unwrap_or_else(|p| p.into_inner());
-        inner.rows.get(id).cloned().ok_or(inner.epoch)
-    }
-
-    /// Keeps a row read after [`TokenCache::get`] answered `epoch`, unless
-    /// it is revoked or a revocation happened since.
-    fn keep(&self, epoch: u64, row: &crate::db::cells::TokenRecord) {
-        let mut inner = self.inner.lock().unwrap_or_else(|p| p.into_inner());
-        if inner.epoch != epoch || row.revoked_at.is_some() {
-            return;
-        }
-        if inner.rows.len() >= TOKEN_CACHE {
-            inner.rows.clear();
-        }
-        inner.rows.insert(row.id.clone(), row.clone());
-    }
-
-    /// Drops a token's row (after its revocation was stored, or tried).
-    fn forget(&self, id: &str) {
-        let mut inner = self.inner.lock().unwrap_or_else(|p| p.into_inner());
-        inner.epoch += 1;
-        inner.rows.remove(id);
-    }
 }
 
 impl std::fmt::Debug for Auth {
@@ -205,17 +154,10 @@ fn hex(bytes: &[u8]) -> String {
 }
 
 impl Auth {
-    /// Forgets what is cached of a token, once its revocation is stored
-    /// (or was tried): the next request that presents it reads its row.
-    pub fn forget_token(&self, id: &str) {
-        self.tokens.forget(id);
-    }
-
     /// Auth with this admin token, or open mode without one.
     pub fn new(admin_token: Option<&str>) -> Auth {
         Auth {
             admin_hash: admin_token.map(sha256),
-            tokens: std::sync::Arc::default(),
         }
     }
 
@@ -307,14 +249,7 @@ async fn caller_of(state: &AppState, token: &str) -> Result<Caller, ApiError> {
         invalid_token: true,
     };
     let id = token_id_of(token).ok_or_else(invalid)?;
-    let rec = match state.auth.tokens.get(&id) {
-        Ok(rec) => rec,
-        Err(epoch) => {
-            let rec = state.db.token(&id).await?.ok_or_else(invalid)?;
-            state.auth.tokens.keep(epoch, &rec);
-            rec
-        }
-    };
+    let rec = state.db.token(&id).await?.ok_or_else(invalid)?;
     let presented = hash_token(token);
     let same: bool = presented.as_bytes().ct_eq(rec.hash.as_bytes()).into();
     if !same || rec.revoked_at.is_some() {
@@ -429,41 +364,6 @@ pub async fn authenticate(State(state): State<AppState>, req: Request, next: Nex
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    fn row(id: &str, revoked: bool) -> crate::db::cells::TokenRecord {
-        crate::db::cells::TokenRecord {
-            id: id.into(),
-            cell_id: "cel_a".into(),
-            scope: "write".into(),
-            label: None,
-            hash: "00".into(),
-            created_at: 0,
-            created_by: None,
-            revoked_at: revoked.then_some(1),
-        }
-    }
-
-    #[test]
-    fn a_row_read_before_a_revocation_is_not_kept() {
-        let cache = TokenCache::default();
-        // Read, then kept: the next request finds it.
-        let epoch = cache.get("tok_1").unwrap_err();
-        cache.keep(epoch, &row("tok_1", false));
-        assert_eq!(cache.get("tok_1").unwrap().id, "tok_1");
-        // Revoked: forgotten at once.
-        cache.forget("tok_1");
-        assert!(cache.get("tok_1").is_err());
-        // A request read the row before the revocation was stored and
-        // keeps it after: refused, the next request reads it afresh.
-        let before = cache.get("tok_2").unwrap_err();
-        cache.forget("tok_2");
-        cache.keep(before, &row("tok_2", false));
-        assert!(cache.get("tok_2").is_err());
-        // A revoked row is never kept.
-        let epoch = cache.get("tok_3").unwrap_err();
-        cache.keep(epoch, &row("tok_3", true));
-        assert!(cache.get("tok_3").is_err());
-    }
 
     #[test]
     fn tokens_have_their_shape_and_hash() {

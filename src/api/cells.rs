@@ -209,10 +209,7 @@ pub async fn revoke_token(
     Path((id, token_id)): Path<(String, String)>,
 ) -> Result<StatusCode, ApiError> {
     require_admin(&caller)?;
-    let revoked = state.db.revoke_token(&id, &token_id, db::now_ms()).await;
-    // Whatever the answer: a write that failed may still have landed.
-    state.auth.forget_token(&token_id);
-    if revoked? {
+    if state.db.revoke_token(&id, &token_id, db::now_ms()).await? {
         Ok(StatusCode::NO_CONTENT)
     } else {
         Err(ApiError::NotFound {

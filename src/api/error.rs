@@ -97,7 +97,8 @@ error_table! {
     "idempotency_conflict", 422, "Idempotency key conflict", false, "the same `Idempotency-Key` with another body";
     "estimate_not_accepted", 422, "Estimate not accepted", false, "the estimate asked for may not drive motion";
     "internal", 500, "Internal server error", true, "a bug: the detail stays in the log";
-    "service_unavailable", 503, "Service unavailable", true, "the database does not answer";
+    "service_unavailable", 503, "Service unavailable", true, "a layer below the handlers answered 503";
+    "database_unavailable", 503, "Database unavailable", false, "the database cannot be reached within `--database-timeout`: retry after `Retry-After` s";
     "overloaded", 503, "Overloaded", false, "the server sheds load: retry later";
 }
 
@@ -131,6 +132,9 @@ fn row_for_status(status: u16) -> (&'static str, &'static str) {
         None => ("http_error", "HTTP error"),
     }
 }
+
+/// `Retry-After` (s) of 503 `database_unavailable`.
+pub const DATABASE_RETRY_AFTER: u32 = 1;
 
 /// Errors of the HTTP layer.
 #[derive(Debug, thiserror::Error)]
@@ -169,7 +173,7 @@ pub enum ApiError {
     NoEstimate(String),
     #[error("estimate {0} was not accepted by the session's acceptance criteria (see its `rejections`); give \"force\": true to use it anyway")]
     EstimateNotAccepted(String),
-    #[error("the database is not available")]
+    #[error("the database cannot be reached now; retry after `Retry-After` seconds")]
     Unavailable,
     /// No valid token; `invalid_token` when one was given but is not known
     /// (or revoked).
@@ -225,7 +229,7 @@ impl ApiError {
             Unauthorized { .. } => "unauthorized",
             Forbidden(_) => "forbidden",
             Overloaded { .. } => "overloaded",
-            Unavailable => "service_unavailable",
+            Unavailable => "database_unavailable",
             Internal(_) => "internal",
         }
     }
@@ -302,6 +306,10 @@ impl IntoResponse for ApiError {
             ApiError::Overloaded { retry_after } => {
                 resp.headers_mut()
                     .insert(header::RETRY_AFTER, HeaderValue::from(*retry_after));
+            }
+            ApiError::Unavailable => {
+                resp.headers_mut()
+                    .insert(header::RETRY_AFTER, HeaderValue::from(DATABASE_RETRY_AFTER));
             }
             _ => {}
         }

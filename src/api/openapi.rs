@@ -13,7 +13,7 @@ use super::replans::*;
 use super::trajectories::*;
 use super::{
     advice, cells, estimates, exports, kinematics, points, replans, robots, sessions, trajectories,
-    Health, Problem,
+    Health, HealthUnavailable, Problem,
 };
 
 /// The service's OpenAPI document.
@@ -36,7 +36,7 @@ use super::{
         cells::create, cells::list, cells::create_token, cells::revoke_token,
     ),
     components(schemas(
-        Problem, Health, PoseIn, PoseOut, RobotModel, JointDto, ConventionDto, JointTypeDto, RobotOut, RobotList, RobotRef,
+        Problem, Health, HealthUnavailable, PoseIn, PoseOut, RobotModel, JointDto, ConventionDto, JointTypeDto, RobotOut, RobotList, RobotRef,
         ForwardRequest, ForwardResponse,
         CreateSession, CameraDto, MethodDto, SessionOut, SessionList, SessionListItem, MeasurementCounts, ReplanSummary,
         MeasurementBatch, SampleDto, FrameDto, BatchResponse,

@@ -223,8 +223,8 @@ fn statuses(path: &str, method: &str, op: &mut Operation) {
     add(
         op,
         "503",
-        problem(&format!("{shed} (`overloaded`, retry after `Retry-After` s) or the database does not answer (`service_unavailable`)"))
-            .header("Retry-After", integer_header("Seconds to wait before retrying (`overloaded`)"))
+        problem(&format!("{shed} (`overloaded`), or the database cannot be reached (`database_unavailable`); retry after `Retry-After` s"))
+            .header("Retry-After", integer_header("Seconds to wait before retrying"))
             .build(),
     );
 }

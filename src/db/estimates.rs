@@ -10,11 +10,9 @@
 //! new answers look like; it never changes how a stored estimate is read.
 
 use nalgebra::{Matrix3, Matrix6, Vector3};
-use sqlx::Row;
 
-use super::readers::{bad, json, required, Columns, ReadError};
-use super::writer::{insert_row, Lane};
-use super::{Db, Result};
+use super::rows::{bad, json, required, Columns};
+use super::Result;
 use crate::core::calib::velocity::VelocityProfile;
 use crate::core::pose::Pose;
 use crate::session::replan::ChosenEstimate;
@@ -183,35 +181,130 @@ struct RejectionRow {
     value: Option<f64>,
 }
 
-/// The columns [`estimate_row`] reads, in its order.
-macro_rules! estimate_columns {
-    () => {
-        "id, session_id, created_at, created_by, request, answer,
+/// The columns [`estimate_row`] reads, in its order (also the order of
+/// [`EstimateValues`]).
+pub(crate) const ESTIMATE_COLUMNS: &str = "id, session_id, created_at, created_by, request, answer,
     method, solver, parameterization, estimator, base_from_current, points, iterations,
     converged, residual_rms, residuals, covariance, std_position, std_rotation,
     condition_number, accepted, rejections, velocity_dt, velocity_linear, velocity_angular,
-    underdetermined"
-    };
+    underdetermined";
+
+/// An estimate's columns as they are written, in the order of
+/// [`ESTIMATE_COLUMNS`]: vectors and matrices as JSON text, flags as
+/// booleans (SQLite stores them as 0/1).
+pub(crate) struct EstimateValues {
+    pub id: String,
+    pub session_id: String,
+    pub created_at: i64,
+    pub created_by: Option<String>,
+    pub request: String,
+    pub answer: String,
+    pub method: &'static str,
+    pub solver: String,
+    pub parameterization: String,
+    pub estimator: String,
+    pub base_from_current: String,
+    pub points: String,
+    pub iterations: i64,
+    pub converged: bool,
+    pub residual_rms: Option<f64>,
+    pub residuals: String,
+    pub covariance: Option<String>,
+    pub std_position: Option<String>,
+    pub std_rotation: Option<String>,
+    pub condition_number: Option<f64>,
+    pub accepted: Option<bool>,
+    pub rejections: String,
+    pub velocity_dt: Option<f64>,
+    pub velocity_linear: Option<String>,
+    pub velocity_angular: Option<String>,
+    pub underdetermined: bool,
 }
-const ESTIMATE_COLUMNS: &str = estimate_columns!();
 
-/// The session's latest estimate.
-const LATEST_ESTIMATE: &str = concat!(
-    "SELECT ",
-    estimate_columns!(),
-    " FROM estimates WHERE session_id = ? ORDER BY seq DESC LIMIT 1"
-);
+impl EstimateValues {
+    /// The columns of `e`.
+    pub(crate) fn of(e: &EstimateRecord) -> EstimateValues {
+        let s = &e.estimate;
+        let rejections: Vec<RejectionRow> = s
+            .rejections
+            .iter()
+            .map(|x| RejectionRow {
+                criterion: x.criterion.to_string(),
+                limit: x.limit,
+                value: x.value,
+            })
+            .collect();
+        let covariance = s.covariance.as_ref().map(|c| {
+            to_json(
+                &(0..6)
+                    .map(|i| (0..6).map(|j| c[(i, j)]).collect::<Vec<_>>())
+                    .collect::<Vec<_>>(),
+            )
+        });
+        EstimateValues {
+            id: e.id.clone(),
+            session_id: e.session_id.clone(),
+            created_at: e.created_at,
+            created_by: e.created_by.clone(),
+            request: e.request.clone(),
+            answer: e.answer.clone(),
+            method: s.method.as_str(),
+            solver: s.solver.clone(),
+            parameterization: s.parameterization.clone(),
+            estimator: s.estimator.clone(),
+            base_from_current: to_json(&s.base_from_current.matrix_rows()),
+            points: to_json(&s.points),
+            iterations: s.iterations as i64,
+            converged: s.converged,
+            residual_rms: s.residual_rms,
+            residuals: to_json(&s.residuals),
+            covariance,
+            std_position: s.std_position.as_ref().map(to_json),
+            std_rotation: s.std_rotation.as_ref().map(to_json),
+            condition_number: s.condition_number,
+            accepted: s.accepted,
+            rejections: to_json(&rejections),
+            velocity_dt: s.velocity.as_ref().map(|v| v.dt),
+            velocity_linear: s.velocity.as_ref().map(|v| to_json(&rows3(&v.linear))),
+            velocity_angular: s.velocity.as_ref().map(|v| to_json(&rows3(&v.angular))),
+            underdetermined: s.underdetermined,
+        }
+    }
+}
 
-/// The estimate's row, one `?` per column of [`ESTIMATE_COLUMNS`].
-static INSERT_ESTIMATE: std::sync::LazyLock<String> = std::sync::LazyLock::new(|| {
-    let n = ESTIMATE_COLUMNS.split(',').count();
-    format!(
-        "INSERT INTO estimates ({ESTIMATE_COLUMNS}) VALUES ({})",
-        vec!["?"; n].join(", ")
-    )
-});
+/// A replan's columns as they are written: its samples and sigmas as JSON
+/// text.
+pub(crate) struct ReplanValues {
+    pub joints: String,
+    pub position_sigma: String,
+}
 
-fn estimate_row(r: &impl Columns) -> Result<EstimateRecord> {
+impl ReplanValues {
+    pub(crate) fn of(r: &ReplanRecord) -> ReplanValues {
+        ReplanValues {
+            joints: to_json(&r.joints),
+            position_sigma: to_json(&r.position_sigma),
+        }
+    }
+}
+
+/// The replan columns read after [`SUMMARY_COLUMNS`] for a whole replan
+/// ([`replan_row`]).
+pub(crate) const REPLAN_DETAIL_COLUMNS: &str =
+    "created_by, joints, position_sigma, max_position_sigma";
+
+/// A whole replan: [`SUMMARY_COLUMNS`], then [`REPLAN_DETAIL_COLUMNS`].
+pub(crate) fn replan_row(r: &impl Columns) -> Result<ReplanRecord> {
+    Ok(ReplanRecord {
+        summary: summary_row(r)?,
+        created_by: r.opt_text(8)?,
+        joints: required("joints", json("joints", r.opt_text(9)?)?)?,
+        position_sigma: json("position_sigma", r.opt_text(10)?)?.unwrap_or_default(),
+        max_position_sigma: r.opt_real(11)?,
+    })
+}
+
+pub(crate) fn estimate_row(r: &impl Columns) -> Result<EstimateRecord> {
     let method: String = r.text(6, "method")?;
     let m: [[f64; 4]; 4] = required(
         "base_from_current",
@@ -262,17 +355,17 @@ fn estimate_row(r: &impl Columns) -> Result<EstimateRecord> {
         ),
         points: json("points", r.opt_text(11)?)?.unwrap_or_default(),
         iterations: r.int(12, "iterations")? as usize,
-        converged: r.int(13, "converged")? != 0,
+        converged: r.flag(13, "converged")?,
         residual_rms: r.opt_real(14)?,
         residuals: json("residuals", r.opt_text(15)?)?.unwrap_or_default(),
         covariance,
         std_position: json("std_position", r.opt_text(17)?)?,
         std_rotation: json("std_rotation", r.opt_text(18)?)?,
         condition_number: r.opt_real(19)?,
-        accepted: r.opt_int(20)?.map(|v| v != 0),
+        accepted: r.opt_bool(20)?,
         rejections,
         velocity,
-        underdetermined: r.opt_int(25)?.is_some_and(|v| v != 0),
+        underdetermined: r.opt_bool(25)?.unwrap_or(false),
     };
     Ok(EstimateRecord {
         id: r.text(0, "id")?,
@@ -286,15 +379,10 @@ fn estimate_row(r: &impl Columns) -> Result<EstimateRecord> {
 }
 
 /// The columns [`summary_row`] reads, in its order.
-macro_rules! summary_columns {
-    () => {
-        "id, session_id, estimate_id, created_at, dt, samples, max_position_error, \
-         max_orientation_error"
-    };
-}
-const SUMMARY_COLUMNS: &str = summary_columns!();
+pub(crate) const SUMMARY_COLUMNS: &str =
+    "id, session_id, estimate_id, created_at, dt, samples, max_position_error, max_orientation_error";
 
-fn summary_row(r: &impl Columns) -> Result<ReplanSummaryRecord> {
+pub(crate) fn summary_row(r: &impl Columns) -> Result<ReplanSummaryRecord> {
     Ok(ReplanSummaryRecord {
         id: r.text(0, "id")?,
         session_id: r.text(1, "session_id")?,
@@ -306,201 +394,3 @@ fn summary_row(r: &impl Columns) -> Result<ReplanSummaryRecord> {
         max_orientation_error: r.real(7, "max_orientation_error")?,
     })
 }
-
-/// The replans of a session, oldest first.
-const REPLANS: &str = concat!(
-    "SELECT ",
-    summary_columns!(),
-    " FROM replans WHERE session_id = ? ORDER BY seq"
-);
-
-/// [`Db::replans`] on a `rusqlite` connection.
-pub(super) fn replans_on(
-    c: &rusqlite::Connection,
-    session_id: &str,
-) -> std::result::Result<Vec<ReplanSummaryRecord>, ReadError> {
-    let mut st = c.prepare_cached(REPLANS)?;
-    let mut rows = st.query([session_id])?;
-    let mut out = Vec::new();
-    while let Some(r) = rows.next()? {
-        out.push(summary_row(r)?);
-    }
-    Ok(out)
-}
-
-impl Db {
-    /// Stores an estimate.
-    pub async fn insert_estimate(&self, e: &EstimateRecord) -> Result<()> {
-        let e = e.clone();
-        // A short direct job: the caller waits on it (see `writer`).
-        self.writer
-            .write_direct(Lane::Short, move |c| {
-                let s = &e.estimate;
-                let rejections: Vec<RejectionRow> = s
-                    .rejections
-                    .iter()
-                    .map(|x| RejectionRow {
-                        criterion: x.criterion.to_string(),
-                        limit: x.limit,
-                        value: x.value,
-                    })
-                    .collect();
-                let covariance = s.covariance.as_ref().map(|c| {
-                    to_json(
-                        &(0..6)
-                            .map(|i| (0..6).map(|j| c[(i, j)]).collect::<Vec<_>>())
-                            .collect::<Vec<_>>(),
-                    )
-                });
-                insert_row(
-                    c,
-                    &INSERT_ESTIMATE,
-                    rusqlite::params![
-                        e.id,
-                        e.session_id,
-                        e.created_at,
-                        e.created_by,
-                        e.request,
-                        e.answer,
-                        s.method.as_str(),
-                        s.solver,
-                        s.parameterization,
-                        s.estimator,
-                        to_json(&s.base_from_current.matrix_rows()),
-                        to_json(&s.points),
-                        s.iterations as i64,
-                        s.converged as i64,
-                        s.residual_rms,
-                        to_json(&s.residuals),
-                        covariance,
-                        s.std_position.as_ref().map(to_json),
-                        s.std_rotation.as_ref().map(to_json),
-                        s.condition_number,
-                        s.accepted.map(i64::from),
-                        to_json(&rejections),
-                        s.velocity.as_ref().map(|v| v.dt),
-                        s.velocity.as_ref().map(|v| to_json(&rows3(&v.linear))),
-                        s.velocity.as_ref().map(|v| to_json(&rows3(&v.angular))),
-                        s.underdetermined as i64,
-                    ],
-                )
-            })
-            .await
-    }
-
-    /// The session's latest estimate.
-    pub async fn latest_estimate(&self, session_id: &str) -> Result<Option<EstimateRecord>> {
-        // One indexed row: on the caller's thread (see `readers`).
-        let inline = self.inline.read(|c| {
-            let mut st = c.prepare_cached(LATEST_ESTIMATE)?;
-            let mut rows = st.query([session_id])?;
-            Ok(rows.next()?.map(estimate_row).transpose()?)
-        });
-        if let Some(r) = inline {
-            return r;
-        }
-        let row = sqlx::query(LATEST_ESTIMATE)
-            .bind(session_id)
-            .fetch_optional(&self.pool)
-            .await?;
-        row.as_ref().map(estimate_row).transpose()
-    }
-
-    /// The session's estimates, newest first (by insertion order), at most
-    /// `limit`.
-    pub async fn list_estimates(
-        &self,
-        session_id: &str,
-        limit: i64,
-    ) -> Result<Vec<EstimateRecord>> {
-        let rows = sqlx::query(&format!(
-            "SELECT {ESTIMATE_COLUMNS} FROM estimates
-             WHERE session_id = ? ORDER BY seq DESC LIMIT ?"
-        ))
-        .bind(session_id)
-        .bind(limit)
-        .fetch_all(&self.pool)
-        .await?;
-        rows.iter().map(estimate_row).collect()
-    }
-
-    /// One estimate of the session, `None` when `id` is not one of its
-    /// estimates (another session's estimate is not found either).
-    pub async fn get_estimate(&self, session_id: &str, id: &str) -> Result<Option<EstimateRecord>> {
-        let row = sqlx::query(&format!(
-            "SELECT {ESTIMATE_COLUMNS} FROM estimates WHERE session_id = ? AND id = ?"
-        ))
-        .bind(session_id)
-        .bind(id)
-        .fetch_optional(&self.pool)
-        .await?;
-        row.as_ref().map(estimate_row).transpose()
-    }
-
-    /// Stores a replan.
-    pub async fn insert_replan(&self, r: &ReplanRecord) -> Result<()> {
-        let r = r.clone();
-        // A short direct job: the caller waits on it (see `writer`).
-        self.writer
-            .write_direct(Lane::Short, move |c| {
-                let s = &r.summary;
-                insert_row(
-                    c,
-                    "INSERT INTO replans (id, session_id, estimate_id, created_at, created_by,
-                                          dt, samples, joints, max_position_error,
-                                          max_orientation_error, position_sigma,
-                                          max_position_sigma)
-                     VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                    rusqlite::params![
-                        s.id,
-                        s.session_id,
-                        s.estimate_id,
-                        s.created_at,
-                        r.created_by,
-                        s.dt,
-                        s.samples as i64,
-                        to_json(&r.joints),
-                        s.max_position_error,
-                        s.max_orientation_error,
-                        to_json(&r.position_sigma),
-                        r.max_position_sigma,
-                    ],
-                )
-            })
-            .await
-    }
-
-    /// Replan summaries of a session, oldest first.
-    pub async fn replans(&self, session_id: &str) -> Result<Vec<ReplanSummaryRecord>> {
-        let rows = sqlx::query(REPLANS)
-            .bind(session_id)
-            .fetch_all(&self.pool)
-            .await?;
-        rows.iter().map(summary_row).collect()
-    }
-
-    /// One replan of the session with its samples.
-    pub async fn get_replan(&self, session_id: &str, id: &str) -> Result<Option<ReplanRecord>> {
-        let row = sqlx::query(&format!(
-            "SELECT {SUMMARY_COLUMNS}, created_by, joints, position_sigma, max_position_sigma
-             FROM replans WHERE session_id = ? AND id = ?"
-        ))
-        .bind(session_id)
-        .bind(id)
-        .fetch_optional(&self.pool)
-        .await?;
-        row.map(|r| {
-            Ok(ReplanRecord {
-                summary: summary_row(&r)?,
-                created_by: r.try_get(8)?,
-                joints: required("joints", json("joints", r.try_get(9)?)?)?,
-                position_sigma: json("position_sigma", r.try_get(10)?)?.unwrap_or_default(),
-                max_position_sigma: r.try_get(11)?,
-            })
-        })
-        .transpose()
-    }
-}
-
-#[cfg(test)]
-mod tests;

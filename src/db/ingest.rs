@@ -1,17 +1,19 @@
-//! Storing a measurement batch: one bulk write job that checks the
-//! idempotency key, inserts the batch with its samples (one JSON text in
-//! the batch's row, encoded before the job reaches the writer; see
-//! `migrations/0007_samples_in_batches.sql`), and updates the session's
-//! counters and per-point state, all in the writer's transaction, on the
-//! writer's thread with prepared statements (no round trip to another
-//! thread). The answer's counts come from the counters;
-//! no sample is read back. The idempotency key is checked only there, in
-//! the writer's transaction: a retry in the same group as the first try
-//! finds it, and a committed key costs no extra read on every upload.
+//! A measurement batch as the adapters store it, whichever the engine:
+//! the samples encoded as one JSON text for the batch's row (migration
+//! 0007 of SQLite, the same column in PostgreSQL's schema), the batch's
+//! points, and how the session's counters and per-point state change
+//! with it ([`NewBatch::apply`]).
+//!
+//! Each adapter stores a batch all or nothing, in one transaction with the
+//! session's counters and points, and checks its idempotency key there:
+//! SQLite in the single writer's transaction (`sqlite::ingest`),
+//! PostgreSQL in one statement guarded by the counters it was computed
+//! from (`postgres::ingest`). The answer's counts come from the counters;
+//! no sample is read back.
 
 use std::collections::BTreeMap;
 
-use super::{new_id, now_ms, BatchOutcome, Counts, Db, Result};
+use super::{Counts, Lane, Result};
 use crate::session::{Frame, Sample};
 
 /// What makes a point of a session count as a pair; the rule of
@@ -28,11 +30,11 @@ pub struct Pairing {
 
 /// What is known of one point of a session.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
-struct PointState {
-    original: bool,
-    current: bool,
+pub(crate) struct PointState {
+    pub original: bool,
+    pub current: bool,
     /// The latest current sample has an image point.
-    current_image: bool,
+    pub current_image: bool,
 }
 
 impl Pairing {
@@ -49,10 +51,10 @@ impl Pairing {
 /// A point of the batch: its state from the batch alone, and the index in
 /// the batch of its last sample in each frame.
 #[derive(Debug, Clone, Copy, Default)]
-struct BatchPoint {
-    state: PointState,
-    original_idx: Option<i64>,
-    current_idx: Option<i64>,
+pub(crate) struct BatchPoint {
+    pub state: PointState,
+    pub original_idx: Option<i64>,
+    pub current_idx: Option<i64>,
 }
 
 /// A sample as it is stored in its batch's `samples` array: `[frame,
@@ -68,7 +70,7 @@ type StoredSample<'a> = (
 );
 
 /// The `samples` text of a batch (see [`StoredSample`]).
-pub(super) fn encode_samples(samples: &[Sample]) -> String {
+pub(crate) fn encode_samples(samples: &[Sample]) -> String {
     let rows: Vec<StoredSample<'_>> = samples
         .iter()
         .map(|s| {
@@ -98,7 +100,7 @@ type ReadSample<'a> = (
 
 /// The samples of a batch's `samples` text, in their order in the batch;
 /// appended to `into`.
-pub(super) fn decode_samples(text: &str, into: &mut Vec<Sample>) -> Result<()> {
+pub(crate) fn decode_samples(text: &str, into: &mut Vec<Sample>) -> Result<()> {
     let bad = |why: String| sqlx::Error::Decode(format!("column samples: {why}").into());
     let rows: Vec<ReadSample<'_>> = serde_json::from_str(text).map_err(|e| bad(e.to_string()))?;
     into.reserve(rows.len());
@@ -115,262 +117,79 @@ pub(super) fn decode_samples(text: &str, into: &mut Vec<Sample>) -> Result<()> {
     Ok(())
 }
 
-struct BatchJob {
-    session_id: String,
-    key: Option<String>,
-    fingerprint: String,
-    frame: Frame,
+/// The samples of batch rows (their `samples` text), in the rows' order.
+pub(crate) fn batch_samples(texts: impl IntoIterator<Item = String>) -> Result<Vec<Sample>> {
+    let mut out = Vec::new();
+    for text in texts {
+        decode_samples(&text, &mut out)?;
+    }
+    Ok(out)
+}
+
+/// Of samples in the order they were stored, the last of each point and
+/// frame, in that order (what [`crate::session::SessionSpec::latest`]
+/// keeps).
+pub(crate) fn latest_of(all: Vec<Sample>) -> Vec<Sample> {
+    let mut seen = std::collections::BTreeSet::new();
+    let mut latest: Vec<Sample> = all
+        .into_iter()
+        .rev()
+        .filter(|s| seen.insert((s.point, s.frame)))
+        .collect();
+    latest.reverse();
+    latest
+}
+
+/// Makes a batch's JSON answer from its id and the session's counts after
+/// it (stored with the batch, replayed for a retried key). An adapter may
+/// call it more than once for one batch (PostgreSQL computes a batch again
+/// when another instance stored one into the same session meanwhile); the
+/// answer stored is the last one made.
+pub type Respond = Box<dyn Fn(&str, Counts) -> String + Send + Sync>;
+
+/// A batch to store, as the adapters receive it.
+pub struct NewBatch {
+    /// Whether it waits with the other batches or ahead of them (the
+    /// SQLite writer's lanes; PostgreSQL has no single writer to queue
+    /// for and ignores it).
+    pub lane: Lane,
+    pub session_id: String,
+    pub key: Option<String>,
+    /// SHA-256 of the canonical request body.
+    pub fingerprint: String,
+    pub frame: Frame,
     /// The samples, encoded ([`encode_samples`]).
-    samples: String,
+    pub samples: String,
     /// Samples in each frame.
-    n_original: i64,
-    n_current: i64,
+    pub n_original: i64,
+    pub n_current: i64,
     /// Each point of the batch.
-    points: BTreeMap<i64, BatchPoint>,
-    pairing: Pairing,
+    pub(crate) points: BTreeMap<i64, BatchPoint>,
+    pub pairing: Pairing,
     /// Id of the token that stored it.
-    created_by: Option<String>,
+    pub created_by: Option<String>,
+    pub respond: Respond,
 }
 
-impl BatchJob {
-    /// Runs on the write connection itself, on the writer's thread (a bulk
-    /// job): reads what the batch depends on (a batch stored under the key,
-    /// the session's counters, the last batch number, the state of the
-    /// batch's points), then writes the counters, the batch with its
-    /// samples and the points' state, each with a prepared statement the
-    /// writer keeps from group to group.
-    fn run(
-        self,
-        c: &rusqlite::Connection,
-        respond: impl FnOnce(&str, Counts) -> String,
-    ) -> rusqlite::Result<BatchOutcome> {
-        use rusqlite::OptionalExtension;
-        if let Some(key) = &self.key {
-            let earlier: Option<(String, String)> = c
-                .prepare_cached(
-                    "SELECT fingerprint, response FROM batches
-                     WHERE session_id = ?1 AND idempotency_key = ?2",
-                )?
-                .query_row((&self.session_id, key), |r| Ok((r.get(0)?, r.get(1)?)))
-                .optional()?;
-            if let Some((fp, response)) = earlier {
-                return Ok(if fp == self.fingerprint {
-                    BatchOutcome::Replayed(response)
-                } else {
-                    BatchOutcome::Conflict
-                });
-            }
-        }
-        let before = c
-            .prepare_cached(
-                "SELECT batches, original, current, pairs FROM session_counters
-                 WHERE session_id = ?1",
-            )?
-            .query_row([&self.session_id], |r| {
-                Ok(Counts {
-                    batches: r.get(0)?,
-                    original: r.get(1)?,
-                    current: r.get(2)?,
-                    pairs: r.get(3)?,
-                })
-            })
-            .optional()?
-            .unwrap_or_default();
-        let last_seq: i64 = c
-            .prepare_cached("SELECT seq FROM sqlite_sequence WHERE name = 'batches'")?
-            .query_row([], |r| r.get(0))
-            .optional()?
-            .unwrap_or(0);
-
-        // The new state of the batch's points and the change of pairs: the
-        // session's points in the batch's range of labels, in one range
-        // read of the primary key.
-        let mut known: BTreeMap<i64, PointState> = BTreeMap::new();
-        if let (Some((&lo, _)), Some((&hi, _))) =
-            (self.points.first_key_value(), self.points.last_key_value())
-        {
-            let mut st = c.prepare_cached(
-                "SELECT point, original, current, current_image FROM session_points
-                 WHERE session_id = ?1 AND point BETWEEN ?2 AND ?3",
-            )?;
-            let mut rows = st.query((&self.session_id, lo, hi))?;
-            while let Some(r) = rows.next()? {
-                let point: i64 = r.get(0)?;
-                if self.points.contains_key(&point) {
-                    known.insert(
-                        point,
-                        PointState {
-                            original: r.get(1)?,
-                            current: r.get(2)?,
-                            current_image: r.get(3)?,
-                        },
-                    );
-                }
-            }
-        }
-        let mut pairs_delta = 0i64;
-        let mut after_batch: Vec<(i64, PointState, BatchPoint)> =
-            Vec::with_capacity(self.points.len());
-        for (&point, bp) in &self.points {
-            let from_batch = &bp.state;
-            let was = known.get(&point).copied().unwrap_or_default();
-            let after = PointState {
-                original: was.original || from_batch.original,
-                current: was.current || from_batch.current,
-                current_image: if from_batch.current {
-                    from_batch.current_image
-                } else {
-                    was.current_image
-                },
-            };
-            pairs_delta += i64::from(self.pairing.paired(point, after))
-                - i64::from(self.pairing.paired(point, was));
-            after_batch.push((point, after, *bp));
-        }
-        let (n_original, n_current) = (self.n_original, self.n_current);
-        let counts = Counts {
-            batches: before.batches + 1,
-            original: before.original + n_original,
-            current: before.current + n_current,
-            pairs: before.pairs + pairs_delta,
-        };
-        // The single writer is the only one numbering batches: the next
-        // number is the last one given (AUTOINCREMENT's record) plus one.
-        let seq = last_seq + 1;
-        let batch_id = new_id("bat");
-        let response = respond(&batch_id, counts);
-
-        c.prepare_cached(
-            "INSERT INTO session_counters (session_id, batches, original, current, pairs)
-             VALUES (?1, ?2, ?3, ?4, ?5)
-             ON CONFLICT (session_id) DO UPDATE SET
-                 batches = excluded.batches,
-                 original = excluded.original,
-                 current = excluded.current,
-                 pairs = excluded.pairs",
-        )?
-        .execute((
-            &self.session_id,
-            counts.batches,
-            counts.original,
-            counts.current,
-            counts.pairs,
-        ))?;
-        c.prepare_cached(
-            "INSERT INTO batches (seq, id, session_id, frame, idempotency_key, fingerprint, response,
-                                  created_at, created_by, samples)
-             VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10)",
-        )?
-        .execute((
-            seq,
-            &batch_id,
-            &self.session_id,
-            self.frame.as_str(),
-            &self.key,
-            &self.fingerprint,
-            &response,
-            now_ms(),
-            &self.created_by,
-            &self.samples,
-        ))?;
-        insert_many(c, &POINTS_SQL, &after_batch, |st, at, _, (p, state, bp)| {
-            st.raw_bind_parameter(at, &self.session_id)?;
-            st.raw_bind_parameter(at + 1, p)?;
-            st.raw_bind_parameter(at + 2, state.original)?;
-            st.raw_bind_parameter(at + 3, state.current)?;
-            st.raw_bind_parameter(at + 4, state.current_image)?;
-            st.raw_bind_parameter(at + 5, bp.original_idx.map(|_| seq))?;
-            st.raw_bind_parameter(at + 6, bp.original_idx)?;
-            st.raw_bind_parameter(at + 7, bp.current_idx.map(|_| seq))?;
-            st.raw_bind_parameter(at + 8, bp.current_idx)
-        })?;
-        Ok(BatchOutcome::Stored(response))
+impl std::fmt::Debug for NewBatch {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("NewBatch")
+            .field("session_id", &self.session_id)
+            .field("key", &self.key)
+            .field("samples", &(self.n_original + self.n_current))
+            .finish()
     }
 }
 
-/// A multi-row `INSERT`: `head`, then `VALUES` with `cols` parameters a
-/// row, then `tail`; its statement texts for 1, 2, 4, … [`MOST_ROWS`] rows,
-/// made once.
-struct MultiInsert {
-    cols: usize,
-    /// `sql[k]`: the statement for `2^k` rows.
-    sql: Vec<String>,
-}
+/// A point's state after a batch, with the batch's indices of its last
+/// samples (the pointers of `session_points`).
+pub(crate) type PointAfter = (i64, PointState, BatchPoint);
 
-/// Most rows in one statement (9 parameters a row: 288 of SQLite's 32,766).
-const MOST_ROWS: usize = 32;
-
-impl MultiInsert {
-    fn new(head: &str, cols: usize, tail: &str) -> MultiInsert {
-        let row = format!("({})", vec!["?"; cols].join(", "));
-        let sql = (0..=MOST_ROWS.trailing_zeros())
-            .map(|k| {
-                format!(
-                    "{head} VALUES {} {tail}",
-                    vec![row.as_str(); 1 << k].join(", ")
-                )
-            })
-            .collect();
-        MultiInsert { cols, sql }
-    }
-}
-
-static POINTS_SQL: std::sync::LazyLock<MultiInsert> = std::sync::LazyLock::new(|| {
-    MultiInsert::new(
-        "INSERT INTO session_points (session_id, point, original, current, current_image,
-                                     original_seq, original_idx, current_seq, current_idx)",
-        9,
-        // `WHERE true` is not needed after VALUES; the upsert keeps the
-        // pointers of a frame the batch has no sample in.
-        "ON CONFLICT (session_id, point) DO UPDATE SET
-             original = excluded.original,
-             current = excluded.current,
-             current_image = excluded.current_image,
-             original_seq = coalesce(excluded.original_seq, original_seq),
-             original_idx = coalesce(excluded.original_idx, original_idx),
-             current_seq = coalesce(excluded.current_seq, current_seq),
-             current_idx = coalesce(excluded.current_idx, current_idx)",
-    )
-});
-
-/// Inserts `rows` with `m`'s statements: as many rows a statement as the
-/// largest power of two not above what is left (at most [`MOST_ROWS`]), so
-/// the 18 points of a batch take two statements (16 + 2 rows) and a few cached
-/// statements serve every batch size. `bind(statement, first parameter,
-/// index of the row in rows, row)` binds one row's parameters.
-fn insert_many<R>(
-    c: &rusqlite::Connection,
-    m: &MultiInsert,
-    rows: &[R],
-    bind: impl Fn(&mut rusqlite::Statement<'_>, usize, usize, &R) -> rusqlite::Result<()>,
-) -> rusqlite::Result<()> {
-    let mut done = 0;
-    while done < rows.len() {
-        let left = rows.len() - done;
-        let k = (left.min(MOST_ROWS)).ilog2() as usize;
-        let n = 1 << k;
-        let mut st = c.prepare_cached(&m.sql[k])?;
-        for (j, row) in rows[done..done + n].iter().enumerate() {
-            bind(&mut st, j * m.cols + 1, done + j, row)?;
-        }
-        st.raw_execute()?;
-        done += n;
-    }
-    Ok(())
-}
-
-impl Db {
-    /// Stores a batch of samples (all of them or none), with its
-    /// idempotency record, in the writer's next group. With `key`, a batch
-    /// already stored under the same key is replayed (same `fingerprint`)
-    /// or refused (another fingerprint), and nothing is written.
-    /// `respond(batch_id, counts after the batch)` makes the JSON answer,
-    /// stored with the batch; the counts' `pairs` follow `pairing`. `lane`
-    /// says whether it waits with the other batches or ahead of them.
+impl NewBatch {
+    /// The batch of `samples` (all of `frame`).
     #[allow(clippy::too_many_arguments)]
-    pub async fn store_batch(
-        &self,
-        lane: super::writer::Lane,
+    pub fn new(
+        lane: Lane,
         session_id: &str,
         key: Option<&str>,
         fingerprint: &str,
@@ -378,8 +197,8 @@ impl Db {
         samples: &[Sample],
         pairing: Pairing,
         created_by: Option<String>,
-        respond: impl FnOnce(&str, Counts) -> String + Send + 'static,
-    ) -> Result<BatchOutcome> {
+        respond: Respond,
+    ) -> NewBatch {
         let mut points: BTreeMap<i64, BatchPoint> = BTreeMap::new();
         let mut n_original = 0;
         for (i, s) in samples.iter().enumerate() {
@@ -397,7 +216,8 @@ impl Db {
                 }
             }
         }
-        let job = BatchJob {
+        NewBatch {
+            lane,
             session_id: session_id.to_string(),
             key: key.map(str::to_string),
             fingerprint: fingerprint.to_string(),
@@ -408,11 +228,50 @@ impl Db {
             points,
             pairing,
             created_by,
+            respond,
+        }
+    }
+
+    /// The smallest and largest point label of the batch.
+    pub(crate) fn point_range(&self) -> Option<(i64, i64)> {
+        Some((
+            *self.points.first_key_value()?.0,
+            *self.points.last_key_value()?.0,
+        ))
+    }
+
+    /// The session's counters after this batch, and the new state of each
+    /// of its points, from the counters `before` and the stored state of
+    /// the batch's points (`known`; a point not in it has none yet).
+    pub(crate) fn apply(
+        &self,
+        before: Counts,
+        known: &BTreeMap<i64, PointState>,
+    ) -> (Counts, Vec<PointAfter>) {
+        let mut pairs_delta = 0i64;
+        let mut after_batch = Vec::with_capacity(self.points.len());
+        for (&point, bp) in &self.points {
+            let from_batch = &bp.state;
+            let was = known.get(&point).copied().unwrap_or_default();
+            let after = PointState {
+                original: was.original || from_batch.original,
+                current: was.current || from_batch.current,
+                current_image: if from_batch.current {
+                    from_batch.current_image
+                } else {
+                    was.current_image
+                },
+            };
+            pairs_delta += i64::from(self.pairing.paired(point, after))
+                - i64::from(self.pairing.paired(point, was));
+            after_batch.push((point, after, *bp));
+        }
+        let counts = Counts {
+            batches: before.batches + 1,
+            original: before.original + self.n_original,
+            current: before.current + self.n_current,
+            pairs: before.pairs + pairs_delta,
         };
-        self.writer
-            .write_direct(lane, move |c| {
-                job.run(c, respond).map_err(super::writer::sqlite_error)
-            })
-            .await
+        (counts, after_batch)
     }
 }

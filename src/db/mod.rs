@@ -1,58 +1,71 @@
-//! SQLite storage through sqlx: robots, sessions, measurement batches and
-//! their samples, estimates and replans, and the idempotency records of
-//! batches.
+//! Storage: robots, sessions, measurement batches and their samples,
+//! estimates and replans, cells and token hashes, and the idempotency
+//! records of batches, as domain records (never the API's JSON).
 //!
-//! Every connection runs in WAL mode with `synchronous=FULL`, foreign keys
-//! on and a busy timeout (the pragmas are set by the connect options, so on
-//! every connection), except the write connection's commits, which leave
-//! the sync of the WAL to the writer's sync thread. All writes go through
-//! the single [`writer::Writer`]: one task owning the only write
-//! connection, which commits every write waiting in one transaction (group
-//! commit, each write in its own savepoint) and answers each once its WAL
-//! frames are synced to disk; see
-//! [`writer`] for how to add a write. Reads use a separate pool of
-//! read-only connections and, with WAL, never wait for the writer; the
-//! few indexed reads of a session's view run on the caller's thread on
-//! read-only connections of their own (see [`readers`]).
+//! Storage is a port ([`Storage`], in [`port`]) with two adapters:
 //!
-//! The WAL is checkpointed by a task on a connection of its own, not by
-//! the commit that fills it (see `checkpoint`).
+//! - `sqlite` (the default, embedded, nothing to install): one process
+//!   serves one file, through the single writer with group commit (see
+//!   `sqlite::writer`); a second process on the same file refuses to
+//!   start ([`OpenError::InUse`]).
+//! - `postgres`: a connection pool on one PostgreSQL database, which any
+//!   number of recal instances may share; everything that must hold across
+//!   them lives in the database under unique constraints and transactions
+//!   (see `postgres`).
+//!
+//! [`Db`] is the handle the rest of the program holds: cheap to clone, the
+//! same methods whichever adapter runs. [`Db::connect`] opens the one a
+//! [`Location`] names and runs its migrations (`migrations/sqlite`,
+//! `migrations/postgres`).
 //!
 //! A session's measurement counts (batches, samples per frame, pairs) are
 //! counters kept with the session (`session_counters`, with the per-point
 //! state behind the pairs in `session_points`), updated in the same
 //! transaction as the batch; nothing reads the samples back to count them.
-//! A batch's samples are one JSON text in its own row (`batches.samples`,
-//! migration 0007): an upload inserts one row, not one per sample, and a
-//! session's samples are its batches' in order.
+//! A batch's samples are one JSON text in its own row (`batches.samples`):
+//! an upload inserts one row, not one per sample, and a session's samples
+//! are its batches' in order.
 
-use std::path::Path;
-use std::str::FromStr;
+use std::sync::Arc;
 use std::time::Duration;
 
-use sqlx::sqlite::{
-    SqliteConnectOptions, SqliteJournalMode, SqlitePool, SqlitePoolOptions, SqliteSynchronous,
-};
-use sqlx::{ConnectOptions, Row};
-
-use crate::session::{Acceptance, Method, Sample, SessionSpec};
+use crate::session::{Acceptance, Frame, Method, Sample, SessionSpec};
 
 pub mod cells;
-mod checkpoint;
 mod estimates;
 mod ingest;
-pub mod readers;
+mod location;
+pub mod port;
+mod postgres;
 pub mod records;
-pub mod writer;
+mod rows;
+mod sqlite;
 
 pub use estimates::{EstimateRecord, ReplanRecord, ReplanSummaryRecord, StoredEstimate};
-pub use ingest::Pairing;
-use readers::{Columns, InlineReaders, ReadError};
+pub use ingest::{NewBatch, Pairing, Respond};
+pub use location::{Location, DEFAULT as DEFAULT_LOCATION};
+pub use port::Storage;
 pub use records::{Stored, StoredCamera, StoredGrid, StoredRobot};
-use writer::Writer;
+/// The SQLite adapter's single writer (its lanes, [`Lane`], are also how
+/// an upload says how urgent it is, whichever the engine).
+pub use sqlite::writer;
 
 /// Result of the storage layer.
 pub type Result<T> = std::result::Result<T, sqlx::Error>;
+
+/// Which line a write waits in on the SQLite adapter's single writer:
+/// with the measurement batches, or ahead of them. PostgreSQL has no
+/// single writer; there every write is sent at once.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Lane {
+    /// With the measurement batches, in order; groups as large as what
+    /// waits.
+    Bulk,
+    /// Ahead of the batches, as a short write: in the next group, which
+    /// stays short. For the single rows a client waits on (an estimate, a
+    /// replan) and a control loop's urgent batches.
+    Short,
+}
 
 /// A stored robot.
 #[derive(Debug, Clone)]
@@ -147,7 +160,7 @@ pub struct Counts {
     pub pairs: i64,
 }
 
-/// What `GET /v1/sessions/{id}` shows of a session, read in one query.
+/// What `GET /v1/sessions/{id}` shows of a session, read in one snapshot.
 #[derive(Debug, Clone)]
 pub struct SessionView {
     pub record: SessionRecord,
@@ -204,325 +217,151 @@ pub fn now_ms() -> i64 {
         .unwrap_or(0)
 }
 
-/// Connections of the read pool.
-pub const READERS: u32 = 8;
+/// A new id with a readable prefix, e.g. `ses_0193c1…`: a UUID v7 (RFC
+/// 9562), whose first 48 bits are the time in milliseconds and the rest
+/// random bits (and the uuid crate's counter within a millisecond). New
+/// ids sort after older ones, so each table's index of ids grows at its
+/// end: a measurement batch's id no longer dirties a page of its own
+/// somewhere in the batches' index, and the WAL written per upload (64
+/// clients) fell from 40–42 kB to 35–37 kB. Ids name records; nothing
+/// secret is made of them (tokens are drawn from the OS's generator in
+/// `api::auth`). Unique across instances: 74 random bits per millisecond.
+pub fn new_id(prefix: &str) -> String {
+    format!("{prefix}_{}", uuid::Uuid::now_v7().simple())
+}
 
-/// The database: a pool of read-only connections and the single writer.
+/// Default of [`Options::timeout`].
+pub const DEFAULT_TIMEOUT: Duration = Duration::from_secs(2);
+
+/// Default of [`Options::pool`].
+pub const DEFAULT_POOL: u32 = 16;
+
+/// How to open a database.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Options {
+    /// Longest wait for a connection of the pool, a new connection
+    /// included (`--database-timeout`): a database that cannot be reached
+    /// is answered 503 within it.
+    pub timeout: Duration,
+    /// Most connections to PostgreSQL this instance opens
+    /// (`--database-pool`); SQLite's are fixed (the writer's and
+    /// [`sqlite::READERS`] readers).
+    pub pool: u32,
+}
+
+impl Default for Options {
+    fn default() -> Options {
+        Options {
+            timeout: DEFAULT_TIMEOUT,
+            pool: DEFAULT_POOL,
+        }
+    }
+}
+
+/// Why a database could not be opened.
+#[derive(Debug, thiserror::Error)]
+pub enum OpenError {
+    /// The SQLite file is served by another process.
+    #[error("{0}")]
+    InUse(String),
+    #[error(transparent)]
+    Database(#[from] sqlx::Error),
+    #[error("migrating the database: {0}")]
+    Migrate(#[from] sqlx::migrate::MigrateError),
+}
+
+impl From<OpenError> for sqlx::Error {
+    fn from(e: OpenError) -> sqlx::Error {
+        match e {
+            OpenError::InUse(why) => sqlx::Error::Configuration(why.into()),
+            OpenError::Database(e) => e,
+            OpenError::Migrate(e) => sqlx::Error::Migrate(Box::new(e)),
+        }
+    }
+}
+
+/// The database: a handle over one adapter of the storage port.
 #[derive(Debug, Clone)]
 pub struct Db {
-    pool: SqlitePool,
-    /// Short reads on the caller's thread (see [`readers`]).
-    inline: std::sync::Arc<InlineReaders>,
-    writer: Writer,
-    checkpointer: std::sync::Arc<checkpoint::Checkpointer>,
-}
-
-/// The session, its counters and its latest estimate's answer, by id.
-const SESSION_VIEW: &str = "SELECT s.id, s.method, s.label, s.robot_id, s.robot, s.grid, s.camera,
-            s.created_at, s.cell_id, s.created_by, s.acceptance,
-            c.batches, c.original, c.current, c.pairs,
-            (SELECT e.answer FROM estimates e WHERE e.session_id = s.id
-             ORDER BY e.seq DESC LIMIT 1)
-     FROM sessions s LEFT JOIN session_counters c ON c.session_id = s.id
-     WHERE s.id = ?";
-
-/// The batches holding a session's latest sample of some point and frame,
-/// in order (see [`Db::latest_samples`]).
-const LATEST_BATCHES: &str = "SELECT samples FROM batches
-     WHERE session_id = ?1 AND seq IN (
-         SELECT original_seq FROM session_points WHERE session_id = ?1
-         UNION
-         SELECT current_seq FROM session_points WHERE session_id = ?1)
-     ORDER BY seq";
-
-/// A row of [`SESSION_VIEW`], without the replans.
-fn session_view_row(r: &impl Columns) -> Result<SessionView> {
-    Ok(SessionView {
-        counts: Counts {
-            batches: r.opt_int(11)?.unwrap_or(0),
-            original: r.opt_int(12)?.unwrap_or(0),
-            current: r.opt_int(13)?.unwrap_or(0),
-            pairs: r.opt_int(14)?.unwrap_or(0),
-        },
-        latest_estimate: r.opt_text(15)?,
-        replans: Vec::new(),
-        record: Db::session_row(r)?,
-    })
-}
-
-/// [`Db::session_view`] on a `rusqlite` connection.
-fn session_view_on(
-    c: &rusqlite::Connection,
-    id: &str,
-) -> std::result::Result<Option<SessionView>, ReadError> {
-    // One read transaction: the replans are those of the same commit.
-    let tx = c.unchecked_transaction()?;
-    let mut view = {
-        let mut st = tx.prepare_cached(SESSION_VIEW)?;
-        let mut rows = st.query([id])?;
-        match rows.next()? {
-            Some(r) => session_view_row(r)?,
-            None => return Ok(None),
-        }
-    };
-    view.replans = estimates::replans_on(&tx, id)?;
-    Ok(Some(view))
-}
-
-/// Syncs the directory holding the database file at `path` (its entries:
-/// the database, its WAL).
-fn sync_dir_of(path: &Path) -> Result<()> {
-    let dir = match path.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d,
-        _ => Path::new("."),
-    };
-    std::fs::File::open(dir)?.sync_all()?;
-    Ok(())
+    store: Arc<dyn Storage>,
 }
 
 impl Db {
-    /// Opens (creating if missing) the database at `path`, runs the
-    /// migrations on the write connection, starts the writer and opens the
-    /// read pool.
-    pub async fn open(path: &Path) -> Result<Db> {
-        Db::open_with(path, checkpoint::WalLimits::default()).await
+    /// Opens (creating if missing) the SQLite database at `path`, runs the
+    /// migrations, starts the writer and opens the read pool.
+    pub async fn open(path: &std::path::Path) -> Result<Db> {
+        Ok(Db::connect(&Location::Sqlite(path.to_path_buf()), Options::default()).await?)
     }
 
-    /// [`Db::open`] with other limits on the WAL (tests).
-    pub(crate) async fn open_with(path: &Path, wal: checkpoint::WalLimits) -> Result<Db> {
-        let opts = SqliteConnectOptions::from_str("sqlite:")?
-            .filename(path)
-            .create_if_missing(true)
-            .journal_mode(SqliteJournalMode::Wal)
-            .synchronous(SqliteSynchronous::Full)
-            .foreign_keys(true)
-            .busy_timeout(Duration::from_secs(10));
-        let mut conn = opts.connect().await?;
-        sqlx::migrate!("./migrations").run(&mut conn).await?;
-        // Checkpoints run on their own connection (see [`checkpoint`]).
-        // The writer keeps the savepoints' sub-journals in memory (each
-        // job of a group has one; on disk, every page a job first touches
-        // is written to a temporary file: the writer's pwrite calls in a
-        // profile). Its page cache is SQLite's default of ~2 MiB: with
-        // 64 MiB, 4.8 % of the server's CPU (64 clients uploading) went to
-        // `pcache1TruncateUnsafe` scanning the whole cache at the end of
-        // every transaction (b-tree balancing leaves a page keyed past the
-        // end of the file, so the truncate cannot take its short path), and
-        // 0.3 % with 2 MiB; pages it no longer holds are read back from the
-        // OS's cache, and a group larger than it spills into the WAL before
-        // its commit, which is still one transaction.
-        // Its commits do not wait for the disk (`synchronous = NORMAL`):
-        // the writer's sync thread syncs the WAL after each group, while
-        // the next one runs, and answers a write only then (see
-        // [`writer`]).
-        // When the WAL starts over (see [`checkpoint`]), a file grown past
-        // `kept_bytes` in a burst is truncated to that.
-        sqlx::query(&format!(
-            "PRAGMA wal_autocheckpoint = 0; PRAGMA temp_store = MEMORY;
-             PRAGMA synchronous = NORMAL; PRAGMA journal_size_limit = {}",
-            wal.kept_bytes()
-        ))
-        .execute(&mut conn)
-        .await?;
-        // The WAL file was made by the migrations: its directory entry is
-        // made durable once, before any write is acknowledged.
-        sync_dir_of(path)?;
-        let writer = Writer::start(conn, writer::sync_wal_of(path))?;
-        let checkpointer = std::sync::Arc::new(checkpoint::Checkpointer::start(
-            opts.connect().await?,
-            writer.committed(),
-            writer.wal_restart(),
-            wal,
-        ));
-        let pool = SqlitePoolOptions::new()
-            .max_connections(READERS)
-            .acquire_timeout(Duration::from_secs(15))
-            .connect_with(opts.create_if_missing(false).read_only(true))
-            .await?;
-        Ok(Db {
-            pool,
-            inline: std::sync::Arc::new(InlineReaders::new(path)),
-            writer,
-            checkpointer,
-        })
+    /// Opens the database at `location` and runs its migrations (on
+    /// PostgreSQL under the migrator's advisory lock: of several instances
+    /// starting at once, one migrates and the others wait).
+    pub async fn connect(
+        location: &Location,
+        options: Options,
+    ) -> std::result::Result<Db, OpenError> {
+        let store: Arc<dyn Storage> = match location {
+            Location::Sqlite(path) => Arc::new(sqlite::SqliteStore::open(path, options).await?),
+            Location::Postgres(url) => Arc::new(postgres::PgStore::connect(url, options).await?),
+        };
+        Ok(Db { store })
     }
 
-    /// Groups and jobs the writer has committed since the database was
-    /// opened.
-    pub fn writer_stats(&self) -> writer::WriterStats {
-        self.writer.stats()
+    /// A handle over an adapter (tests of the port).
+    pub fn from_store(store: Arc<dyn Storage>) -> Db {
+        Db { store }
     }
 
-    /// The single writer, for write jobs of other modules (see [`writer`]).
-    pub fn writer(&self) -> &Writer {
-        &self.writer
-    }
-
-    /// Reads from now on go through the pool (tests of that path).
-    #[cfg(test)]
-    pub(crate) fn close_inline_readers(&self) {
-        self.inline.close();
+    /// `sqlite` or `postgres`.
+    pub fn engine(&self) -> &'static str {
+        self.store.engine()
     }
 
     /// Whether the database answers.
     pub async fn ping(&self) -> Result<()> {
-        sqlx::query("SELECT 1")
-            .execute(&self.pool)
-            .await
-            .map(|_| ())
+        self.store.ping().await
     }
 
-    /// Finishes the writes sent, closes the writer (checkpointing the WAL)
-    /// and the read pool.
+    /// Finishes the writes sent and closes the database.
     pub async fn close(&self) {
-        self.inline.close();
-        self.pool.close().await;
-        self.checkpointer.stop().await;
-        self.writer.close().await;
+        self.store.close().await
     }
 
     // ------------------------------------------------------------ robots
 
     pub async fn insert_robot(&self, r: &RobotRecord) -> Result<()> {
-        let r = r.clone();
-        self.writer
-            .write(move |c| {
-                writer::insert_row(
-                    c,
-                    "INSERT INTO robots (id, name, model, created_at, cell_id, created_by)
-                     VALUES (?, ?, ?, ?, ?, ?)",
-                    (
-                        &r.id,
-                        &r.name,
-                        r.model.json(),
-                        r.created_at,
-                        &r.cell_id,
-                        &r.created_by,
-                    ),
-                )
-            })
-            .await
+        self.store.insert_robot(r).await
     }
 
     pub async fn get_robot(&self, id: &str) -> Result<Option<RobotRecord>> {
-        let row = sqlx::query(
-            "SELECT id, name, model, created_at, cell_id, created_by FROM robots WHERE id = ?",
-        )
-        .bind(id)
-        .fetch_optional(&self.pool)
-        .await?;
-        Ok(row.map(Self::robot_row))
-    }
-
-    fn robot_row(r: sqlx::sqlite::SqliteRow) -> RobotRecord {
-        RobotRecord {
-            id: r.get(0),
-            name: r.get(1),
-            model: Stored::from_column(r.get(2)),
-            created_at: r.get(3),
-            cell_id: r.get(4),
-            created_by: r.get(5),
-        }
+        self.store.get_robot(id).await
     }
 
     /// Stored robots by creation time: all of them (`cell` `None`), or
     /// those of one cell.
     pub async fn list_robots(&self, cell: Option<&str>) -> Result<Vec<RobotRecord>> {
-        let rows = sqlx::query(
-            "SELECT id, name, model, created_at, cell_id, created_by FROM robots
-             WHERE ?1 IS NULL OR cell_id = ?1 ORDER BY created_at, id",
-        )
-        .bind(cell)
-        .fetch_all(&self.pool)
-        .await?;
-        Ok(rows.into_iter().map(Self::robot_row).collect())
+        self.store.list_robots(cell).await
+    }
+
+    /// Owner of a stored robot.
+    pub async fn robot_owner(&self, id: &str) -> Result<cells::Owner> {
+        self.store.robot_owner(id).await
     }
 
     // ------------------------------------------------------------ sessions
 
     pub async fn insert_session(&self, s: &SessionRecord) -> Result<()> {
-        let s = s.clone();
-        self.writer
-            .write(move |c| {
-                let acceptance = s.acceptance.as_ref().map(acceptance_json);
-                writer::insert_row(
-                    c,
-                    "INSERT INTO sessions (id, method, label, robot_id, robot, grid, camera, created_at,
-                                           cell_id, created_by, acceptance)
-                     VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                    rusqlite::params![
-                        &s.id,
-                        &s.method,
-                        &s.label,
-                        &s.robot_id,
-                        s.robot.json(),
-                        s.grid.as_ref().map(Stored::json),
-                        s.camera.as_ref().map(Stored::json),
-                        s.created_at,
-                        &s.cell_id,
-                        &s.created_by,
-                        acceptance,
-                    ],
-                )?;
-                writer::insert_row(
-                    c,
-                    "INSERT INTO session_counters (session_id) VALUES (?)",
-                    [&s.id],
-                )
-            })
-            .await
-    }
-
-    fn session_row(r: &impl Columns) -> Result<SessionRecord> {
-        Ok(SessionRecord {
-            id: r.text(0, "id")?,
-            method: r.text(1, "method")?,
-            label: r.opt_text(2)?,
-            robot_id: r.opt_text(3)?,
-            robot: Stored::from_column(r.text(4, "robot")?),
-            grid: r.opt_text(5)?.map(Stored::from_column),
-            camera: r.opt_text(6)?.map(Stored::from_column),
-            created_at: r.int(7, "created_at")?,
-            cell_id: r.opt_text(8)?,
-            created_by: r.opt_text(9)?,
-            acceptance: readers::json::<AcceptanceRow>("acceptance", r.opt_text(10)?)?
-                .map(Acceptance::from),
-        })
+        self.store.insert_session(s).await
     }
 
     pub async fn get_session(&self, id: &str) -> Result<Option<SessionRecord>> {
-        let row = sqlx::query(
-            "SELECT id, method, label, robot_id, robot, grid, camera, created_at, cell_id, created_by,
-                    acceptance
-             FROM sessions WHERE id = ?",
-        )
-        .bind(id)
-        .fetch_optional(&self.pool)
-        .await?;
-        row.as_ref().map(Self::session_row).transpose()
+        self.store.get_session(id).await
     }
 
-    /// A session with its counters and latest estimate (one query of
-    /// indexed reads) and its replan summaries (a second, from the replans'
-    /// columns): on the caller's thread (see [`readers`]), or through the
-    /// pool when the database is busy.
+    /// A session with its counters, latest estimate and replan summaries,
+    /// read in one snapshot.
     pub async fn session_view(&self, id: &str) -> Result<Option<SessionView>> {
-        match self.inline.read(|c| session_view_on(c, id)) {
-            Some(view) => view,
-            None => self.session_view_pooled(id).await,
-        }
-    }
-
-    /// [`Db::session_view`] through the pool.
-    pub(crate) async fn session_view_pooled(&self, id: &str) -> Result<Option<SessionView>> {
-        let row = sqlx::query(SESSION_VIEW)
-            .bind(id)
-            .fetch_optional(&self.pool)
-            .await?;
-        let Some(r) = row else { return Ok(None) };
-        let mut view = session_view_row(&r)?;
-        view.replans = self.replans(id).await?;
-        Ok(Some(view))
+        self.store.session_view(id).await
     }
 
     /// Sessions, newest first, at most `limit`: of every cell (`cell`
@@ -532,115 +371,142 @@ impl Db {
         limit: i64,
         cell: Option<&str>,
     ) -> Result<Vec<SessionRecord>> {
-        let rows = sqlx::query(
-            "SELECT id, method, label, robot_id, robot, grid, camera, created_at, cell_id, created_by,
-                    acceptance
-             FROM sessions WHERE ?2 IS NULL OR cell_id = ?2
-             ORDER BY created_at DESC, rowid DESC LIMIT ?1",
-        )
-        .bind(limit)
-        .bind(cell)
-        .fetch_all(&self.pool)
-        .await?;
-        rows.iter().map(Self::session_row).collect()
+        self.store.list_sessions(limit, cell).await
+    }
+
+    /// Owner of a session.
+    pub async fn session_owner(&self, id: &str) -> Result<cells::Owner> {
+        self.store.session_owner(id).await
     }
 
     // ------------------------------------------------------------ samples
 
-    /// The samples of batch rows (their `samples` text), in the rows'
-    /// order.
-    fn batch_samples(rows: Vec<(String,)>) -> Result<Vec<Sample>> {
-        let mut out = Vec::new();
-        for (text,) in rows {
-            ingest::decode_samples(&text, &mut out)?;
-        }
-        Ok(out)
-    }
-
     /// All samples of a session in the order they were stored: its
     /// batches in order, each batch's samples in theirs.
     pub async fn samples(&self, session_id: &str) -> Result<Vec<Sample>> {
-        let rows = sqlx::query_as("SELECT samples FROM batches WHERE session_id = ? ORDER BY seq")
-            .bind(session_id)
-            .fetch_all(&self.pool)
-            .await?;
-        Self::batch_samples(rows)
+        self.store.samples(session_id).await
     }
 
     /// The latest sample of each point in each frame, in the order they
     /// were stored: what [`crate::session::SessionSpec::latest`] keeps of
-    /// [`Db::samples`], read in one query through the per-point state:
-    /// only the batches that hold a point's latest sample (one per point
-    /// and frame at most, however many the session holds). Of their
-    /// samples, the last of each point and frame is kept: the pointer of
-    /// session_points names it, as no later sample of that point and frame
-    /// exists in any batch.
-    ///
-    /// The batches are at most two per point (its latest sample in each
-    /// frame), however many the session holds, so the read is short and
-    /// runs on the caller's thread (see [`readers`]).
+    /// [`Db::samples`], read through the per-point state (only the batches
+    /// that hold a point's latest sample, however many the session holds).
     pub async fn latest_samples(&self, session_id: &str) -> Result<Vec<Sample>> {
-        let inline = self.inline.read(|c| {
-            let mut st = c.prepare_cached(LATEST_BATCHES)?;
-            let mut rows = st.query([session_id])?;
-            let mut texts = Vec::new();
-            while let Some(r) = rows.next()? {
-                texts.push((r.text(0, "samples")?,));
-            }
-            Ok(texts)
-        });
-        let rows = match inline {
-            Some(rows) => rows?,
-            None => {
-                sqlx::query_as(LATEST_BATCHES)
-                    .bind(session_id)
-                    .fetch_all(&self.pool)
-                    .await?
-            }
-        };
-        let all = Self::batch_samples(rows)?;
-        let mut seen = std::collections::BTreeSet::new();
-        let mut latest: Vec<Sample> = all
-            .into_iter()
-            .rev()
-            .filter(|s| seen.insert((s.point, s.frame)))
-            .collect();
-        latest.reverse();
-        Ok(latest)
+        self.store.latest_samples(session_id).await
     }
 
-    /// Batch, sample and pair counts of a session, from its counters (one
-    /// indexed read; zeros for a session without measurements).
+    /// Batch, sample and pair counts of a session, from its counters (zeros
+    /// for a session without measurements).
     pub async fn counts(&self, session_id: &str) -> Result<Counts> {
-        let row = sqlx::query(
-            "SELECT batches, original, current, pairs FROM session_counters WHERE session_id = ?",
-        )
-        .bind(session_id)
-        .fetch_optional(&self.pool)
-        .await?;
-        Ok(row
-            .map(|r| Counts {
-                batches: r.get(0),
-                original: r.get(1),
-                current: r.get(2),
-                pairs: r.get(3),
-            })
-            .unwrap_or_default())
+        self.store.counts(session_id).await
     }
-}
 
-#[cfg(test)]
-mod tests;
+    /// Stores a batch of samples (all of them or none), with its
+    /// idempotency record. With `key`, a batch already stored under the
+    /// same key is replayed (same `fingerprint`) or refused (another
+    /// fingerprint), and nothing is written. `respond(batch_id, counts
+    /// after the batch)` makes the JSON answer, stored with the batch (it
+    /// may be called more than once; see [`Respond`]); the counts' `pairs`
+    /// follow `pairing`. `lane` says whether it waits with the other
+    /// batches or ahead of them.
+    #[allow(clippy::too_many_arguments)]
+    pub async fn store_batch(
+        &self,
+        lane: Lane,
+        session_id: &str,
+        key: Option<&str>,
+        fingerprint: &str,
+        frame: Frame,
+        samples: &[Sample],
+        pairing: Pairing,
+        created_by: Option<String>,
+        respond: impl Fn(&str, Counts) -> String + Send + Sync + 'static,
+    ) -> Result<BatchOutcome> {
+        let batch = NewBatch::new(
+            lane,
+            session_id,
+            key,
+            fingerprint,
+            frame,
+            samples,
+            pairing,
+            created_by,
+            Box::new(respond),
+        );
+        self.store.store_batch(batch).await
+    }
 
-/// A new id with a readable prefix, e.g. `ses_0193c1…`: a UUID v7 (RFC
-/// 9562), whose first 48 bits are the time in milliseconds and the rest
-/// random bits (and the uuid crate's counter within a millisecond). New
-/// ids sort after older ones, so each table's index of ids grows at its
-/// end: a measurement batch's id no longer dirties a page of its own
-/// somewhere in the batches' index, and the WAL written per upload (64
-/// clients) fell from 40–42 kB to 35–37 kB. Ids name records; nothing
-/// secret is made of them (tokens are drawn from the OS's generator in
-/// `api::auth`).
-pub fn new_id(prefix: &str) -> String {
-    format!("{prefix}_{}", uuid::Uuid::now_v7().simple())
+    // ------------------------------------------------------------ estimates
+
+    /// Stores an estimate.
+    pub async fn insert_estimate(&self, e: &EstimateRecord) -> Result<()> {
+        self.store.insert_estimate(e).await
+    }
+
+    /// The session's latest estimate.
+    pub async fn latest_estimate(&self, session_id: &str) -> Result<Option<EstimateRecord>> {
+        self.store.latest_estimate(session_id).await
+    }
+
+    /// The session's estimates, newest first (by insertion order), at most
+    /// `limit`.
+    pub async fn list_estimates(
+        &self,
+        session_id: &str,
+        limit: i64,
+    ) -> Result<Vec<EstimateRecord>> {
+        self.store.list_estimates(session_id, limit).await
+    }
+
+    /// One estimate of the session, `None` when `id` is not one of its
+    /// estimates (another session's estimate is not found either).
+    pub async fn get_estimate(&self, session_id: &str, id: &str) -> Result<Option<EstimateRecord>> {
+        self.store.get_estimate(session_id, id).await
+    }
+
+    /// Stores a replan.
+    pub async fn insert_replan(&self, r: &ReplanRecord) -> Result<()> {
+        self.store.insert_replan(r).await
+    }
+
+    /// Replan summaries of a session, oldest first.
+    pub async fn replans(&self, session_id: &str) -> Result<Vec<ReplanSummaryRecord>> {
+        self.store.replans(session_id).await
+    }
+
+    /// One replan of the session with its samples.
+    pub async fn get_replan(&self, session_id: &str, id: &str) -> Result<Option<ReplanRecord>> {
+        self.store.get_replan(session_id, id).await
+    }
+
+    // ------------------------------------------------------------ cells
+
+    pub async fn insert_cell(&self, c: &cells::CellRecord) -> Result<()> {
+        self.store.insert_cell(c).await
+    }
+
+    pub async fn get_cell(&self, id: &str) -> Result<Option<cells::CellRecord>> {
+        self.store.get_cell(id).await
+    }
+
+    /// Cells, oldest first.
+    pub async fn list_cells(&self) -> Result<Vec<cells::CellRecord>> {
+        self.store.list_cells().await
+    }
+
+    pub async fn insert_token(&self, t: &cells::TokenRecord) -> Result<()> {
+        self.store.insert_token(t).await
+    }
+
+    /// A token by id (revoked or not); never a row older than a revocation
+    /// answered before the call, on any instance.
+    pub async fn token(&self, id: &str) -> Result<Option<cells::TokenRecord>> {
+        self.store.token(id).await
+    }
+
+    /// Revokes a token of a cell; false when the cell has no such token.
+    /// Revoking twice is not an error (the first time stays recorded).
+    pub async fn revoke_token(&self, cell_id: &str, token_id: &str, now: i64) -> Result<bool> {
+        self.store.revoke_token(cell_id, token_id, now).await
+    }
 }

@@ -6,13 +6,23 @@ use std::sync::Arc;
 use rand::{Rng, SeedableRng};
 use sqlx::Connection;
 
-use super::writer::Lane;
+use super::writer::{self, Lane, Writer};
 use super::*;
+use crate::db::{now_ms, BatchOutcome, NewBatch, Pairing};
 use crate::session::{Frame, Method, SessionSpec};
+use sqlx::sqlite::SqlitePool;
+
+/// The adapter under test, shared by the tasks of a test.
+type Db = Arc<SqliteStore>;
+
+/// The SQLite database at `path`.
+async fn open_at(path: &Path) -> Result<Db> {
+    Ok(Arc::new(SqliteStore::open(path, Options::default()).await?))
+}
 
 async fn open() -> (tempfile::TempDir, Db) {
     let dir = tempfile::tempdir().unwrap();
-    let db = Db::open(&dir.path().join("t.db")).await.unwrap();
+    let db = open_at(&dir.path().join("t.db")).await.unwrap();
     (dir, db)
 }
 
@@ -57,7 +67,7 @@ async fn store_paired(
     pairing: Pairing,
 ) -> Result<BatchOutcome> {
     let frame = samples[0].frame;
-    db.store_batch(
+    db.store_batch(NewBatch::new(
         Lane::Bulk,
         sid,
         key,
@@ -66,8 +76,8 @@ async fn store_paired(
         &samples,
         pairing,
         None,
-        |b, c| format!("{b} {} {} {} {}", c.batches, c.original, c.current, c.pairs),
-    )
+        Box::new(|b, c| format!("{b} {} {} {} {}", c.batches, c.original, c.current, c.pairs)),
+    ))
     .await
 }
 
@@ -684,7 +694,8 @@ async fn old_database(migrations: &[&str]) -> (tempfile::TempDir, sqlx::SqliteCo
 
 #[tokio::test]
 async fn migration_0003_backfills_counters_of_existing_rows() {
-    let (_dir, mut conn) = old_database(&[include_str!("../../migrations/0001_init.sql")]).await;
+    let (_dir, mut conn) =
+        old_database(&[include_str!("../../../migrations/sqlite/0001_init.sql")]).await;
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
     let mut want = Vec::new();
     let mut want_latest = Vec::new();
@@ -742,7 +753,7 @@ async fn migration_0003_backfills_counters_of_existing_rows() {
         want.push((sid, recount(&spec_of(method, grid), &all, batches)));
         want_latest.extend(latest);
     }
-    sqlx::raw_sql(include_str!("../../migrations/0003_counters.sql"))
+    sqlx::raw_sql(include_str!("../../../migrations/sqlite/0003_counters.sql"))
         .execute(&mut conn)
         .await
         .unwrap();
@@ -812,7 +823,7 @@ async fn close_finishes_the_writes_sent() {
     tokio::task::yield_now().await;
     db.close().await;
     let r = t.await.unwrap();
-    let db = Db::open(&d.path().join("t.db")).await.unwrap();
+    let db = open_at(&d.path().join("t.db")).await.unwrap();
     // Either the write was taken before the close and is stored, or it
     // was refused; never acknowledged and lost.
     let c = db.counts("s").await.unwrap();
@@ -846,7 +857,11 @@ async fn asked_to_the_writer_lets_the_wal_start_over() {
         restart_frames: i64::MAX,
         tail_frames: 0,
     };
-    let db = Db::open_with(&path, never).await.unwrap();
+    let db = Arc::new(
+        SqliteStore::open_with(&path, Options::default(), never)
+            .await
+            .unwrap(),
+    );
     db.insert_session(&session("s", "internal", None))
         .await
         .unwrap();
@@ -919,12 +934,12 @@ fn random_full_sample(rng: &mut impl Rng, frame: Frame) -> Sample {
 #[tokio::test]
 async fn migration_0007_moves_every_sample_into_its_batch_exactly() {
     let (_dir, mut conn) = old_database(&[
-        include_str!("../../migrations/0001_init.sql"),
-        include_str!("../../migrations/0002_cells_tokens.sql"),
-        include_str!("../../migrations/0003_counters.sql"),
-        include_str!("../../migrations/0004_acceptance.sql"),
-        include_str!("../../migrations/0005_domain_records.sql"),
-        include_str!("../../migrations/0006_samples_clustered.sql"),
+        include_str!("../../../migrations/sqlite/0001_init.sql"),
+        include_str!("../../../migrations/sqlite/0002_cells_tokens.sql"),
+        include_str!("../../../migrations/sqlite/0003_counters.sql"),
+        include_str!("../../../migrations/sqlite/0004_acceptance.sql"),
+        include_str!("../../../migrations/sqlite/0005_domain_records.sql"),
+        include_str!("../../../migrations/sqlite/0006_samples_clustered.sql"),
     ])
     .await;
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
@@ -976,10 +991,12 @@ async fn migration_0007_moves_every_sample_into_its_batch_exactly() {
         }
         want.push((seq, sid.to_string(), batch));
     }
-    sqlx::raw_sql(include_str!("../../migrations/0007_samples_in_batches.sql"))
-        .execute(&mut conn)
-        .await
-        .unwrap();
+    sqlx::raw_sql(include_str!(
+        "../../../migrations/sqlite/0007_samples_in_batches.sql"
+    ))
+    .execute(&mut conn)
+    .await
+    .unwrap();
     let rows: Vec<(i64, String, String)> =
         sqlx::query_as("SELECT seq, session_id, samples FROM batches ORDER BY seq")
             .fetch_all(&mut conn)
@@ -989,7 +1006,7 @@ async fn migration_0007_moves_every_sample_into_its_batch_exactly() {
     for ((seq, sid, text), (want_seq, want_sid, batch)) in rows.into_iter().zip(&want) {
         assert_eq!((seq, &sid), (*want_seq, want_sid));
         let mut got = Vec::new();
-        ingest::decode_samples(&text, &mut got).unwrap();
+        crate::db::ingest::decode_samples(&text, &mut got).unwrap();
         assert_eq!(&got, batch, "batch {seq}: {text}");
     }
     let left: Option<(String,)> =

@@ -20,8 +20,8 @@
 //! timeout, and [`InlineReaders::read`] answers `None` so the caller reads
 //! through the pool instead, which waits off this thread.
 //!
-//! [`Columns`] lets one function parse a record from a row of either
-//! library.
+//! `db::rows::Columns` lets one function parse a record from a row of
+//! either library.
 
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -142,74 +142,10 @@ impl From<sqlx::Error> for ReadError {
     }
 }
 
-/// The columns of one row, whichever library read it.
-pub trait Columns {
-    fn opt_text(&self, i: usize) -> Result<Option<String>>;
-    fn opt_int(&self, i: usize) -> Result<Option<i64>>;
-    fn opt_real(&self, i: usize) -> Result<Option<f64>>;
-
-    /// A column that is never NULL.
-    fn text(&self, i: usize, col: &str) -> Result<String> {
-        required(col, self.opt_text(i)?)
-    }
-
-    /// A column that is never NULL.
-    fn int(&self, i: usize, col: &str) -> Result<i64> {
-        required(col, self.opt_int(i)?)
-    }
-
-    /// A column that is never NULL.
-    fn real(&self, i: usize, col: &str) -> Result<f64> {
-        required(col, self.opt_real(i)?)
-    }
-}
-
-/// A stored column that does not hold what its record needs.
-pub(super) fn bad(col: &str, e: impl std::fmt::Display) -> sqlx::Error {
-    sqlx::Error::Decode(format!("column {col}: {e}").into())
-}
-
-/// A column every record has (SQLite would read NULL as 0 or "").
-pub(super) fn required<T>(col: &str, v: Option<T>) -> Result<T> {
-    v.ok_or_else(|| bad(col, "missing"))
-}
-
-/// A JSON column, parsed.
-pub(super) fn json<T: serde::de::DeserializeOwned>(
-    col: &str,
-    s: Option<String>,
-) -> Result<Option<T>> {
-    s.map(|s| serde_json::from_str(&s).map_err(|e| bad(col, e)))
-        .transpose()
-}
-
-impl Columns for sqlx::sqlite::SqliteRow {
-    fn opt_text(&self, i: usize) -> Result<Option<String>> {
-        sqlx::Row::try_get(self, i)
-    }
-    fn opt_int(&self, i: usize) -> Result<Option<i64>> {
-        sqlx::Row::try_get(self, i)
-    }
-    fn opt_real(&self, i: usize) -> Result<Option<f64>> {
-        sqlx::Row::try_get(self, i)
-    }
-}
-
-impl Columns for rusqlite::Row<'_> {
-    fn opt_text(&self, i: usize) -> Result<Option<String>> {
-        self.get(i).map_err(sqlite_error)
-    }
-    fn opt_int(&self, i: usize) -> Result<Option<i64>> {
-        self.get(i).map_err(sqlite_error)
-    }
-    fn opt_real(&self, i: usize) -> Result<Option<f64>> {
-        self.get(i).map_err(sqlite_error)
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::db::rows::Columns;
 
     fn readers() -> (tempfile::TempDir, InlineReaders) {
         let dir = tempfile::tempdir().unwrap();

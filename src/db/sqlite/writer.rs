@@ -61,15 +61,15 @@
 //! so a job sees the writes of the jobs before it in the same group (an
 //! idempotency key stored by one job is found by a retry in the same
 //! group), and read-then-write needs no locking. Readers use the separate
-//! read pool of [`super::Db`] and, with WAL, never wait for the writer.
+//! read pool of [`super::SqliteStore`] and, with WAL, never wait for the writer.
 //!
 //! # Adding a write
 //!
-//! A write is a closure over `&rusqlite::Connection`; put it in a `Db`
-//! method (in its own file, e.g. `src/db/cells.rs`):
+//! A write is a closure over `&rusqlite::Connection`; put it in a
+//! `SqliteStore` method (in its own file, e.g. `src/db/sqlite/cells.rs`):
 //!
 //! ```ignore
-//! impl Db {
+//! impl SqliteStore {
 //!     pub async fn insert_cell(&self, c: &CellRecord) -> Result<()> {
 //!         let c = c.clone(); // the job must own what it uses
 //!         self.writer
@@ -156,16 +156,7 @@ struct Job {
 }
 
 /// Which line a direct job ([`Writer::write_direct`]) waits in.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Lane {
-    /// With the measurement batches, in order; groups as large as what
-    /// waits.
-    Bulk,
-    /// Ahead of the batches, as a short write: in the next group, which
-    /// stays short. For the single rows a client waits on (an estimate, a
-    /// replan) and a control loop's urgent batches.
-    Short,
-}
+pub use crate::db::Lane;
 
 /// The writer's receiving ends.
 struct Inbox {

@@ -3,13 +3,19 @@
 
 use nalgebra::{Matrix6, Rotation3, Vector3};
 
-use super::super::{now_ms, SessionRecord};
 use super::*;
-use crate::session::Acceptance;
+use crate::core::calib::velocity::VelocityProfile;
+use crate::core::pose::Pose;
+use crate::db::{now_ms, Options, SessionRecord, StoredEstimate};
+use crate::session::{Acceptance, Method, Rejection};
+
+type Db = SqliteStore;
 
 async fn db() -> (tempfile::TempDir, Db) {
     let dir = tempfile::tempdir().unwrap();
-    let db = Db::open(&dir.path().join("t.db")).await.unwrap();
+    let db = Db::open(&dir.path().join("t.db"), Options::default())
+        .await
+        .unwrap();
     (dir, db)
 }
 
@@ -283,7 +289,7 @@ async fn a_damaged_record_is_an_error_not_a_panic() {
     use sqlx::Connection;
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("t.db");
-    let db = Db::open(&path).await.unwrap();
+    let db = Db::open(&path, Options::default()).await.unwrap();
     session(&db, "ses_a").await;
     db.insert_estimate(&record("ses_a", "est_1", stored(1.0)))
         .await
