@@ -4,6 +4,7 @@
 #   scripts/pg.sh start DIR [PORT]   initdb (if DIR has no cluster) and start it;
 #                                    prints the URL of its `postgres` database
 #   scripts/pg.sh stop DIR           stop it (fast shutdown)
+#   scripts/pg.sh version DIR        print the server's version
 #   scripts/pg.sh ctl DIR            print the pg_ctl command line for DIR
 #                                    (what tests/pg_outage.rs runs with
 #                                    `stop`/`start` appended)
@@ -84,6 +85,9 @@ EOF
     if [ -f "$dir/data/postmaster.pid" ]; then
       as_owner "$PG_CTL" -D "$dir/data" -m fast -w -t 60 stop >/dev/null
     fi
+    ;;
+  version)
+    "$(dirname "$PG_CTL")/postgres" --version
     ;;
   ctl)
     if [ "$(id -u)" -eq 0 ]; then

@@ -23,7 +23,8 @@ pub struct Config {
     pub control_listen: Option<String>,
     /// Nice value (-20 to 19) for the threads every durable write and the
     /// control listener's requests go through: the writer, the WAL's sync
-    /// thread and the control listener's threads (Linux only). A negative
+    /// thread (SQLite's; on PostgreSQL durable writes are the database
+    /// server's) and the control listener's threads (Linux only). A negative
     /// value runs them ahead of the other clients' request handlers and of
     /// other programs on busy cores; it needs CAP_SYS_NICE (e.g. root with
     /// `docker run --cap-add SYS_NICE`), and the server refuses to start (exit 2) when

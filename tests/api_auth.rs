@@ -454,10 +454,6 @@ async fn cells_see_only_their_own_data() {
         b_write.clone(),
     ];
     let store = srv.sigterm();
-    let db = store.db();
-    let pool = sqlx::SqlitePool::connect(&format!("sqlite:{}", db.display()))
-        .await
-        .unwrap();
     for (table, id_col, id) in [
         ("sessions", "id", sa.as_str()),
         ("robots", "id", ra.as_str()),
@@ -465,50 +461,31 @@ async fn cells_see_only_their_own_data() {
         ("estimates", "session_id", sa.as_str()),
         ("replans", "session_id", sa.as_str()),
     ] {
-        let by: Option<String> = sqlx::query_scalar(&format!(
-            "SELECT created_by FROM {table} WHERE {id_col} = ?"
-        ))
-        .bind(id)
-        .fetch_one(&pool)
-        .await
-        .unwrap();
+        let by = store
+            .text(
+                &format!("SELECT created_by FROM {table} WHERE {id_col} = ?"),
+                id,
+            )
+            .await;
         assert_eq!(
             by.as_deref(),
             Some(a_write_id.as_str()),
             "{table}.created_by"
         );
     }
-    let cell_by: Option<String> = sqlx::query_scalar("SELECT created_by FROM cells WHERE id = ?")
-        .bind(&a)
-        .fetch_one(&pool)
-        .await
-        .unwrap();
+    let cell_by = store
+        .text("SELECT created_by FROM cells WHERE id = ?", &a)
+        .await;
     assert_eq!(cell_by.as_deref(), Some("admin"));
-    let stored_hash: String = sqlx::query_scalar("SELECT hash FROM tokens WHERE id = ?")
-        .bind(&a_write_id)
-        .fetch_one(&pool)
+    let stored_hash = store
+        .text("SELECT hash FROM tokens WHERE id = ?", &a_write_id)
         .await
-        .unwrap();
-    pool.close().await;
+        .expect("the token's hash");
 
-    // No token in clear in any file of the database (main file, WAL, SHM),
-    // while the hash is there (so this reads the right files).
-    let mut bytes = Vec::new();
-    for entry in std::fs::read_dir(db.parent().unwrap()).unwrap() {
-        let p = entry.unwrap().path();
-        let name = p.file_name().unwrap().to_string_lossy().to_string();
-        if name.starts_with("recal.db") {
-            // A WAL or SHM file listed a moment ago may be gone by now
-            // (checkpointed and removed when the last connection closed);
-            // its pages are then in the main file, which is read too.
-            match std::fs::read(&p) {
-                Ok(b) => bytes.extend(b),
-                Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
-                Err(e) => panic!("reading {}: {e}", p.display()),
-            }
-        }
-    }
-    let text = String::from_utf8_lossy(&bytes);
+    // No token in clear anywhere in the database (SQLite: its files,
+    // freed pages too; PostgreSQL: every row), while the hash is there (so
+    // this reads the right data).
+    let text = store.dump().await;
     assert!(text.contains(&stored_hash), "the token hash is stored");
     for s in &secrets {
         assert!(!text.contains(s.as_str()), "a token is stored in clear");
@@ -532,8 +509,7 @@ fn run_serve_via(
     args: &[&str],
     env: &[(&str, &str)],
 ) -> (Option<i32>, String, bool) {
-    let dir = tempfile::tempdir().unwrap();
-    let db = dir.path().join("recal.db");
+    let store = Store::new();
     let bin = env!("CARGO_BIN_EXE_recal");
     let mut cmd = match wrapper.split_first() {
         Some((w, rest)) => {
@@ -546,7 +522,9 @@ fn run_serve_via(
     cmd.arg("serve")
         .args(args)
         .arg("--database")
-        .arg(&db)
+        .arg(store.database())
+        .env_remove("RECAL_DATABASE_URL")
+        .env_remove("RECAL_DATABASE")
         .env_remove("RECAL_ADMIN_TOKEN")
         .env_remove("RECAL_ADMIN_TOKEN_FILE")
         .env_remove("RECAL_LISTEN")
@@ -573,7 +551,7 @@ fn run_serve_via(
     let out = child.wait_with_output().unwrap();
     let stderr =
         String::from_utf8_lossy(&out.stderr).to_string() + &String::from_utf8_lossy(&out.stdout);
-    (status, stderr, db.exists())
+    (status, stderr, store.opened())
 }
 
 #[test]

@@ -449,7 +449,15 @@ async fn critical_nice_reaches_the_writer_the_sync_and_the_control_threads_only(
             .map(|(_, v)| *v)
             .collect()
     };
-    for name in ["recal-writer", "recal-sync", "recal-control"] {
+    // The writer and its sync thread are SQLite's (on PostgreSQL durable
+    // writes are the database server's, and there are none).
+    let critical: &[&str] = if srv.store().engine() == "sqlite" {
+        &["recal-writer", "recal-sync", "recal-control"]
+    } else {
+        assert!(named("recal-writer").is_empty(), "{threads:?}");
+        &["recal-control"]
+    };
+    for name in critical {
         assert_eq!(named(name), [7], "{name}: {threads:?}");
     }
     // The control runtime's blocking threads ran the estimate.

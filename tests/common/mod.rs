@@ -1,6 +1,11 @@
 //! Helpers of the HTTP integration tests: the real `recal` binary started
-//! on a free port of 127.0.0.1 with a temporary SQLite file, an HTTP client,
+//! on a free port of 127.0.0.1 on a database of its own, an HTTP client,
 //! problem+json assertions and the reference data of `../shared/reference/`.
+//!
+//! The database is a temporary SQLite file, or, with
+//! `RECAL_TEST_POSTGRES=URL` (see `tests/support/pg.rs`), a fresh database
+//! on that PostgreSQL cluster: every test then runs on PostgreSQL, the
+//! same assertions. `bash .ci/run` runs the tests both ways.
 //!
 //! Every [`Server`] is a guard: dropping it kills the child (SIGKILL) and
 //! reaps it, so a failing test never leaves a server behind. Units follow the
@@ -10,9 +15,9 @@
 
 use std::fs::OpenOptions;
 use std::io::{BufRead, BufReader, Read};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
-use std::sync::mpsc;
+use std::sync::{mpsc, Arc};
 use std::time::{Duration, Instant};
 
 use reqwest::header::HeaderMap;
@@ -24,16 +29,44 @@ const START_TIMEOUT: Duration = Duration::from_secs(30);
 /// How long a SIGTERMed server may take to exit.
 const STOP_TIMEOUT: Duration = Duration::from_secs(30);
 
-/// A temporary directory holding the database file (and the server log);
-/// it outlives restarts of the server on the same file.
+#[path = "../support/pg.rs"]
+pub mod pg;
+
+/// A temporary directory (the server log, token files, the SQLite file)
+/// and the database the servers run on: that SQLite file, or a PostgreSQL
+/// database of its own when the tests run on PostgreSQL. It outlives
+/// restarts of the server on the same database.
 pub struct Store {
+    /// Dropped after the directory's servers (a store's servers hold it).
+    pg: Option<pg::TestDatabase>,
     dir: tempfile::TempDir,
 }
 
 impl Store {
-    /// A new empty directory.
+    /// A new empty database on the tests' engine.
     pub fn new() -> Store {
+        match pg::cluster() {
+            Some(cluster) => Store::on(Some(pg::TestDatabase::create_blocking(&cluster))),
+            None => Store::sqlite(),
+        }
+    }
+
+    /// A new empty SQLite database, whatever the tests' engine (tests of
+    /// SQLite itself).
+    pub fn sqlite() -> Store {
+        Store::on(None)
+    }
+
+    /// A new empty PostgreSQL database; panics when the tests have no
+    /// cluster (tests of PostgreSQL itself).
+    pub fn postgres(what: &str) -> Store {
+        let cluster = pg::require_cluster(what);
+        Store::on(Some(pg::TestDatabase::create_blocking(&cluster)))
+    }
+
+    fn on(pg: Option<pg::TestDatabase>) -> Store {
         Store {
+            pg,
             dir: tempfile::Builder::new()
                 .prefix("recal-itest-")
                 .tempdir()
@@ -41,9 +74,133 @@ impl Store {
         }
     }
 
-    /// The SQLite file.
+    /// The temporary directory.
+    pub fn dir(&self) -> &Path {
+        self.dir.path()
+    }
+
+    /// The SQLite file (the database when the store is SQLite's; on
+    /// PostgreSQL a path in the directory that nothing uses).
     pub fn db(&self) -> PathBuf {
         self.dir.path().join("recal.db")
+    }
+
+    /// What `--database` is given.
+    pub fn database(&self) -> String {
+        match &self.pg {
+            Some(p) => p.url.clone(),
+            None => self.db().display().to_string(),
+        }
+    }
+
+    /// `sqlite` or `postgres`, as `/health` names it.
+    pub fn engine(&self) -> &'static str {
+        if self.pg.is_some() {
+            "postgres"
+        } else {
+            "sqlite"
+        }
+    }
+
+    /// The PostgreSQL database, when the store is one.
+    pub fn postgres_db(&self) -> Option<&pg::TestDatabase> {
+        self.pg.as_ref()
+    }
+
+    /// Whether a server has opened (and migrated) the database.
+    pub fn opened(&self) -> bool {
+        match &self.pg {
+            None => self.db().exists(),
+            Some(p) => {
+                let url = p.url.clone();
+                pg::block_on(async move {
+                    use sqlx::Connection;
+                    let mut c = sqlx::PgConnection::connect(&url).await.expect("connect");
+                    let n: i64 = sqlx::query_scalar(
+                        "SELECT count(*) FROM pg_tables WHERE schemaname = 'public'",
+                    )
+                    .fetch_one(&mut c)
+                    .await
+                    .expect("count tables");
+                    n > 0
+                })
+            }
+        }
+    }
+
+    /// The first column of the first row of `sql` (one `?` parameter,
+    /// bound to `arg`), as text, with the server stopped or running.
+    pub async fn text(&self, sql: &str, arg: &str) -> Option<String> {
+        match &self.pg {
+            None => {
+                let pool = sqlx::SqlitePool::connect(&format!("sqlite:{}", self.db().display()))
+                    .await
+                    .expect("open the SQLite file");
+                let v: Option<String> = sqlx::query_scalar(sql)
+                    .bind(arg)
+                    .fetch_one(&pool)
+                    .await
+                    .unwrap_or_else(|e| panic!("{sql}: {e}"));
+                pool.close().await;
+                v
+            }
+            Some(p) => {
+                let mut c = p.connect().await;
+                sqlx::query_scalar(&sql.replace('?', "$1"))
+                    .bind(arg)
+                    .fetch_one(&mut c)
+                    .await
+                    .unwrap_or_else(|e| panic!("{sql}: {e}"))
+            }
+        }
+    }
+
+    /// Everything the database holds, as text, to search for what must
+    /// never be stored: on SQLite the bytes of its files (main file, WAL,
+    /// SHM: freed pages too), on PostgreSQL every row of every table.
+    pub async fn dump(&self) -> String {
+        match &self.pg {
+            None => {
+                let mut bytes = Vec::new();
+                for entry in std::fs::read_dir(self.dir()).unwrap() {
+                    let p = entry.unwrap().path();
+                    let name = p.file_name().unwrap().to_string_lossy().to_string();
+                    if name.starts_with("recal.db") {
+                        // A WAL or SHM file listed a moment ago may be gone
+                        // by now (checkpointed and removed when the last
+                        // connection closed); its pages are then in the
+                        // main file, which is read too.
+                        match std::fs::read(&p) {
+                            Ok(b) => bytes.extend(b),
+                            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+                            Err(e) => panic!("reading {}: {e}", p.display()),
+                        }
+                    }
+                }
+                String::from_utf8_lossy(&bytes).to_string()
+            }
+            Some(p) => {
+                let mut c = p.connect().await;
+                let tables: Vec<String> = sqlx::query_scalar(
+                    "SELECT tablename::text FROM pg_tables WHERE schemaname = 'public'",
+                )
+                .fetch_all(&mut c)
+                .await
+                .unwrap();
+                let mut out = String::new();
+                for t in tables {
+                    let rows: Option<String> = sqlx::query_scalar(&format!(
+                        "SELECT string_agg(x::text, E'\\n') FROM \"{t}\" x"
+                    ))
+                    .fetch_one(&mut c)
+                    .await
+                    .unwrap();
+                    out.push_str(&rows.unwrap_or_default());
+                    out.push('\n');
+                }
+                out
+            }
+        }
     }
 
     /// The servers' stderr (all starts appended).
@@ -68,10 +225,26 @@ impl Default for Store {
     }
 }
 
+/// A server's store: its own, or one shared by several servers on one
+/// database.
+enum StoreRef {
+    Owned(Store),
+    Shared(Arc<Store>),
+}
+
+impl StoreRef {
+    fn get(&self) -> &Store {
+        match self {
+            StoreRef::Owned(s) => s,
+            StoreRef::Shared(s) => s,
+        }
+    }
+}
+
 /// A running `recal serve`; killed when dropped.
 pub struct Server {
     child: Option<Child>,
-    store: Option<Store>,
+    store: Option<StoreRef>,
     /// `http://127.0.0.1:PORT`.
     pub base: String,
     /// The control listener's `http://127.0.0.1:PORT`, when started with
@@ -120,23 +293,41 @@ impl Server {
         Server::start_on(Store::new(), args)
     }
 
-    /// A server on `store`'s database file (existing or not).
+    /// A server on `store`'s database (existing or not).
     pub fn start_on(store: Store, args: &[&str]) -> Server {
+        Server::start_with_env(StoreRef::Owned(store), args, &[])
+    }
+
+    /// A server on a database that other servers share (several instances
+    /// on one PostgreSQL database).
+    pub fn start_shared(store: &Arc<Store>, args: &[&str]) -> Server {
+        Server::start_with_env(StoreRef::Shared(store.clone()), args, &[])
+    }
+
+    /// [`Server::start_shared`] with environment variables set for it.
+    pub fn start_shared_env(store: &Arc<Store>, args: &[&str], env: &[(&str, &str)]) -> Server {
+        Server::start_with_env(StoreRef::Shared(store.clone()), args, env)
+    }
+
+    fn start_with_env(store: StoreRef, args: &[&str], env: &[(&str, &str)]) -> Server {
         let log = OpenOptions::new()
             .create(true)
             .append(true)
-            .open(store.log())
+            .open(store.get().log())
             .expect("cannot open the server log");
         let mut cmd = Command::new(env!("CARGO_BIN_EXE_recal"));
         cmd.arg("serve")
             .arg("--listen")
             .arg("127.0.0.1:0")
             .arg("--database")
-            .arg(store.db())
+            .arg(store.get().database())
             .args(args)
             .env_remove("RECAL_LISTEN")
             .env_remove("RECAL_CONTROL_LISTEN")
             .env_remove("RECAL_DATABASE")
+            .env_remove("RECAL_DATABASE_URL")
+            .env_remove("RECAL_DATABASE_TIMEOUT")
+            .env_remove("RECAL_DATABASE_POOL")
             .env_remove("RECAL_MAX_BODY_BYTES")
             .env_remove("RECAL_CPU_WORKERS")
             .env_remove("RECAL_QUEUE")
@@ -146,6 +337,9 @@ impl Server {
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
             .stderr(Stdio::from(log));
+        for (k, v) in env {
+            cmd.env(k, v);
+        }
         let mut child = cmd.spawn().expect("cannot spawn the recal binary");
         let stdout = child.stdout.take().expect("piped stdout");
         let client = reqwest::Client::builder()
@@ -202,9 +396,9 @@ impl Server {
         server
     }
 
-    /// The database directory of this server.
+    /// The database of this server.
     pub fn store(&self) -> &Store {
-        self.store.as_ref().expect("store")
+        self.store.as_ref().expect("store").get()
     }
 
     /// The child's pid.
@@ -252,7 +446,15 @@ impl Server {
             ),
         }
         self.child = None;
-        self.store.take().expect("store")
+        self.take_store()
+    }
+
+    /// The store, handed back by a server that owns it.
+    fn take_store(&mut self) -> Store {
+        match self.store.take().expect("store") {
+            StoreRef::Owned(s) => s,
+            StoreRef::Shared(_) => panic!("a server on a shared store does not hand it back"),
+        }
     }
 
     /// SIGTERM, wait for a clean exit (status 0), and hand back the
@@ -265,11 +467,16 @@ impl Server {
     /// SIGKILL (no chance to flush or checkpoint), reap, and hand back the
     /// database directory.
     pub fn kill9(mut self) -> Store {
+        self.kill9_in_place();
+        self.take_store()
+    }
+
+    /// SIGKILL and reap, keeping the guard (a server on a shared store).
+    pub fn kill9_in_place(&mut self) {
         if let Some(mut c) = self.child.take() {
             let _ = c.kill();
             let _ = c.wait();
         }
-        self.store.take().expect("store")
     }
 
     /// Any request; the body is sent as is with `content_type` if given.
@@ -403,7 +610,7 @@ impl Drop for Server {
             if let Some(s) = &self.store {
                 eprintln!(
                     "---- server log ----\n{}\n--------------------",
-                    s.log_tail()
+                    s.get().log_tail()
                 );
             }
         }

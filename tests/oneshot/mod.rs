@@ -1,5 +1,7 @@
 //! The app's `Router` on a temporary SQLite file, driven with
-//! `tower::ServiceExt::oneshot`: no process, no port.
+//! `tower::ServiceExt::oneshot`: no process, no port. With
+//! `RECAL_TEST_POSTGRES` (see `tests/support/pg.rs`), [`App::new`] and
+//! [`App::with`] run on a fresh PostgreSQL database instead.
 
 #![allow(dead_code)] // each test binary uses its own part
 
@@ -11,7 +13,7 @@ use axum::Router;
 use http_body_util::BodyExt;
 use recal::api::{self, AppState};
 use recal::config::Config;
-use recal::db::Db;
+use recal::db::{Db, Location};
 use serde_json::Value;
 use tower::ServiceExt;
 
@@ -20,7 +22,11 @@ pub struct App {
     pub router: Router,
     pub db: Db,
     _dir: Option<tempfile::TempDir>,
+    _pg: Option<pg::TestDatabase>,
 }
+
+#[path = "../support/pg.rs"]
+pub mod pg;
 
 /// An answer: status, content type and body.
 #[derive(Debug)]
@@ -43,25 +49,40 @@ impl App {
         App::with(|_| {}).await
     }
 
-    /// On a fresh temporary database, with the configuration changed by `f`.
+    /// On a fresh temporary database (of the tests' engine), with the
+    /// configuration changed by `f`.
     pub async fn with(f: impl FnOnce(&mut Config)) -> App {
+        if let Some(cluster) = pg::cluster() {
+            let db = pg::TestDatabase::create(&cluster).await;
+            let mut app = App::at(Location::Postgres(db.url.clone()), f).await;
+            app._pg = Some(db);
+            return app;
+        }
         let dir = tempfile::tempdir().unwrap();
         let mut app = App::on(&dir.path().join("t.db"), f).await;
         app._dir = Some(dir);
         app
     }
 
-    /// On the database file at `path` (existing or not).
+    /// On the SQLite file at `path` (existing or not).
     pub async fn on(path: &Path, f: impl FnOnce(&mut Config)) -> App {
-        let mut config = Config::for_database(path.to_path_buf());
+        App::at(Location::Sqlite(path.to_path_buf()), f).await
+    }
+
+    /// On the database at `location`.
+    pub async fn at(location: Location, f: impl FnOnce(&mut Config)) -> App {
+        let mut config = Config::for_location(location.clone());
         config.cpu_workers = 2;
         f(&mut config);
-        let db = Db::open(path).await.expect("open the database");
+        let db = Db::connect(&location, config.db_options())
+            .await
+            .expect("open the database");
         let router = api::router(AppState::new(db.clone(), config));
         App {
             router,
             db,
             _dir: None,
+            _pg: None,
         }
     }
 

@@ -149,12 +149,12 @@ impl PgStore {
                     let mut tx = self.pool.begin().await?;
                     tx.execute(sqlx::query(LOCK).bind(&batch.session_id))
                         .await?;
-                    let t = try_once(&mut *tx, &batch).await?;
+                    let t = try_once(&mut tx, &batch).await?;
                     tx.commit().await?;
                     t
                 } else {
                     let mut c = self.pool.acquire().await?;
-                    try_once(&mut *c, &batch).await?
+                    try_once(&mut c, &batch).await?
                 };
                 if let Try::Done(outcome) = done {
                     return Ok(outcome);

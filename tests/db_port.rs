@@ -1,0 +1,270 @@
+//! The storage port's promises (`src/db/port.rs`), through `Db`, on the
+//! tests' engine: several instances (on PostgreSQL, several `Db`s on one
+//! database, each with its own pool, as several processes have; on SQLite,
+//! which one process serves, clones of one `Db`) storing into one session
+//! at once.
+
+mod common;
+
+use std::sync::Arc;
+
+use common::pg;
+use recal::db::cells::{CellRecord, TokenRecord};
+use recal::db::{
+    new_id, now_ms, BatchOutcome, Db, Lane, Location, Options, Pairing, SessionRecord, Stored,
+};
+use recal::session::{Frame, Sample};
+
+/// `n` instances on one fresh database, and what keeps it.
+async fn instances(n: usize) -> (Vec<Db>, Keep) {
+    match pg::cluster() {
+        Some(cluster) => {
+            let tdb = pg::TestDatabase::create(&cluster).await;
+            let loc = Location::Postgres(tdb.url.clone());
+            let mut dbs = Vec::new();
+            for _ in 0..n {
+                dbs.push(Db::connect(&loc, Options::default()).await.unwrap());
+            }
+            (dbs, Keep::Pg(tdb))
+        }
+        None => {
+            let dir = tempfile::tempdir().unwrap();
+            let db = Db::open(&dir.path().join("t.db")).await.unwrap();
+            (vec![db; n], Keep::Dir(dir))
+        }
+    }
+}
+
+#[allow(dead_code)]
+enum Keep {
+    Pg(pg::TestDatabase),
+    Dir(tempfile::TempDir),
+}
+
+fn session(id: &str, grid: usize) -> SessionRecord {
+    SessionRecord {
+        id: id.into(),
+        method: "internal".into(),
+        label: None,
+        robot_id: Some("zebra-zero".into()),
+        robot: Stored::new(&recal::db::StoredRobot {
+            name: "r".into(),
+            convention: recal::core::chain::Convention::Standard,
+            joints: vec![],
+            base: None,
+            tool: None,
+        })
+        .unwrap(),
+        grid: Some(Stored::new(&vec![[0.0, 0.0, 0.0]; grid]).unwrap()),
+        camera: None,
+        created_at: now_ms(),
+        cell_id: None,
+        created_by: None,
+        acceptance: None,
+    }
+}
+
+fn samples(seed: usize, points: i64) -> Vec<Sample> {
+    (0..points)
+        .map(|p| Sample {
+            frame: Frame::Current,
+            point: p,
+            joints: None,
+            position: Some([p as f64, seed as f64, 1.0 / 3.0]),
+            image: None,
+            depth: None,
+        })
+        .collect()
+}
+
+const PAIRING: Pairing = Pairing {
+    camera: false,
+    grid_points: 18,
+};
+
+async fn put(db: &Db, sid: &str, key: Option<&str>, fp: &str, s: &[Sample]) -> BatchOutcome {
+    db.store_batch(
+        Lane::Bulk,
+        sid,
+        key,
+        fp,
+        Frame::Current,
+        s,
+        PAIRING,
+        None,
+        |id, c| {
+            format!(
+                "{id} {} {} {} {}",
+                c.batches, c.original, c.current, c.pairs
+            )
+        },
+    )
+    .await
+    .unwrap()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+async fn one_key_sent_to_every_instance_at_once_is_stored_once_and_answered_alike() {
+    let (dbs, _keep) = instances(4).await;
+    dbs[0].insert_session(&session("ses_a", 18)).await.unwrap();
+    for round in 0..10 {
+        let key = format!("\"k{round}\"");
+        let s = Arc::new(samples(round, 18));
+        let tasks: Vec<_> = (0..8)
+            .map(|i| {
+                let (db, key, s) = (dbs[i % dbs.len()].clone(), key.clone(), s.clone());
+                tokio::spawn(async move { put(&db, "ses_a", Some(&key), "fp", &s).await })
+            })
+            .collect();
+        let mut outs = Vec::new();
+        for t in tasks {
+            outs.push(t.await.unwrap());
+        }
+        let stored: Vec<_> = outs
+            .iter()
+            .filter_map(|o| match o {
+                BatchOutcome::Stored(b) => Some(b.clone()),
+                _ => None,
+            })
+            .collect();
+        assert_eq!(stored.len(), 1, "round {round}: {outs:?}");
+        for o in &outs {
+            match o {
+                BatchOutcome::Stored(b) | BatchOutcome::Replayed(b) => assert_eq!(b, &stored[0]),
+                BatchOutcome::Conflict => panic!("round {round}: {outs:?}"),
+            }
+        }
+        // Another body under the key: a conflict through every instance.
+        for db in &dbs {
+            assert_eq!(
+                put(db, "ses_a", Some(&key), "other", &s).await,
+                BatchOutcome::Conflict
+            );
+        }
+    }
+    for db in &dbs {
+        let c = db.counts("ses_a").await.unwrap();
+        assert_eq!((c.batches, c.current, c.pairs), (10, 180, 18));
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+async fn batches_stored_at_once_through_several_instances_are_counted_each_once_in_order() {
+    let (dbs, _keep) = instances(3).await;
+    dbs[0].insert_session(&session("ses_b", 18)).await.unwrap();
+    // 3 instances × 4 tasks × 10 batches, into one session.
+    let tasks: Vec<_> = (0..12)
+        .map(|t| {
+            let db = dbs[t % dbs.len()].clone();
+            tokio::spawn(async move {
+                let mut answers = Vec::new();
+                for k in 0..10 {
+                    let seed = t * 100 + k;
+                    let key = format!("\"t{t}-{k}\"");
+                    // A few points each, so pairs grow unevenly.
+                    let s = samples(seed, 1 + (seed % 18) as i64);
+                    match put(&db, "ses_b", Some(&key), &format!("fp{seed}"), &s).await {
+                        BatchOutcome::Stored(b) => answers.push((seed, b)),
+                        other => panic!("{other:?}"),
+                    }
+                }
+                answers
+            })
+        })
+        .collect();
+    let mut answers = Vec::new();
+    for t in tasks {
+        answers.extend(t.await.unwrap());
+    }
+    // Each answer's batch count is its place in the session's order: no
+    // two batches were computed from the same counters.
+    let mut counts: Vec<i64> = answers
+        .iter()
+        .map(|(_, b)| b.split(' ').nth(1).unwrap().parse().unwrap())
+        .collect();
+    counts.sort();
+    assert_eq!(counts, (1..=120).collect::<Vec<i64>>());
+    // The samples come back in that order, each batch's whole.
+    let mut by_count: Vec<(i64, usize)> = answers
+        .iter()
+        .map(|(seed, b)| (b.split(' ').nth(1).unwrap().parse().unwrap(), *seed))
+        .collect();
+    by_count.sort();
+    let mut want = Vec::new();
+    for (_, seed) in &by_count {
+        want.extend(samples(*seed, 1 + (*seed % 18) as i64));
+    }
+    for db in &dbs {
+        assert_eq!(db.samples("ses_b").await.unwrap(), want);
+        let c = db.counts("ses_b").await.unwrap();
+        assert_eq!(
+            (c.batches, c.current as usize, c.pairs),
+            (120, want.len(), 18)
+        );
+    }
+    // The latest sample of each point is the last stored.
+    let latest = dbs[1].latest_samples("ses_b").await.unwrap();
+    assert_eq!(latest.len(), 18);
+    for s in &latest {
+        let last = want.iter().rev().find(|w| w.point == s.point).unwrap();
+        assert_eq!(s, last);
+    }
+}
+
+#[tokio::test]
+async fn a_revocation_through_one_instance_is_read_by_every_other() {
+    let (dbs, _keep) = instances(2).await;
+    let cell = CellRecord {
+        id: new_id("cel"),
+        name: "c".into(),
+        created_at: now_ms(),
+        created_by: None,
+    };
+    dbs[0].insert_cell(&cell).await.unwrap();
+    let tok = TokenRecord {
+        id: new_id("tok"),
+        cell_id: cell.id.clone(),
+        scope: "write".into(),
+        label: None,
+        hash: "ab".repeat(32),
+        created_at: now_ms(),
+        created_by: Some("admin".into()),
+        revoked_at: None,
+    };
+    dbs[0].insert_token(&tok).await.unwrap();
+    // Both have read it (and may keep it).
+    for db in &dbs {
+        assert!(db
+            .token(&tok.id)
+            .await
+            .unwrap()
+            .unwrap()
+            .revoked_at
+            .is_none());
+    }
+    assert!(dbs[1].revoke_token(&cell.id, &tok.id, 42).await.unwrap());
+    for db in &dbs {
+        assert_eq!(
+            db.token(&tok.id).await.unwrap().unwrap().revoked_at,
+            Some(42)
+        );
+    }
+    // Again: the first revocation stays; another cell's token is not found.
+    assert!(dbs[0].revoke_token(&cell.id, &tok.id, 43).await.unwrap());
+    assert_eq!(
+        dbs[1].token(&tok.id).await.unwrap().unwrap().revoked_at,
+        Some(42)
+    );
+    assert!(!dbs[0].revoke_token("cel_other", &tok.id, 44).await.unwrap());
+    assert_eq!(
+        dbs.iter().map(|d| d.engine()).collect::<Vec<_>>(),
+        vec![
+            if pg::cluster().is_some() {
+                "postgres"
+            } else {
+                "sqlite"
+            };
+            2
+        ]
+    );
+}
