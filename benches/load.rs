@@ -31,6 +31,24 @@
 //! `LOAD_SECONDS` scales the length of each phase (default 5 s; one full
 //! run takes about a minute and a half). The load generator runs in this
 //! process, on the same cores as the server.
+//!
+//! # Fleet mode: `LOAD_FLEET=1 LOAD_POSTGRES=postgres://…`
+//!
+//! The same upload load (48 clients, each uploading the thesis' 18-sample
+//! batch into a session of its own with a fresh `Idempotency-Key`, the
+//! next when the last is answered) on one instance on SQLite, then on 1, 2
+//! and 3 instances sharing one PostgreSQL database (the clients spread
+//! over the instances in turn, as a load balancer would; no proxy in the
+//! path), each on a fresh database; beside them the raw commit rates of
+//! the same disk: SQLite's (as above) and PostgreSQL's (one 1.7 kB row per
+//! autocommit `INSERT`, `synchronous_commit` as the server has it, on by
+//! default, at 1 and 48 connections). `LOAD_POSTGRES` is a cluster's URL
+//! (a user that may create databases; `scripts/pg.sh start DIR` prints
+//! one); `LOAD_ROUNDS` repeats the four engine phases (default 1), in
+//! turn, so a slow spell of a shared machine does not fall on one engine
+//! only. Each phase line also gives the share of the machine's CPU that
+//! was busy (all processes: the instances, PostgreSQL, this load
+//! generator) and that the hypervisor took.
 
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
@@ -120,6 +138,11 @@ async fn cell_token(base: &str) -> Option<String> {
 }
 
 fn start_server(db: &Path) -> Server {
+    start_server_on(&db.display().to_string())
+}
+
+/// A server on `database` (a path or a URL).
+fn start_server_on(database: &str) -> Server {
     let bin = std::env::var("RECAL_BIN").unwrap_or_else(|_| env!("CARGO_BIN_EXE_recal").into());
     // An older build (`RECAL_BIN`) may have no control listener.
     let help = Command::new(&bin)
@@ -134,14 +157,17 @@ fn start_server(db: &Path) -> Server {
     }
     let mut child = child
         .args(["serve", "--listen", "127.0.0.1:0", "--database"])
-        .arg(db)
+        .arg(database)
         .args(
             control
                 .then_some(["--control-listen", "127.0.0.1:0"])
                 .into_iter()
                 .flatten(),
         )
-        .env("RECAL_LOG", "warn")
+        .env(
+            "RECAL_LOG",
+            std::env::var("LOAD_SERVER_LOG").unwrap_or_else(|_| "warn".into()),
+        )
         .stdout(Stdio::piped())
         .stderr(Stdio::inherit())
         .spawn()
@@ -181,6 +207,14 @@ struct Stats {
     /// Share of the machine's CPU time the hypervisor gave to others
     /// during the phase (steal, [`CpuTicks`]), if measured.
     steal: Option<f64>,
+    /// Share of the machine's CPU time its processes used, if measured
+    /// (fleet mode).
+    busy: Option<f64>,
+    /// More to say at the end of its line.
+    extra: String,
+    /// CPU per request of everything the phase ran (fleet mode: the
+    /// instances, PostgreSQL, the load generator), µs.
+    total_us: Option<f64>,
 }
 
 /// The machine's CPU time so far, from the `cpu` line of `/proc/stat`
@@ -190,6 +224,8 @@ struct Stats {
 #[derive(Clone, Copy)]
 struct CpuTicks {
     steal: u64,
+    /// Idle and waiting for I/O.
+    idle: u64,
     total: u64,
 }
 
@@ -208,8 +244,19 @@ impl CpuTicks {
             .collect::<Option<_>>()?;
         Some(CpuTicks {
             steal: *f.get(7)?,
+            idle: f.get(3)? + f.get(4)?,
             total: f.iter().sum(),
         })
+    }
+
+    /// The share of the CPU time from `self` to `later` that some process
+    /// of this machine used (neither idle nor stolen).
+    fn busy_until(self, later: Option<CpuTicks>) -> Option<f64> {
+        let later = later?;
+        let total = later.total.checked_sub(self.total)?;
+        let idle = later.idle.saturating_sub(self.idle);
+        let steal = later.steal.saturating_sub(self.steal);
+        (total > 0).then(|| total.saturating_sub(idle + steal) as f64 / total as f64)
     }
 
     /// The share of the CPU time from `self` to `later` that was stolen.
@@ -237,6 +284,9 @@ impl Stats {
             micros,
             cpu: None,
             steal: None,
+            busy: None,
+            extra: String::new(),
+            total_us: None,
         }
     }
     fn count(&self) -> usize {
@@ -269,6 +319,10 @@ impl Stats {
         let steal = self
             .steal
             .map_or(String::new(), |s| format!(", steal {:.0}%", 100.0 * s));
+        let busy = self.busy.map_or(String::new(), |b| {
+            format!(", machine busy {:.0}%", 100.0 * b)
+        });
+        let steal = busy + &steal + &self.extra;
         format!(
             "{what:<58} {:>9.0} /s  p50 {} ms  p99 {} ms  ({} ok, {} failed{cpu}{steal})",
             self.rate(),
@@ -313,7 +367,9 @@ async fn drive(clients: usize, secs: f64, step: Step) -> Stats {
         errors += e;
     }
     let mut stats = Stats::of(micros, errors, t0.elapsed().as_secs_f64());
-    stats.steal = ticks.and_then(|t| t.steal_until(CpuTicks::now()));
+    let now = CpuTicks::now();
+    stats.steal = ticks.and_then(|t| t.steal_until(now));
+    stats.busy = ticks.and_then(|t| t.busy_until(now));
     stats
 }
 
@@ -794,6 +850,304 @@ async fn bench() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// Raw PostgreSQL: one 1.7 kB row per autocommit `INSERT`, on `clients`
+/// connections at once, on the database at `url`.
+async fn raw_pg_commits(url: &str, clients: usize, secs: f64) -> Stats {
+    let pool = sqlx::postgres::PgPoolOptions::new()
+        .max_connections(clients as u32)
+        .connect(url)
+        .await
+        .expect("raw PostgreSQL database");
+    sqlx::query("CREATE TABLE IF NOT EXISTS t (id BIGINT GENERATED ALWAYS AS IDENTITY PRIMARY KEY, body TEXT NOT NULL)")
+        .execute(&pool)
+        .await
+        .unwrap();
+    let sync: String = sqlx::query_scalar("SHOW synchronous_commit")
+        .fetch_one(&pool)
+        .await
+        .unwrap();
+    assert_eq!(
+        sync, "on",
+        "the anchor is measured with synchronous_commit on"
+    );
+    let body = Arc::new("x".repeat(1700));
+    let step: Step = {
+        let pool = pool.clone();
+        Arc::new(move |_, _| {
+            let (pool, body) = (pool.clone(), body.clone());
+            Box::pin(async move {
+                sqlx::query("INSERT INTO t (body) VALUES ($1)")
+                    .bind(body.as_str())
+                    .execute(&pool)
+                    .await
+                    .is_ok()
+            })
+        })
+    };
+    let (pg_before, own_before) = (cpu_seconds_of("postgres"), own_cpu_seconds());
+    let mut stats = drive(clients, secs, step).await;
+    let per = |s: f64| s * 1e6 / stats.count().max(1) as f64;
+    stats.extra = format!(
+        ", PostgreSQL CPU {:.0} us/commit, load generator {:.0} us/commit",
+        per(cpu_seconds_of("postgres") - pg_before),
+        per(own_cpu_seconds() - own_before)
+    );
+    pool.close().await;
+    stats
+}
+
+/// A fresh database on the cluster at `cluster` (dropped first if left
+/// by an earlier run); its URL.
+async fn fresh_pg_database(cluster: &str, name: &str) -> String {
+    use sqlx::Connection;
+    let mut c = sqlx::PgConnection::connect(cluster)
+        .await
+        .expect("LOAD_POSTGRES");
+    sqlx::query(&format!("DROP DATABASE IF EXISTS {name} WITH (FORCE)"))
+        .execute(&mut c)
+        .await
+        .unwrap();
+    sqlx::query(&format!("CREATE DATABASE {name} TEMPLATE template0"))
+        .execute(&mut c)
+        .await
+        .unwrap();
+    let _ = c.close().await;
+    // The cluster's URL with the database replaced.
+    let (head, query) = match cluster.split_once('?') {
+        Some((h, q)) => (h, format!("?{q}")),
+        None => (cluster, String::new()),
+    };
+    let (scheme, rest) = head.split_once("://").expect("a postgres:// URL");
+    let authority = rest.split_once('/').map_or(rest, |(a, _)| a);
+    format!("{scheme}://{authority}/{name}{query}")
+}
+
+/// CPU seconds used so far by every process named `name` (from
+/// `/proc/*/stat`; 0 where there is no `/proc`), e.g. PostgreSQL's
+/// server processes.
+fn cpu_seconds_of(name: &str) -> f64 {
+    let Ok(dir) = std::fs::read_dir("/proc") else {
+        return 0.0;
+    };
+    let mut ticks = 0.0;
+    for e in dir.flatten() {
+        let Ok(stat) = std::fs::read_to_string(e.path().join("stat")) else {
+            continue;
+        };
+        let Some((head, rest)) = stat.rsplit_once(')') else {
+            continue;
+        };
+        if head.split_once('(').map(|(_, c)| c) != Some(name) {
+            continue;
+        }
+        let f: Vec<&str> = rest.split_whitespace().collect();
+        let t = |i: usize| f.get(i).and_then(|x| x.parse::<f64>().ok()).unwrap_or(0.0);
+        ticks += t(11) + t(12);
+    }
+    ticks / 100.0
+}
+
+/// CPU seconds this process (the load generator) has used so far.
+fn own_cpu_seconds() -> f64 {
+    let stat = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
+    let rest = stat.rsplit_once(')').map_or("", |(_, r)| r);
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let t = |i: usize| f.get(i).and_then(|x| x.parse::<f64>().ok()).unwrap_or(0.0);
+    (t(11) + t(12)) / 100.0
+}
+
+/// Clients of the fleet benchmark (the issue's 48).
+const FLEET_CLIENTS: usize = 48;
+
+/// `clients` clients uploading into a session each, spread over the
+/// instances in turn.
+async fn fleet_phase(servers: &[Server], secs: f64) -> Stats {
+    let z = thesis();
+    let batch = json!({"frame": "current", "samples": z["joints_current"].as_array().unwrap()
+        .iter().enumerate().map(|(k, q)| json!({"point": k, "joints": q})).collect::<Vec<_>>()});
+    let body = bytes::Bytes::from(serde_json::to_vec(&batch).unwrap());
+    let cell = json!({"robot": "zebra-zero", "method": "internal", "grid": z["grid"]});
+    let client = client_with(None);
+    let mut targets = Vec::new();
+    for i in 0..FLEET_CLIENTS {
+        let ctx = Ctx {
+            client: client.clone(),
+            base: servers[i % servers.len()].base.clone(),
+        };
+        let sid = ctx.session(&cell).await;
+        targets.push((Arc::new(ctx), sid));
+    }
+    let targets = Arc::new(targets);
+    let step = |tag: &'static str| -> Step {
+        let (targets, body) = (targets.clone(), body.clone());
+        Arc::new(move |i, n| {
+            let (targets, body) = (targets.clone(), body.clone());
+            Box::pin(async move {
+                let (ctx, sid) = &targets[i];
+                upload(ctx, sid, &body, format!("{tag}-{i}-{n}")).await
+            })
+        })
+    };
+    // A second of warm-up (connections, prepared statements), then the
+    // phase.
+    drive(FLEET_CLIENTS, 1.0, step("warm")).await;
+    let before: f64 = servers.iter().map(Server::cpu_seconds).sum();
+    let (pg_before, own_before) = (cpu_seconds_of("postgres"), own_cpu_seconds());
+    let mut stats = drive(FLEET_CLIENTS, secs, step("load")).await;
+    stats.cpu = Some(servers.iter().map(Server::cpu_seconds).sum::<f64>() - before);
+    let per = |s: f64| s * 1e6 / stats.count().max(1) as f64;
+    let (pg, own) = (
+        per(cpu_seconds_of("postgres") - pg_before),
+        per(own_cpu_seconds() - own_before),
+    );
+    let recal = per(stats.cpu.unwrap_or(0.0));
+    stats.total_us = Some(recal + pg + own);
+    stats.extra = format!(
+        ", PostgreSQL CPU {pg:.0} us/req, load generator {own:.0} us/req, all three {:.0} us/req",
+        recal + pg + own
+    );
+    stats
+}
+
+async fn fleet_bench() {
+    let secs: f64 = std::env::var("LOAD_SECONDS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(5.0);
+    let rounds: usize = std::env::var("LOAD_ROUNDS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(1);
+    let cluster = std::env::var("LOAD_POSTGRES")
+        .expect("fleet mode needs LOAD_POSTGRES=postgres://… (scripts/pg.sh start DIR prints one)");
+    let dir: PathBuf = tempfile::tempdir_in(
+        std::env::var("LOAD_DIR").unwrap_or_else(|_| std::env::temp_dir().display().to_string()),
+    )
+    .expect("tempdir")
+    .keep();
+    let load = || std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
+    let run_ticks = CpuTicks::now();
+    println!(
+        "cores: {}, load average at start: {}",
+        std::thread::available_parallelism().map_or(0, |n| n.get()),
+        load().trim()
+    );
+    {
+        use sqlx::Connection;
+        let mut c = sqlx::PgConnection::connect(&cluster)
+            .await
+            .expect("LOAD_POSTGRES");
+        let v: String = sqlx::query_scalar("SELECT version()")
+            .fetch_one(&mut c)
+            .await
+            .unwrap();
+        let settings: Vec<(String, String)> = sqlx::query_as(
+            "SELECT name, setting FROM pg_settings WHERE name IN
+             ('synchronous_commit', 'fsync', 'wal_sync_method', 'commit_delay', 'shared_buffers', 'max_connections')
+             ORDER BY name",
+        )
+        .fetch_all(&mut c)
+        .await
+        .unwrap();
+        println!("PostgreSQL: {v}");
+        println!("  {settings:?}");
+    }
+    let raw = raw_commits(&dir, secs * 0.6).await;
+    println!(
+        "{}",
+        raw.line("raw SQLite commit, 1.7 kB row, WAL+FULL, 1 client")
+    );
+    let raw_url = fresh_pg_database(&cluster, "recal_bench_raw").await;
+    let raw_pg1 = raw_pg_commits(&raw_url, 1, secs * 0.6).await;
+    println!(
+        "{}",
+        raw_pg1.line("raw PostgreSQL commit, 1.7 kB row, sync on, 1 client")
+    );
+    let raw_pg = raw_pg_commits(&raw_url, FLEET_CLIENTS, secs * 0.6).await;
+    println!(
+        "{}",
+        raw_pg.line(&format!(
+            "raw PostgreSQL commit, 1.7 kB row, sync on, {FLEET_CLIENTS} clients"
+        ))
+    );
+    let phases: [(&str, usize); 4] = [
+        ("sqlite", 1),
+        ("postgres", 1),
+        ("postgres", 2),
+        ("postgres", 3),
+    ];
+    let mut rates: Vec<Vec<f64>> = vec![Vec::new(); phases.len()];
+    let mut cpu: Vec<Vec<f64>> = vec![Vec::new(); phases.len()];
+    for round in 0..rounds {
+        for (k, (engine, n)) in phases.iter().enumerate() {
+            let database = if *engine == "sqlite" {
+                dir.join(format!("fleet-{round}.db")).display().to_string()
+            } else {
+                fresh_pg_database(&cluster, &format!("recal_bench_{round}_{n}")).await
+            };
+            let servers: Vec<Server> = (0..*n).map(|_| start_server_on(&database)).collect();
+            let stats = fleet_phase(&servers, secs).await;
+            println!(
+                "{}",
+                stats.line(&format!(
+                    "round {}: upload, {FLEET_CLIENTS} clients, {n} instance(s) on {engine}",
+                    round + 1
+                ))
+            );
+            rates[k].push(stats.rate());
+            cpu[k].push(stats.total_us.unwrap_or(f64::NAN));
+            drop(servers);
+        }
+    }
+    let mean = |k: usize| rates[k].iter().sum::<f64>() / rates[k].len() as f64;
+    println!(
+        "load average at the end: {}{}",
+        load().trim(),
+        stolen(run_ticks.and_then(|t| t.steal_until(CpuTicks::now())))
+    );
+    println!();
+    println!("ratios (means over {rounds} round(s)):");
+    let r3 = mean(3) / mean(0);
+    println!(
+        "{}",
+        ratio(
+            "3 instances on PostgreSQL / 1 on SQLite",
+            r3,
+            ">= 0.7",
+            r3 >= 0.7
+        )
+    );
+    for (k, (_, n)) in phases.iter().enumerate().take(3).skip(1) {
+        println!(
+            "{:<58} {:>9.2}",
+            format!("{n} instance(s) on PostgreSQL / 1 on SQLite"),
+            mean(k) / mean(0)
+        );
+    }
+    println!(
+        "{:<58} {:>9.2}",
+        "3 instances on PostgreSQL / raw PostgreSQL commits, 48 clients",
+        mean(3) / raw_pg.rate()
+    );
+    // On a machine others use too, the phases with more processes take a
+    // larger share of it; uploads per CPU second of what the phase ran do
+    // not depend on that share.
+    let per_cpu = |k: usize| cpu[k].iter().map(|us| 1e6 / us).sum::<f64>() / cpu[k].len() as f64;
+    for (k, (engine, n)) in phases.iter().enumerate() {
+        println!(
+            "{:<58} {:>9.0}",
+            format!("uploads per CPU second, {n} instance(s) on {engine}"),
+            per_cpu(k)
+        );
+    }
+    let e3 = per_cpu(3) / per_cpu(0);
+    println!(
+        "{:<58} {:>9.2}",
+        "  3 instances on PostgreSQL / 1 on SQLite, per CPU second", e3
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 fn main() {
     // `cargo bench` passes `--bench`; `cargo test --benches` runs this
     // file too: then only check that it builds.
@@ -801,10 +1155,17 @@ fn main() {
         println!("load: run with `cargo bench --bench load`");
         return;
     }
+    let fleet = std::env::var("LOAD_FLEET").is_ok_and(|v| v == "1");
     tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
         .build()
         .expect("runtime")
-        .block_on(bench());
+        .block_on(async {
+            if fleet {
+                fleet_bench().await
+            } else {
+                bench().await
+            }
+        });
 }

@@ -268,3 +268,115 @@ async fn a_revocation_through_one_instance_is_read_by_every_other() {
         ]
     );
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+async fn many_batches_at_once_into_many_sessions_with_repeated_keys_are_each_stored_once() {
+    // One instance, more batches at once than it stores at once: they
+    // are stored in groups (SQLite's writer; PostgreSQL's groups), some
+    // sessions several times in a group, some keys twice.
+    let (dbs, _keep) = instances(1).await;
+    let db = dbs[0].clone();
+    let sessions: Vec<String> = (0..16).map(|i| format!("ses_g{i}")).collect();
+    for s in &sessions {
+        db.insert_session(&session(s, 18)).await.unwrap();
+    }
+    let mut tasks = Vec::new();
+    for round in 0..4 {
+        for t in 0..64 {
+            let db = db.clone();
+            let sid = sessions[t % sessions.len()].clone();
+            // Tasks t and t + 32 send the same key and body.
+            let key = format!("\"r{round}-{}\"", t % 32);
+            let seed = round * 1000 + t % 32;
+            tasks.push(tokio::spawn(async move {
+                let s = samples(seed, 1 + (seed % 18) as i64);
+                let o = put(&db, &sid, Some(&key), &format!("fp{seed}"), &s).await;
+                (sid, key, o)
+            }));
+        }
+        // Let each round's 64 pile up together.
+        let mut outs = Vec::new();
+        for t in tasks.drain(..) {
+            outs.push(t.await.unwrap());
+        }
+        let mut by_key: std::collections::HashMap<(String, String), Vec<BatchOutcome>> =
+            Default::default();
+        for (sid, key, o) in outs {
+            by_key.entry((sid, key)).or_default().push(o);
+        }
+        for (k, os) in &by_key {
+            let stored: Vec<&String> = os
+                .iter()
+                .filter_map(|o| match o {
+                    BatchOutcome::Stored(b) => Some(b),
+                    _ => None,
+                })
+                .collect();
+            assert_eq!(stored.len(), 1, "{k:?}: {os:?}");
+            for o in os {
+                match o {
+                    BatchOutcome::Stored(b) | BatchOutcome::Replayed(b) => assert_eq!(b, stored[0]),
+                    BatchOutcome::Conflict => panic!("{k:?}: {os:?}"),
+                }
+            }
+        }
+    }
+    // 4 rounds × 32 keys, 2 keys a session a round: 8 batches a session,
+    // whose counts are each once in 1..=8.
+    for s in &sessions {
+        let c = db.counts(s).await.unwrap();
+        assert_eq!(c.batches, 8, "{s}");
+        let all = db.samples(s).await.unwrap();
+        assert_eq!(c.current as usize, all.len(), "{s}");
+    }
+}
+
+#[tokio::test]
+async fn the_latest_samples_of_a_long_session_reach_back_to_its_first_batch() {
+    let (dbs, _keep) = instances(1).await;
+    let db = &dbs[0];
+    db.insert_session(&session("ses_long", 0)).await.unwrap();
+    let frame_batch = |frame: Frame, seed: usize, points: std::ops::Range<i64>| -> Vec<Sample> {
+        points
+            .map(|p| Sample {
+                frame,
+                point: p,
+                joints: None,
+                position: Some([p as f64, seed as f64, 0.5]),
+                image: None,
+                depth: None,
+            })
+            .collect()
+    };
+    let store = |frame: Frame, s: Vec<Sample>, k: usize| async move {
+        db.store_batch(
+            Lane::Bulk,
+            "ses_long",
+            Some(&format!("\"l{k}\"")),
+            &format!("fp{k}"),
+            frame,
+            &s,
+            Pairing {
+                camera: false,
+                grid_points: 0,
+            },
+            None,
+            |id, c| format!("{id} {}", c.pairs),
+        )
+        .await
+        .unwrap()
+    };
+    // Originals of points 0-4 once, then 300 batches of currents of 0-4,
+    // one of them (the 10th) with point 5 too, never measured again.
+    store(Frame::Original, frame_batch(Frame::Original, 0, 0..5), 0).await;
+    for k in 1..=300 {
+        let range = if k == 10 { 0..6 } else { 0..5 };
+        store(Frame::Current, frame_batch(Frame::Current, k, range), k).await;
+    }
+    let latest = db.latest_samples("ses_long").await.unwrap();
+    let mut want = frame_batch(Frame::Original, 0, 0..5);
+    want.push(frame_batch(Frame::Current, 10, 5..6).remove(0));
+    want.extend(frame_batch(Frame::Current, 300, 0..5));
+    assert_eq!(latest, want);
+    assert_eq!(db.counts("ses_long").await.unwrap().pairs, 5);
+}

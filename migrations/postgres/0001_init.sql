@@ -2,6 +2,10 @@
 -- stands after them, for databases that several recal instances share.
 -- Migrations are append-only: never edit a released file.
 --
+-- Ids, keys and hashes compare byte by byte (COLLATE "C"): they are ASCII,
+-- and a database's default collation (often a libc locale) would make
+-- every comparison in their indexes a strcoll call.
+--
 -- Times are Unix milliseconds (UTC). Vectors, matrices and the models are
 -- JSON as written by serde_json (f64 round-trips exactly), kept as TEXT
 -- (not jsonb, which would reorder members and reformat numbers): what is
@@ -15,7 +19,7 @@
 -- read by every instance on every request.
 
 CREATE TABLE cells (
-    id          TEXT PRIMARY KEY,
+    id          TEXT COLLATE "C" PRIMARY KEY,
     -- Order of creation (SQLite lists cells by rowid).
     seq         BIGINT GENERATED ALWAYS AS IDENTITY UNIQUE,
     name        TEXT NOT NULL,
@@ -24,11 +28,11 @@ CREATE TABLE cells (
 );
 
 CREATE TABLE tokens (
-    id          TEXT PRIMARY KEY,
-    cell_id     TEXT NOT NULL REFERENCES cells(id),
+    id          TEXT COLLATE "C" PRIMARY KEY,
+    cell_id     TEXT COLLATE "C" NOT NULL REFERENCES cells(id),
     scope       TEXT NOT NULL CHECK (scope IN ('read', 'write')),
     label       TEXT,
-    hash        TEXT NOT NULL UNIQUE,   -- hex SHA-256 of the secret token
+    hash        TEXT COLLATE "C" NOT NULL UNIQUE,   -- hex SHA-256 of the secret token
     created_at  BIGINT NOT NULL,
     created_by  TEXT,
     revoked_at  BIGINT                  -- set once; refused from then on
@@ -36,17 +40,17 @@ CREATE TABLE tokens (
 CREATE INDEX tokens_by_cell ON tokens (cell_id, created_at);
 
 CREATE TABLE robots (
-    id          TEXT PRIMARY KEY,
+    id          TEXT COLLATE "C" PRIMARY KEY,
     name        TEXT NOT NULL,
     model       TEXT NOT NULL,          -- JSON: the model as given (db::records)
     created_at  BIGINT NOT NULL,
-    cell_id     TEXT REFERENCES cells(id),
+    cell_id     TEXT COLLATE "C" REFERENCES cells(id),
     created_by  TEXT
 );
 CREATE INDEX robots_by_cell ON robots (cell_id, created_at);
 
 CREATE TABLE sessions (
-    id          TEXT PRIMARY KEY,
+    id          TEXT COLLATE "C" PRIMARY KEY,
     -- Order of creation, to break ties of created_at (SQLite's rowid).
     seq         BIGINT GENERATED ALWAYS AS IDENTITY UNIQUE,
     method      TEXT NOT NULL CONSTRAINT sessions_method CHECK (method IN ('internal', 'camera', 'velocity')),
@@ -56,7 +60,7 @@ CREATE TABLE sessions (
     grid        TEXT,                   -- JSON [[x, y, z], ...] in E_b (mm)
     camera      TEXT,                   -- JSON camera
     created_at  BIGINT NOT NULL,
-    cell_id     TEXT REFERENCES cells(id),
+    cell_id     TEXT COLLATE "C" REFERENCES cells(id),
     created_by  TEXT,
     acceptance  TEXT                    -- JSON criteria (SQLite 0004); NULL: none
 );
@@ -64,49 +68,70 @@ CREATE INDEX sessions_by_time ON sessions (created_at DESC, seq DESC);
 CREATE INDEX sessions_by_cell ON sessions (cell_id, created_at DESC, seq DESC);
 
 -- A session's counts and its points' state (SQLite 0003), changed with
--- every batch in the statement that stores it.
+-- every batch in the statement that stores it. The counters' row is the
+-- session's lock and guard: a batch is written only by a statement that
+-- updates it (where it still holds the batch count the batch was computed
+-- from), so the batches and points of a session need no foreign key of
+-- their own (one check per row, each locking the session's row, was most
+-- of a batch's cost): they are written only where the session's counters,
+-- which reference the session, exist. Sessions are never deleted.
+-- Updated in place most of the time (HOT: the pages keep room for the new
+-- version of their rows).
 CREATE TABLE session_counters (
-    session_id  TEXT PRIMARY KEY REFERENCES sessions(id),
+    session_id  TEXT COLLATE "C" PRIMARY KEY REFERENCES sessions(id),
     batches     BIGINT NOT NULL DEFAULT 0,
     original    BIGINT NOT NULL DEFAULT 0,  -- samples in frame 'original'
     current     BIGINT NOT NULL DEFAULT 0,  -- samples in frame 'current'
     pairs       BIGINT NOT NULL DEFAULT 0
-);
+) WITH (fillfactor = 50);
 
 CREATE TABLE batches (
-    seq              BIGINT GENERATED ALWAYS AS IDENTITY PRIMARY KEY,
-    id               TEXT NOT NULL UNIQUE,
-    session_id       TEXT NOT NULL REFERENCES sessions(id),
+    -- Numbered in the order stored (within a session, the order committed).
+    seq              BIGINT GENERATED ALWAYS AS IDENTITY,
+    id               TEXT COLLATE "C" NOT NULL UNIQUE,
+    session_id       TEXT COLLATE "C" NOT NULL,     -- a session's (see session_counters)
     frame            TEXT NOT NULL CHECK (frame IN ('original', 'current')),
-    idempotency_key  TEXT,
+    idempotency_key  TEXT COLLATE "C",
     fingerprint      TEXT NOT NULL,     -- SHA-256 of the canonical request body
     response         TEXT NOT NULL,     -- JSON answer, replayed for a retried key
     created_at       BIGINT NOT NULL,
     created_by       TEXT,
+    -- The batch's point labels, distinct and ascending.
+    points           BIGINT[] NOT NULL,
     -- [[frame, point, joints, position, image, depth], ...] (SQLite 0007)
     samples          TEXT NOT NULL,
-    CONSTRAINT batches_session_key UNIQUE (session_id, idempotency_key)
-);
--- A session's batches in the order they were stored.
-CREATE INDEX batches_by_session ON batches (session_id, seq);
+    CONSTRAINT batches_session_key UNIQUE (session_id, idempotency_key),
+    -- A session's batches in the order they were stored, with what the
+    -- walk for its latest samples reads (db/postgres: latest_samples),
+    -- read from the index alone.
+    PRIMARY KEY (session_id, seq) INCLUDE (frame, points)
+)
+-- A batch row of up to a page stays as it is: the 18-sample batch of a
+-- control loop (a row of ~2 kB) was compressed on every insert under the
+-- default target (2 kB), 5% of PostgreSQL's CPU in a profile of the load
+-- bench. Larger batches are compressed and moved out of line as usual.
+WITH (toast_tuple_target = 8160);
 
+-- What is known of each point of a session (SQLite 0003 without its
+-- pointers): whether it has an original and a current sample, and whether
+-- its latest current sample has an image point; what the pairs count
+-- from. A row changes only when one of these does (a point's first
+-- sample of a frame, an image point that comes or goes), not with every
+-- batch. A point's latest sample of a frame is in the latest batch of
+-- that frame that holds the point (found from batches' points).
 CREATE TABLE session_points (
-    session_id     TEXT NOT NULL REFERENCES sessions(id),
+    session_id     TEXT COLLATE "C" NOT NULL,                   -- a session's (see session_counters)
     point          BIGINT NOT NULL,
     original       BOOLEAN NOT NULL DEFAULT false,  -- an original sample exists
     current        BOOLEAN NOT NULL DEFAULT false,  -- a current sample exists
     current_image  BOOLEAN NOT NULL DEFAULT false,  -- the latest current sample has an image point
-    original_seq   BIGINT,                          -- latest original sample: batch and index
-    original_idx   BIGINT,
-    current_seq    BIGINT,                          -- latest current sample
-    current_idx    BIGINT,
     PRIMARY KEY (session_id, point)
 );
 
 CREATE TABLE estimates (
     seq               BIGINT GENERATED ALWAYS AS IDENTITY PRIMARY KEY,
-    id                TEXT NOT NULL UNIQUE,
-    session_id        TEXT NOT NULL REFERENCES sessions(id),
+    id                TEXT COLLATE "C" NOT NULL UNIQUE,
+    session_id        TEXT COLLATE "C" NOT NULL REFERENCES sessions(id),
     request           TEXT NOT NULL,    -- JSON options as given
     answer            TEXT NOT NULL,    -- JSON as answered, served byte for byte
     created_at        BIGINT NOT NULL,
@@ -136,9 +161,9 @@ CREATE INDEX estimates_by_session ON estimates (session_id, seq);
 
 CREATE TABLE replans (
     seq                    BIGINT GENERATED ALWAYS AS IDENTITY PRIMARY KEY,
-    id                     TEXT NOT NULL UNIQUE,
-    session_id             TEXT NOT NULL REFERENCES sessions(id),
-    estimate_id            TEXT NOT NULL REFERENCES estimates(id),
+    id                     TEXT COLLATE "C" NOT NULL UNIQUE,
+    session_id             TEXT COLLATE "C" NOT NULL REFERENCES sessions(id),
+    estimate_id            TEXT COLLATE "C" NOT NULL REFERENCES estimates(id),
     created_at             BIGINT NOT NULL,
     created_by             TEXT,
     dt                     DOUBLE PRECISION NOT NULL,  -- s

@@ -1,243 +1,78 @@
 //! Storing a measurement batch on PostgreSQL, with any number of
 //! instances storing into the same sessions at once.
 //!
-//! A batch is read, computed and written in two round trips:
-//!
-//! 1. [`READ`]: in one statement (one snapshot), the batch stored under
-//!    the key if any (its fingerprint and answer), the session's counters
-//!    and the stored state of the batch's points. A key found answers at
-//!    once: replayed (same fingerprint) or a conflict (another).
-//! 2. The counts and points after the batch are computed here
-//!    ([`NewBatch::apply`]) with its answer, and [`WRITE`] stores them in
-//!    one statement, so in one transaction: it updates the counters only
-//!    where they still hold the batch count read in step 1 (taking the
-//!    counters' row lock), inserts the batch and upserts its points only
-//!    if that update took place. Another instance's batch into the same
-//!    session committed in between leaves the update with no row: nothing
-//!    is written and the batch is computed again, now holding the lock
-//!    ([`LOCKED_READ`] in a transaction), so the second try cannot lose.
+//! Batches are stored in groups ([`super::group`]: the batches waiting at
+//! one instance, in two statements and one transaction for the whole
+//! group). A batch is stored alone ([`store_alone`]) when it is urgent (a
+//! control loop's, [`Lane::Short`]: it waits for no group) or when its
+//! group could not store it: as a group of one, first as it is, then
+//! inside a transaction that holds the session's counters' row lock from
+//! before the batch is read, which no other instance can overtake.
 //!
 //! The idempotency key is unique per session in the schema
 //! (`batches_session_key`): were two instances to insert the same key at
 //! once, the second insert fails (SQLSTATE 23505), its whole statement
 //! with it, and reading again finds the first batch and answers with its
-//! answer. With the counters guard the same retry happens earlier, and
-//! both paths end in one stored batch and the same answer for both sends.
-//!
-//! A session's batches are numbered by an identity column inside the
-//! counters' row lock, so within a session their numbers follow the order
-//! they were committed in (the order its samples are read back in).
+//! answer. The counters' guard (see [`super::group`]) makes the same
+//! retry happen earlier; both paths end in one stored batch and the same
+//! answer for both sends.
 
-use std::collections::BTreeMap;
+use sqlx::Executor;
 
-use sqlx::postgres::PgRow;
-use sqlx::{Executor, Postgres};
-
-use super::{classify, sqlstate, PgStore};
-use crate::db::ingest::{NewBatch, PointState};
-use crate::db::rows::Columns;
-use crate::db::{new_id, now_ms, BatchOutcome, Counts, Result};
-
-/// What a batch depends on, in one statement: the batch stored under the
-/// key (`$2`, NULL without a key), the counters, and the stored state of
-/// the batch's points (`$3`, their labels) as four arrays in one order.
-const READ: &str = "SELECT c.batches, c.original, c.current, c.pairs,
-            k.fingerprint, k.response,
-            p.points, p.originals, p.currents, p.images
-     FROM session_counters c
-     LEFT JOIN batches k ON k.session_id = c.session_id AND k.idempotency_key = $2
-     LEFT JOIN LATERAL (
-         SELECT array_agg(point) AS points, array_agg(original) AS originals,
-                array_agg(current) AS currents, array_agg(current_image) AS images
-         FROM session_points
-         WHERE session_id = c.session_id AND point = ANY($3)) p ON true
-     WHERE c.session_id = $1";
-
-/// [`READ`] after the counters' row lock is taken (in a transaction).
-const LOCK: &str = "SELECT 1 FROM session_counters WHERE session_id = $1 FOR UPDATE";
-
-/// The batch, the counters and the points in one statement, if the
-/// counters still hold `$2` batches. Returns the batch's number, or no
-/// row when the counters had changed (nothing written).
-const WRITE: &str = "WITH counters AS (
-         UPDATE session_counters
-         SET batches = $2 + 1, original = $3, current = $4, pairs = $5
-         WHERE session_id = $1 AND batches = $2
-         RETURNING session_id
-     ), batch AS (
-         INSERT INTO batches (id, session_id, frame, idempotency_key, fingerprint, response,
-                              created_at, created_by, samples)
-         SELECT $6, session_id, $7, $8, $9, $10, $11, $12, $13 FROM counters
-         RETURNING seq
-     ), points AS (
-         INSERT INTO session_points (session_id, point, original, current, current_image,
-                                     original_seq, original_idx, current_seq, current_idx)
-         SELECT $1, p.point, p.original, p.current, p.current_image,
-                CASE WHEN p.original_idx IS NULL THEN NULL ELSE batch.seq END, p.original_idx,
-                CASE WHEN p.current_idx IS NULL THEN NULL ELSE batch.seq END, p.current_idx
-         FROM batch, unnest($14::bigint[], $15::boolean[], $16::boolean[], $17::boolean[],
-                            $18::bigint[], $19::bigint[])
-                     AS p(point, original, current, current_image, original_idx, current_idx)
-         ON CONFLICT (session_id, point) DO UPDATE SET
-             original = excluded.original,
-             current = excluded.current,
-             current_image = excluded.current_image,
-             original_seq = coalesce(excluded.original_seq, session_points.original_seq),
-             original_idx = coalesce(excluded.original_idx, session_points.original_idx),
-             current_seq = coalesce(excluded.current_seq, session_points.current_seq),
-             current_idx = coalesce(excluded.current_idx, session_points.current_idx)
-         RETURNING 1
-     )
-     SELECT seq FROM batch";
-
-/// What [`READ`] found.
-enum Found {
-    /// A batch under the key: its fingerprint and answer.
-    Key(String, String),
-    /// The counters and the stored state of the batch's points.
-    State(Counts, BTreeMap<i64, PointState>),
-}
-
-fn found(r: &PgRow) -> Result<Found> {
-    if let (Some(fp), Some(response)) = (r.opt_text(4)?, r.opt_text(5)?) {
-        return Ok(Found::Key(fp, response));
-    }
-    let counts = Counts {
-        batches: r.int(0, "batches")?,
-        original: r.int(1, "original")?,
-        current: r.int(2, "current")?,
-        pairs: r.int(3, "pairs")?,
-    };
-    let get = |i| sqlx::Row::try_get::<Option<Vec<i64>>, _>(r, i);
-    let flags = |i| sqlx::Row::try_get::<Option<Vec<bool>>, _>(r, i);
-    let points = get(6)?.unwrap_or_default();
-    let (o, c, im) = (
-        flags(7)?.unwrap_or_default(),
-        flags(8)?.unwrap_or_default(),
-        flags(9)?.unwrap_or_default(),
-    );
-    let mut known = BTreeMap::new();
-    for (k, p) in points.into_iter().enumerate() {
-        known.insert(
-            p,
-            PointState {
-                original: o.get(k).copied().unwrap_or(false),
-                current: c.get(k).copied().unwrap_or(false),
-                current_image: im.get(k).copied().unwrap_or(false),
-            },
-        );
-    }
-    Ok(Found::State(counts, known))
-}
-
-/// The outcome of one try.
-enum Try {
-    Done(BatchOutcome),
-    /// Another batch went in first: compute again.
-    Again,
-}
+use super::group::{plan_and_write, LOCK};
+use super::{sqlstate, PgStore};
+use crate::db::ingest::NewBatch;
+use crate::db::{BatchOutcome, Lane, Result};
 
 impl PgStore {
-    /// Stores a batch (all of it or nothing) with its idempotency record.
+    /// Stores a batch (all of it or nothing) with its idempotency record:
+    /// in a group with the other batches waiting, or alone when it is
+    /// urgent.
     pub async fn store_batch(&self, batch: NewBatch) -> Result<BatchOutcome> {
-        self.bounded(async {
-            // Unguarded first; then under the counters' lock, which cannot
-            // be overtaken (a third try is only for a key inserted at the
-            // same moment, read back by it).
-            for locked in [false, true, true] {
-                let done = if locked {
-                    let mut tx = self.pool.begin().await?;
-                    tx.execute(sqlx::query(LOCK).bind(&batch.session_id))
-                        .await?;
-                    let t = try_once(&mut tx, &batch).await?;
-                    tx.commit().await?;
-                    t
-                } else {
-                    let mut c = self.pool.acquire().await?;
-                    try_once(&mut c, &batch).await?
-                };
-                if let Try::Done(outcome) = done {
-                    return Ok(outcome);
-                }
-            }
-            Err(sqlx::Error::Protocol(format!(
-                "the batch for session {} could not be stored in three tries",
-                batch.session_id
-            )))
-        })
-        .await
+        if batch.lane == Lane::Short {
+            return self.bounded(store_alone(&self.pool, &batch)).await;
+        }
+        let answer = self.groups.send(batch).await?;
+        self.bounded(async { answer.await.unwrap_or(Err(sqlx::Error::PoolClosed)) })
+            .await
     }
 }
 
-/// One read, compute and write of the batch on `c` (a connection, or a
-/// transaction holding the counters' lock).
-async fn try_once(c: &mut sqlx::PgConnection, b: &NewBatch) -> Result<Try> {
-    let labels: Vec<i64> = b.points.keys().copied().collect();
-    let row = sqlx::query(READ)
-        .bind(&b.session_id)
-        .bind(&b.key)
-        .bind(&labels)
-        .fetch_optional(&mut *c)
-        .await?
-        .ok_or_else(|| {
-            sqlx::Error::Protocol(format!("session {} has no counters", b.session_id))
-        })?;
-    let (before, known) = match found(&row)? {
-        Found::Key(fp, response) => {
-            return Ok(Try::Done(if fp == b.fingerprint {
-                BatchOutcome::Replayed(response)
-            } else {
-                BatchOutcome::Conflict
-            }))
+/// Stores one batch by itself: as it is first; then under the counters'
+/// lock, which cannot be overtaken (a third try is only for a key inserted
+/// at the same moment, read back by it).
+pub(super) async fn store_alone(pool: &sqlx::PgPool, batch: &NewBatch) -> Result<BatchOutcome> {
+    let mut last = None;
+    for locked in [false, true, true] {
+        let tried = if locked {
+            let mut tx = pool.begin().await?;
+            tx.execute(sqlx::query(LOCK).bind(&batch.session_id))
+                .await?;
+            let t = plan_and_write(&mut tx, &[batch], None).await;
+            if t.is_ok() {
+                tx.commit().await?;
+            }
+            t
+        } else {
+            let mut c = pool.acquire().await?;
+            plan_and_write(&mut c, &[batch], None).await
+        };
+        match tried {
+            Ok(mut answers) => {
+                if let Some(answer) = answers.pop().flatten() {
+                    return answer;
+                }
+                // The session changed meanwhile: again.
+            }
+            // The key went in through another instance at the same moment.
+            Err(e) if sqlstate(&e).as_deref() == Some("23505") => last = Some(e),
+            Err(e) => return Err(e),
         }
-        Found::State(counts, known) => (counts, known),
-    };
-    let (counts, after) = b.apply(before, &known);
-    let batch_id = new_id("bat");
-    let response = (b.respond)(&batch_id, counts);
-    let n = after.len();
-    let (mut points, mut originals, mut currents, mut images) = (
-        Vec::with_capacity(n),
-        Vec::with_capacity(n),
-        Vec::with_capacity(n),
-        Vec::with_capacity(n),
-    );
-    let (mut original_idx, mut current_idx) = (Vec::with_capacity(n), Vec::with_capacity(n));
-    for (p, state, bp) in &after {
-        points.push(*p);
-        originals.push(state.original);
-        currents.push(state.current);
-        images.push(state.current_image);
-        original_idx.push(bp.original_idx);
-        current_idx.push(bp.current_idx);
     }
-    let written = sqlx::query_scalar::<Postgres, i64>(WRITE)
-        .bind(&b.session_id)
-        .bind(before.batches)
-        .bind(counts.original)
-        .bind(counts.current)
-        .bind(counts.pairs)
-        .bind(&batch_id)
-        .bind(b.frame.as_str())
-        .bind(&b.key)
-        .bind(&b.fingerprint)
-        .bind(&response)
-        .bind(now_ms())
-        .bind(&b.created_by)
-        .bind(&b.samples)
-        .bind(&points)
-        .bind(&originals)
-        .bind(&currents)
-        .bind(&images)
-        .bind(&original_idx)
-        .bind(&current_idx)
-        .fetch_optional(&mut *c)
-        .await;
-    match written {
-        Ok(Some(_seq)) => Ok(Try::Done(BatchOutcome::Stored(response))),
-        Ok(None) => Ok(Try::Again),
-        // The key went in through another instance at the same moment.
-        Err(e) if sqlstate(&e).as_deref() == Some("23505") => Ok(Try::Again),
-        Err(e) => Err(classify(e)),
-    }
+    Err(last.unwrap_or_else(|| {
+        sqlx::Error::Protocol(format!(
+            "the batch for session {} could not be stored in three tries",
+            batch.session_id
+        ))
+    }))
 }

@@ -53,6 +53,7 @@ use crate::session::Sample;
 
 mod cells;
 mod estimates;
+mod group;
 mod ingest;
 
 /// How long an operation may take once it has its connection before it is
@@ -69,6 +70,8 @@ pub struct PgStore {
     pool: PgPool,
     /// Longest an operation may take, its wait for a connection included.
     deadline: Duration,
+    /// Measurement batches waiting for their group (see [`group`]).
+    groups: group::Groups,
 }
 
 super::port::storage_by_inherent_methods!(PgStore, "postgres");
@@ -137,14 +140,8 @@ const SESSION_VIEW: &str = "SELECT s.id, s.method, s.label, s.robot_id, s.robot,
 /// A replan summary as [`SESSION_VIEW`] aggregates it.
 type ReplanSummaryJson = (String, String, String, i64, f64, i64, f64, f64);
 
-/// The batches holding a session's latest sample of some point and frame,
-/// in order.
-const LATEST_BATCHES: &str = "SELECT samples FROM batches
-     WHERE session_id = $1 AND seq IN (
-         SELECT original_seq FROM session_points WHERE session_id = $1
-         UNION
-         SELECT current_seq FROM session_points WHERE session_id = $1)
-     ORDER BY seq";
+/// Batches walked back at a time by [`PgStore::latest_samples`].
+const WALK: i64 = 256;
 
 impl PgStore {
     /// Opens the pool on the database at `url` (which must exist) and runs
@@ -171,6 +168,7 @@ impl PgStore {
             .map_err(classify)?;
         sqlx::migrate!("./migrations/postgres").run(&pool).await?;
         Ok(PgStore {
+            groups: group::Groups::start(pool.clone()),
             pool,
             deadline: options.timeout + STATEMENT_TIME,
         })
@@ -199,7 +197,9 @@ impl PgStore {
         }
     }
 
+    /// Stores the batches sent, then closes the pool.
     pub async fn close(&self) {
+        self.groups.close().await;
         self.pool.close().await;
     }
 
@@ -390,14 +390,80 @@ impl PgStore {
         .await
     }
 
+    /// The latest sample of each point and frame: the session's batches
+    /// walked back from the newest ([`WALK`] at a time, from the index of
+    /// their frames and labels alone), keeping each batch that holds a
+    /// point and frame no later batch holds, until every point and frame
+    /// the session has (its `session_points`) is found; then those
+    /// batches' samples, of which the last of each point and frame is
+    /// kept. One snapshot (a read-only repeatable-read transaction). A
+    /// client that measures its points again in each batch has them all in
+    /// its last batch or two; a point measured once long ago walks back to
+    /// it.
     pub async fn latest_samples(&self, session_id: &str) -> Result<Vec<Sample>> {
         self.bounded(async {
-            let rows: Vec<(String,)> = sqlx::query_as(LATEST_BATCHES)
-                .bind(session_id)
-                .fetch_all(&self.pool)
+            let mut tx = self.pool.begin().await?;
+            sqlx::query("SET TRANSACTION ISOLATION LEVEL REPEATABLE READ, READ ONLY")
+                .execute(&mut *tx)
                 .await?;
+            let known: Vec<(i64, bool, bool)> = sqlx::query_as(
+                "SELECT point, original, current FROM session_points WHERE session_id = $1",
+            )
+            .bind(session_id)
+            .fetch_all(&mut *tx)
+            .await?;
+            let mut missing: std::collections::HashSet<(i64, &str)> =
+                std::collections::HashSet::new();
+            for (p, original, current) in known {
+                if original {
+                    missing.insert((p, "original"));
+                }
+                if current {
+                    missing.insert((p, "current"));
+                }
+            }
+            let mut keep: Vec<i64> = Vec::new();
+            let mut before = i64::MAX;
+            while !missing.is_empty() {
+                let rows: Vec<(i64, String, Vec<i64>)> = sqlx::query_as(
+                    "SELECT seq, frame, points FROM batches
+                     WHERE session_id = $1 AND seq < $2 ORDER BY seq DESC LIMIT $3",
+                )
+                .bind(session_id)
+                .bind(before)
+                .bind(WALK)
+                .fetch_all(&mut *tx)
+                .await?;
+                let n = rows.len() as i64;
+                for (seq, frame, points) in rows {
+                    let frame = if frame == "original" {
+                        "original"
+                    } else {
+                        "current"
+                    };
+                    let mut holds = false;
+                    for p in points {
+                        holds |= missing.remove(&(p, frame));
+                    }
+                    if holds {
+                        keep.push(seq);
+                    }
+                    before = seq;
+                }
+                if n < WALK {
+                    break;
+                }
+            }
+            let texts: Vec<(String,)> = sqlx::query_as(
+                "SELECT samples FROM batches WHERE session_id = $1 AND seq = ANY($2) ORDER BY seq",
+            )
+            .bind(session_id)
+            .bind(&keep)
+            .fetch_all(&mut *tx)
+            .await?;
+            tx.commit().await?;
             Ok(super::ingest::latest_of(super::ingest::batch_samples(
-                rows.into_iter().map(|(t,)| t),
+                texts.into_iter().map(|(t,)| t),
             )?))
         })
         .await
