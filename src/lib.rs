@@ -5,10 +5,12 @@
 //! displaced base. Lengths in millimetres, angles in radians, quaternions
 //! `[w, x, y, z]`.
 //!
-//! Layers (data flows down, never up): [`cli`] → [`api`] → [`db`] and
-//! [`session`] → [`core`]; [`sim`] (`recal simulate`) uses session and core.
+//! Layers (data flows down, never up): [`cli`] → [`api`] → [`app`] →
+//! [`db`] and [`session`] → [`core`]; [`sim`] (`recal simulate`) uses
+//! session and core.
 
 pub mod api;
+pub mod app;
 pub mod cli;
 pub mod config;
 pub mod core;

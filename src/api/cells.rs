@@ -5,114 +5,13 @@
 use axum::extract::{Path, State};
 use axum::http::StatusCode;
 use axum::Json;
-use serde::{Deserialize, Serialize};
-use utoipa::ToSchema;
 
-use super::auth::{self, Caller};
-use super::dto::MAX_NAME;
+use super::dto::cells::{CellList, CellOut, CreateCell, CreateToken, TokenCreated};
+use super::dto::rfc3339;
+use super::error::{ApiError, Problem};
 use super::extract::ApiJson;
-use super::{rfc3339, ApiError, AppState, Problem};
-use crate::db::cells::{CellRecord, TokenRecord};
-use crate::db::{self};
-
-/// `POST /v1/cells`.
-#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
-#[serde(deny_unknown_fields)]
-#[schema(example = json!({"name": "cell-7"}))]
-pub struct CreateCell {
-    /// A name for people, 1 to 200 characters.
-    pub name: String,
-}
-
-/// A cell: one robot cell's sessions, robots and tokens.
-#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
-pub struct CellOut {
-    /// `cel_…`.
-    pub id: String,
-    pub name: String,
-    /// RFC 3339.
-    pub created_at: String,
-}
-
-/// All cells, oldest first.
-#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
-pub struct CellList {
-    pub cells: Vec<CellOut>,
-}
-
-/// What a token may do.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
-#[serde(rename_all = "lowercase")]
-pub enum TokenScopeDto {
-    /// Read the cell's data (and run kinematics and trajectory planning).
-    Read,
-    /// Read and write the cell's data.
-    Write,
-}
-
-impl TokenScopeDto {
-    fn as_str(self) -> &'static str {
-        match self {
-            TokenScopeDto::Read => "read",
-            TokenScopeDto::Write => "write",
-        }
-    }
-}
-
-/// `POST /v1/cells/{id}/tokens`.
-#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
-#[serde(deny_unknown_fields)]
-#[schema(example = json!({"scope": "write", "label": "cell-7 controller"}))]
-pub struct CreateToken {
-    pub scope: TokenScopeDto,
-    /// Free text for people (at most 200 characters).
-    #[serde(default)]
-    pub label: Option<String>,
-}
-
-/// A new token. `token` is the secret: shown here once, never again.
-#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
-pub struct TokenCreated {
-    /// `tok_…`, recorded as `created_by` on the writes it makes.
-    pub id: String,
-    /// The secret, for `Authorization: Bearer <token>`.
-    pub token: String,
-    pub scope: TokenScopeDto,
-    /// The cell it belongs to.
-    pub cell: String,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub label: Option<String>,
-    /// RFC 3339.
-    pub created_at: String,
-}
-
-fn require_admin(caller: &Caller) -> Result<(), ApiError> {
-    if caller.is_admin() {
-        Ok(())
-    } else {
-        Err(ApiError::Forbidden(
-            "cells and tokens are managed with the admin token".into(),
-        ))
-    }
-}
-
-fn cell_out(c: CellRecord) -> CellOut {
-    CellOut {
-        id: c.id,
-        name: c.name,
-        created_at: rfc3339(c.created_at),
-    }
-}
-
-fn check_name(field: &str, v: &str) -> Result<(), ApiError> {
-    if v.trim().is_empty() || v.chars().count() > MAX_NAME {
-        return Err(ApiError::invalid(
-            field,
-            format!("must be 1 to {MAX_NAME} characters, not all blank"),
-        ));
-    }
-    Ok(())
-}
+use super::state::AppState;
+use crate::app::{self, Caller};
 
 /// Create a cell (admin only).
 #[utoipa::path(post, path = "/v1/cells", tag = "cells", request_body = CreateCell,
@@ -122,16 +21,8 @@ pub async fn create(
     caller: Caller,
     ApiJson(req): ApiJson<CreateCell>,
 ) -> Result<(StatusCode, Json<CellOut>), ApiError> {
-    require_admin(&caller)?;
-    check_name("name", &req.name)?;
-    let rec = CellRecord {
-        id: db::new_id("cel"),
-        name: req.name,
-        created_at: db::now_ms(),
-        created_by: caller.created_by(),
-    };
-    state.db.insert_cell(&rec).await?;
-    Ok(super::created(cell_out(rec)))
+    let rec = app::cells::create(&state.app, &caller, req.name).await?;
+    Ok((StatusCode::CREATED, Json(CellOut::from(rec))))
 }
 
 /// List cells (admin only).
@@ -141,15 +32,10 @@ pub async fn list(
     State(state): State<AppState>,
     caller: Caller,
 ) -> Result<Json<CellList>, ApiError> {
-    require_admin(&caller)?;
-    let cells = state
-        .db
-        .list_cells()
-        .await?
-        .into_iter()
-        .map(cell_out)
-        .collect();
-    Ok(Json(CellList { cells }))
+    let cells = app::cells::list(&state.app, &caller).await?;
+    Ok(Json(CellList {
+        cells: cells.into_iter().map(CellOut::from).collect(),
+    }))
 }
 
 /// Make a token for a cell (admin only); its secret is shown once.
@@ -163,38 +49,25 @@ pub async fn create_token(
     Path(id): Path<String>,
     ApiJson(req): ApiJson<CreateToken>,
 ) -> Result<(StatusCode, Json<TokenCreated>), ApiError> {
-    require_admin(&caller)?;
-    if state.db.get_cell(&id).await?.is_none() {
-        return Err(ApiError::NotFound { what: "cell", id });
-    }
-    if let Some(label) = &req.label {
-        if label.chars().count() > MAX_NAME {
-            return Err(ApiError::invalid(
-                "label",
-                format!("at most {MAX_NAME} characters"),
-            ));
-        }
-    }
-    let t = auth::new_token();
-    let rec = TokenRecord {
-        id: t.id.clone(),
-        cell_id: id.clone(),
-        scope: req.scope.as_str().to_string(),
-        label: req.label.clone(),
-        hash: t.hash,
-        created_at: db::now_ms(),
-        created_by: caller.created_by(),
-        revoked_at: None,
-    };
-    state.db.insert_token(&rec).await?;
-    Ok(super::created(TokenCreated {
-        id: t.id,
-        token: t.secret,
-        scope: req.scope,
-        cell: id,
-        label: req.label,
-        created_at: rfc3339(rec.created_at),
-    }))
+    let (rec, token) = app::cells::create_token(
+        &state.app,
+        &caller,
+        &id,
+        req.scope.as_str(),
+        req.label.clone(),
+    )
+    .await?;
+    Ok((
+        StatusCode::CREATED,
+        Json(TokenCreated {
+            id: token.id,
+            token: token.secret,
+            scope: req.scope,
+            cell: id,
+            label: req.label,
+            created_at: rfc3339(rec.created_at),
+        }),
+    ))
 }
 
 /// Revoke a token (admin only): it is refused from the next request on.
@@ -208,16 +81,6 @@ pub async fn revoke_token(
     caller: Caller,
     Path((id, token_id)): Path<(String, String)>,
 ) -> Result<StatusCode, ApiError> {
-    require_admin(&caller)?;
-    let revoked = state.db.revoke_token(&id, &token_id, db::now_ms()).await;
-    // Whatever the answer: a write that failed may still have landed.
-    state.auth.forget_token(&token_id);
-    if revoked? {
-        Ok(StatusCode::NO_CONTENT)
-    } else {
-        Err(ApiError::NotFound {
-            what: "token",
-            id: token_id,
-        })
-    }
+    app::cells::revoke_token(&state.app, &caller, &id, &token_id).await?;
+    Ok(StatusCode::NO_CONTENT)
 }

@@ -11,6 +11,7 @@ use axum::response::{IntoResponse, Response};
 use serde::Serialize;
 use utoipa::ToSchema;
 
+use crate::app;
 use crate::core;
 use crate::session;
 
@@ -261,17 +262,7 @@ impl ApiError {
 }
 
 /// `a.b`, `a[0]` style joining of JSON paths.
-pub fn join_field(prefix: &str, field: &str) -> String {
-    if prefix.is_empty() {
-        field.to_string()
-    } else if field.is_empty() {
-        prefix.to_string()
-    } else if field.starts_with('[') {
-        format!("{prefix}{field}")
-    } else {
-        format!("{prefix}.{field}")
-    }
-}
+pub use crate::session::join_field;
 
 impl IntoResponse for ApiError {
     fn into_response(self) -> Response {
@@ -331,6 +322,30 @@ impl From<session::Error> for ApiError {
             session::Error::Core(c) => c.into(),
             session::Error::Invalid { field, reason } => ApiError::Invalid { field, reason },
             session::Error::NotAccepted { id } => ApiError::EstimateNotAccepted(id),
+        }
+    }
+}
+
+impl From<app::Error> for ApiError {
+    fn from(e: app::Error) -> Self {
+        use app::Error as E;
+        match e {
+            E::Session(s) => s.into(),
+            E::NotFound { what, id } => ApiError::NotFound { what, id },
+            E::NoEstimate(id) => ApiError::NoEstimate(id),
+            E::IdempotencyConflict(key) => ApiError::IdempotencyConflict(key),
+            E::Unreachable { detail, field } => ApiError::Unreachable { detail, field },
+            E::Forbidden(why) => ApiError::Forbidden(why),
+            E::Unauthorized {
+                reason,
+                invalid_token,
+            } => ApiError::Unauthorized {
+                reason,
+                invalid_token,
+            },
+            E::Overloaded { retry_after } => ApiError::Overloaded { retry_after },
+            E::Storage(e) => e.into(),
+            E::Internal(detail) => ApiError::Internal(detail),
         }
     }
 }

@@ -8,61 +8,14 @@ use axum::extract::{Path, Query, State};
 use axum::http::header;
 use axum::response::{IntoResponse, Response};
 use axum::Json;
-use serde::{Deserialize, Serialize};
-use utoipa::{IntoParams, ToSchema};
+use serde::Deserialize;
+use utoipa::IntoParams;
 
-use super::dto::{EstimateResponse, MethodDto, PoseOut};
+use super::dto::{EstimateList, EstimateResponse, EstimateSummary};
+use super::error::{ApiError, Problem};
 use super::responses::UnknownSession;
-use super::{sessions, ApiError, AppState, Problem};
-use crate::db::EstimateRecord;
-
-/// An estimate in the session's list: what it is and how good, without
-/// residuals and covariance (`GET .../estimates/{estimate_id}` has them).
-#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
-pub struct EstimateSummary {
-    /// Id of the stored estimate.
-    pub id: String,
-    pub created_at: String,
-    pub method: MethodDto,
-    /// Solver used.
-    pub solver: String,
-    /// Estimator used (`least-squares`, `weighted`, ...).
-    pub estimator: String,
-    /// T_bb1, the pose of E_b1 in E_b (mm; quaternion `[w, x, y, z]`).
-    pub transform: PoseOut,
-    pub points_used: usize,
-    pub converged: bool,
-    /// RMS of the per-point residuals (mm; px for camera sessions).
-    pub residual_rms: Option<f64>,
-    /// Condition number of the scaled Jacobian (dimensionless).
-    pub condition_number: Option<f64>,
-    /// Whether the estimate met the session's acceptance criteria, where the
-    /// stored answer says.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub accepted: Option<bool>,
-}
-
-/// A session's estimates, newest first.
-#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
-pub struct EstimateList {
-    pub estimates: Vec<EstimateSummary>,
-}
-
-/// An estimate of the session, or 404 naming it.
-pub async fn load_estimate(
-    state: &AppState,
-    session_id: &str,
-    estimate_id: &str,
-) -> Result<EstimateRecord, ApiError> {
-    state
-        .db
-        .get_estimate(session_id, estimate_id)
-        .await?
-        .ok_or_else(|| ApiError::NotFound {
-            what: "estimate",
-            id: estimate_id.to_string(),
-        })
-}
+use super::state::AppState;
+use crate::app;
 
 /// Query of the estimate list.
 #[derive(Debug, Deserialize, IntoParams)]
@@ -83,12 +36,7 @@ pub async fn list(
     query: Result<Query<ListQuery>, QueryRejection>,
 ) -> Result<Json<EstimateList>, ApiError> {
     let Query(q) = query.map_err(|e| ApiError::invalid("limit", e.body_text()))?;
-    let limit = q.limit.unwrap_or(100);
-    if !(1..=1000).contains(&limit) {
-        return Err(ApiError::invalid("limit", "must be 1 to 1000"));
-    }
-    sessions::load(&state, &id).await?;
-    let records = state.db.list_estimates(&id, limit).await?;
+    let records = app::estimates::list(&state.app, &id, q.limit.unwrap_or(100)).await?;
     let estimates = records.iter().map(EstimateSummary::from).collect();
     Ok(Json(EstimateList { estimates }))
 }
@@ -103,7 +51,6 @@ pub async fn get_one(
     State(state): State<AppState>,
     Path((id, estimate_id)): Path<(String, String)>,
 ) -> Result<Response, ApiError> {
-    sessions::load(&state, &id).await?;
-    let r = load_estimate(&state, &id, &estimate_id).await?;
+    let r = app::estimates::get(&state.app, &id, &estimate_id).await?;
     Ok(([(header::CONTENT_TYPE, "application/json")], r.answer).into_response())
 }

@@ -8,7 +8,7 @@ use axum::http::{header, request::Parts};
 use serde::de::DeserializeOwned;
 
 use super::error::ApiError;
-use super::AppState;
+use super::state::AppState;
 
 /// A JSON body parsed into `T`; every failure is an [`ApiError`].
 pub struct ApiJson<T>(pub T);

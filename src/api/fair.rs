@@ -39,6 +39,10 @@ use std::sync::{Arc, Mutex, MutexGuard};
 
 use tokio::sync::oneshot;
 
+/// Uploads that may wait for a turn; one more is refused with 503
+/// `overloaded` at once.
+pub const INGEST_MAX_WAITING: usize = 4096;
+
 /// Urgency when a request says none (RFC 9218 §4.1).
 pub const DEFAULT_URGENCY: u8 = 3;
 /// Least urgent level.

@@ -1,5 +1,7 @@
-//! Load: the bounded queue in front of the CPU workers (API.md "Load"), and
-//! the draining of request bodies a handler left unread.
+//! Load: admission to the bounded queue in front of the CPU workers
+//! (API.md "Load"; the queue is [`crate::app::cpu`]), the turns of
+//! measurement uploads, and the draining of request bodies a handler left
+//! unread.
 //!
 //! CPU-bound requests (estimates, replans, advice, kinematics, trajectories;
 //! see [`is_cpu_route`]) take one of `workers + queue` places when they
@@ -7,154 +9,22 @@
 //! request that finds every place taken is refused at once with 503
 //! `overloaded` and `Retry-After` (no database read, its body not parsed;
 //! a client waiting on `Expect: 100-continue` is not even asked for it,
-//! see [`drain_unread`]). Their CPU work then runs on the
-//! blocking pool, at most `workers` jobs at once ([`CpuQueue::run`]). No
-//! request waits behind an unbounded line, and `GET /health` never enters
-//! it. A worker is held by the blocking task itself, so a request that
-//! times out or whose client goes away does not free a worker that is
-//! still computing.
+//! see [`drain_unread`]). No request waits behind an unbounded line, and
+//! `GET /health` never enters it.
 
 use std::pin::Pin;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::task::{Context, Poll};
 use std::time::Duration;
 
+use super::error::ApiError;
+use super::state::{AppState, ControlListener};
+use crate::app::cpu::{Refusals, RETRY_AFTER_SECS};
 use axum::body::{Body, Bytes, HttpBody};
 use axum::extract::Request;
 use axum::middleware::Next;
 use axum::response::Response;
-use tokio::sync::{OwnedSemaphorePermit, Semaphore};
-
-use super::error::ApiError;
-
-/// Seconds a refused client is told to wait (`Retry-After`).
-pub const RETRY_AFTER_SECS: u64 = 1;
-
-/// The CPU workers and their bounded queue.
-#[derive(Debug)]
-pub struct CpuQueue {
-    /// One permit per place: running or waiting.
-    places: Arc<Semaphore>,
-    /// One permit per worker.
-    workers: Arc<Semaphore>,
-    worker_count: usize,
-    queue_len: usize,
-    refusals: Refusals,
-}
-
-/// Refusals counted and told in the log at most once per
-/// `WARN_EVERY_MS`, with their count: a burst of hundreds of refusals is
-/// one line, not hundreds.
-#[derive(Debug, Default)]
-pub struct Refusals {
-    /// Requests refused since the last warning in the log.
-    refused: AtomicU64,
-    /// When that warning was written (ms since the Unix epoch).
-    warned_at_ms: AtomicU64,
-}
-
-impl Refusals {
-    /// None yet.
-    pub const fn new() -> Self {
-        Refusals {
-            refused: AtomicU64::new(0),
-            warned_at_ms: AtomicU64::new(0),
-        }
-    }
-
-    /// Counts a refusal; `warn(refused since the last warning)` writes the
-    /// warning when one is due.
-    pub fn note(&self, warn: impl FnOnce(u64)) {
-        self.refused.fetch_add(1, Ordering::Relaxed);
-        let now = std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map_or(0, |d| u64::try_from(d.as_millis()).unwrap_or(u64::MAX));
-        let last = self.warned_at_ms.load(Ordering::Relaxed);
-        if now.saturating_sub(last) >= WARN_EVERY_MS
-            && self
-                .warned_at_ms
-                .compare_exchange(last, now, Ordering::Relaxed, Ordering::Relaxed)
-                .is_ok()
-        {
-            warn(self.refused.swap(0, Ordering::Relaxed));
-        }
-    }
-}
-
-/// At most one "queue full" warning per this many ms: a burst of hundreds
-/// of refusals is one line in the log, with its count, not hundreds.
-const WARN_EVERY_MS: u64 = 1_000;
-
-impl CpuQueue {
-    /// `workers` (at least 1) running at once, `queue` waiting.
-    pub fn new(workers: usize, queue: usize) -> Self {
-        let workers = workers.max(1);
-        CpuQueue {
-            places: Arc::new(Semaphore::new(workers + queue)),
-            workers: Arc::new(Semaphore::new(workers)),
-            worker_count: workers,
-            queue_len: queue,
-            refusals: Refusals::new(),
-        }
-    }
-
-    /// Number of workers.
-    pub fn workers(&self) -> usize {
-        self.worker_count
-    }
-
-    /// Places in the waiting line.
-    pub fn queue_len(&self) -> usize {
-        self.queue_len
-    }
-
-    /// A place in the line (running or waiting), or [`ApiError::Overloaded`]
-    /// at once when all are taken.
-    pub fn admit(&self) -> Result<OwnedSemaphorePermit, ApiError> {
-        self.places.clone().try_acquire_owned().map_err(|_| {
-            self.note_refusal();
-            ApiError::Overloaded {
-                retry_after: RETRY_AFTER_SECS,
-            }
-        })
-    }
-
-    /// Counts a refusal and, at most once per [`WARN_EVERY_MS`], says in
-    /// the log how many requests were refused since the last warning.
-    fn note_refusal(&self) {
-        self.refusals.note(|refused| {
-            tracing::warn!(
-                refused_since_last_warning = refused,
-                workers = self.worker_count,
-                queue = self.queue_len,
-                "CPU queue full: requests answered 503 overloaded"
-            )
-        });
-    }
-
-    /// Runs `f` on the blocking pool once a worker is free. The caller
-    /// holds a place ([`CpuQueue::admit`], taken by the [`admit`] layer for
-    /// the CPU routes).
-    pub async fn run<T, F>(&self, f: F) -> Result<T, ApiError>
-    where
-        F: FnOnce() -> Result<T, ApiError> + Send + 'static,
-        T: Send + 'static,
-    {
-        let worker = self
-            .workers
-            .clone()
-            .acquire_owned()
-            .await
-            .map_err(|_| ApiError::Internal("CPU worker semaphore closed".into()))?;
-        tokio::task::spawn_blocking(move || {
-            let _held = worker;
-            f()
-        })
-        .await
-        .map_err(|e| ApiError::Internal(format!("compute task failed: {e}")))?
-    }
-}
 
 /// A JSON answer already serialized: made inside a [`CpuQueue::run`] job,
 /// so that a large answer (the poses and Jacobians of 100,000 joint
@@ -196,7 +66,7 @@ pub fn is_cpu_route(route: &str) -> bool {
 /// anything else is done with it, and keeps it until it is answered; a
 /// full line is 503 `overloaded` at once.
 pub async fn admit(
-    axum::extract::State(state): axum::extract::State<super::AppState>,
+    axum::extract::State(state): axum::extract::State<AppState>,
     req: Request,
     next: Next,
 ) -> Response {
@@ -210,21 +80,20 @@ pub async fn admit(
     if !cpu {
         return next.run(req).await;
     }
-    match state.cpu.admit() {
+    match state.app.cpu.admit() {
         Ok(place) => {
             let resp = next.run(req).await;
             drop(place);
             resp
         }
-        Err(e) => e.into_response(),
+        Err(e) => ApiError::from(e).into_response(),
     }
 }
 
 // ------------------------------------------------------- upload turns
 
-/// Uploads that may wait for a turn ([`IngestTurn`]); one more is refused
-/// with 503 `overloaded` at once.
-pub const INGEST_MAX_WAITING: usize = 4096;
+/// Uploads that may wait for a turn ([`IngestTurn`]).
+pub use super::fair::INGEST_MAX_WAITING;
 /// Uploads refused because the line was full (see [`Refusals`]).
 static INGEST_REFUSALS: Refusals = Refusals::new();
 /// Cost, in bytes, of an upload that does not say its length.
@@ -256,7 +125,7 @@ impl IngestTurn {
 /// An upload's urgency: the `u` of its `Priority` header, else 1 on the
 /// control listener and 3 on the main one.
 fn upload_urgency(parts: &axum::http::request::Parts) -> u8 {
-    let default = if parts.extensions.get::<super::ControlListener>().is_some() {
+    let default = if parts.extensions.get::<ControlListener>().is_some() {
         super::fair::CONTROL_URGENCY
     } else {
         super::fair::DEFAULT_URGENCY
@@ -265,12 +134,12 @@ fn upload_urgency(parts: &axum::http::request::Parts) -> u8 {
     super::fair::urgency_or(priority, default)
 }
 
-impl axum::extract::FromRequestParts<super::AppState> for IngestTurn {
+impl axum::extract::FromRequestParts<AppState> for IngestTurn {
     type Rejection = ApiError;
 
     async fn from_request_parts(
         parts: &mut axum::http::request::Parts,
-        state: &super::AppState,
+        state: &AppState,
     ) -> Result<Self, Self::Rejection> {
         let header = |name: &str| parts.headers.get(name).and_then(|v| v.to_str().ok());
         let cost = header("content-length")
@@ -431,7 +300,7 @@ mod tests {
             }
             let (mut parts, ()) = req.body(()).unwrap().into_parts();
             if control {
-                parts.extensions.insert(super::super::ControlListener);
+                parts.extensions.insert(ControlListener);
             }
             parts
         };
@@ -440,43 +309,6 @@ mod tests {
         assert_eq!(upload_urgency(&parts(true, Some("garbage"))), 1);
         assert_eq!(upload_urgency(&parts(true, Some("u=5"))), 5);
         assert_eq!(upload_urgency(&parts(false, Some("u=0"))), 0);
-    }
-
-    #[tokio::test]
-    async fn a_full_queue_refuses_at_once() {
-        let q = Arc::new(CpuQueue::new(1, 1));
-        let (tx, rx) = std::sync::mpsc::channel::<()>();
-        let rx = Arc::new(Mutex::new(rx));
-        // One job runs (blocked until released), one waits.
-        let mut jobs = Vec::new();
-        for _ in 0..2 {
-            let q = q.clone();
-            let rx = rx.clone();
-            let place = q.admit().expect("a place");
-            jobs.push(tokio::spawn(async move {
-                let r = q
-                    .run(move || {
-                        let _ = rx.lock().unwrap().recv();
-                        Ok(1)
-                    })
-                    .await;
-                drop(place);
-                r
-            }));
-        }
-        let refused = q.admit();
-        assert!(
-            matches!(refused, Err(ApiError::Overloaded { retry_after: 1 })),
-            "{refused:?}"
-        );
-        tx.send(()).unwrap();
-        tx.send(()).unwrap();
-        for j in jobs {
-            assert_eq!(j.await.unwrap().unwrap(), 1);
-        }
-        // Places are free again.
-        let _place = q.admit().expect("a place again");
-        assert_eq!(q.run(|| Ok(3)).await.unwrap(), 3);
     }
 
     #[test]

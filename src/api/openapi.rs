@@ -2,18 +2,21 @@
 
 use std::sync::OnceLock;
 
+use axum::response::{IntoResponse, Response};
 use utoipa::OpenApi;
 
-use super::cells::{CellList, CellOut, CreateCell, CreateToken, TokenCreated, TokenScopeDto};
+use super::dto::cells::{CellList, CellOut, CreateCell, CreateToken, TokenCreated, TokenScopeDto};
+use super::dto::exports::{
+    ExportFrameDto, TrajectoryFormatDto, TransformExport, TransformFormatDto,
+};
+use super::dto::motion::*;
+use super::dto::points::{OriginalSource, PointPair, SessionPoints};
 use super::dto::*;
-use super::dto_estimate::*;
-use super::kinematics::{InverseRequest, InverseResponse};
-use super::points::{OriginalSource, PointPair, SessionPoints};
-use super::replans::*;
-use super::trajectories::*;
+use super::error::Problem;
+use super::ops::Health;
 use super::{
-    advice, cells, estimates, exports, kinematics, points, replans, robots, sessions, trajectories,
-    Health, Problem,
+    advice, cells, estimates, exports, kinematics, ops, points, replans, robots, sessions,
+    trajectories,
 };
 
 /// The service's OpenAPI document.
@@ -24,7 +27,7 @@ use super::{
         description = "Remote calibration of robot cells: estimates T_bb1, the pose of the installed base E_b1 in the planned base E_b (p_b = position + R p_b1), from measurements of a calibration grid, and replans trajectories for it.\n\nUnits: lengths in mm, angles in rad, time in s, image points in px. Quaternions are [w, x, y, z]. Errors are RFC 9457 application/problem+json with a stable `code`."
     ),
     paths(
-        super::health,
+        ops::health,
         robots::list, robots::create, robots::get_one,
         kinematics::forward, kinematics::inverse,
         trajectories::trajectory, trajectories::cartesian_path,
@@ -44,8 +47,8 @@ use super::{
         EstimateResponse, StdDto, CameraReportDto, InternalCheckDto, DisagreementDto, AlternativeDto, VelocityDto,
         InverseRequest, InverseResponse, ProfileDto, TrajectoryRequest, TrajectoryResponse, PathKindDto,
         CartesianRequest, CartesianResponse, PlannedTrajectory, ReplanRequest, ReplanResponse,
-        estimates::EstimateSummary, estimates::EstimateList,
-        exports::TransformFormatDto, exports::ExportFrameDto, exports::TrajectoryFormatDto, exports::TransformExport,
+        EstimateSummary, EstimateList,
+        TransformFormatDto, ExportFrameDto, TrajectoryFormatDto, TransformExport,
         OutlierDto, ValidationDto, WeakestDto, WeakPositionDto, WeakRotationDto, RejectionDto, AcceptanceDto,
         AdviceRequest, AdviceResponse, SuggestionDto, PredictedStdDto,
         SessionPoints, PointPair, OriginalSource,
@@ -82,4 +85,13 @@ pub fn document_json() -> String {
             .unwrap_or_else(|e| format!("{{\"error\": \"{e}\"}}"))
     })
     .clone()
+}
+
+/// `GET /openapi.json`: the OpenAPI 3.1 document.
+pub async fn openapi_json() -> Response {
+    (
+        [(axum::http::header::CONTENT_TYPE, "application/json")],
+        document_json(),
+    )
+        .into_response()
 }

@@ -482,7 +482,7 @@ type BodyLink = (
 /// body as given instead of merging it into a generated one.
 fn walk_links(doc: &mut OpenApi) {
     use serde_json::{json, Value};
-    let thesis: Value = match serde_json::from_str(crate::sim::scenario::THESIS_JSON) {
+    let thesis: Value = match serde_json::from_str(crate::session::THESIS_JSON) {
         Ok(v) => v,
         Err(_) => return,
     };
@@ -495,7 +495,7 @@ fn walk_links(doc: &mut OpenApi) {
                 .collect()
         })
         .unwrap_or_default();
-    let session = json!({"robot": super::robots::ZEBRA_ZERO, "method": "internal",
+    let session = json!({"robot": crate::app::robots::ZEBRA_ZERO, "method": "internal",
                          "label": "thesis grid", "grid": thesis["grid"]});
     let readings = json!({"frame": "current", "samples": samples});
     let replan = json!({"trajectory": {"dt": 0.01, "joints": [[0, 0.5, -0.5, 0, 0, 0], [0.01, 0.5, -0.5, 0, 0, 0]]},

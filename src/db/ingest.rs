@@ -14,17 +14,8 @@ use std::collections::BTreeMap;
 use super::{new_id, now_ms, BatchOutcome, Counts, Db, Result};
 use crate::session::{Frame, Sample};
 
-/// What makes a point of a session count as a pair; the rule of
-/// [`crate::session::SessionSpec::count_pairs`], fixed for a session.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct Pairing {
-    /// Camera sessions: a point counts when its latest current sample has
-    /// an image point (originals do not matter).
-    pub camera: bool,
-    /// Size of the session's grid: labels `0..grid_points` have an
-    /// original without an original sample.
-    pub grid_points: i64,
-}
+/// The session's rule for counting usable points (its method's).
+pub use crate::session::Pairing;
 
 /// What is known of one point of a session.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -38,7 +29,7 @@ struct PointState {
 impl Pairing {
     fn paired(&self, point: i64, s: PointState) -> bool {
         s.current
-            && if self.camera {
+            && if self.current_image_only {
                 s.current_image
             } else {
                 s.original || (0..self.grid_points).contains(&point)

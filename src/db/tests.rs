@@ -44,7 +44,7 @@ fn sample(frame: Frame, point: i64, image: bool) -> Sample {
 }
 
 const INTERNAL: Pairing = Pairing {
-    camera: false,
+    current_image_only: false,
     grid_points: 0,
 };
 
@@ -623,7 +623,7 @@ async fn counters_agree_with_a_recount_of_all_samples() {
         };
         let spec = spec_of(method, grid);
         let pairing = Pairing {
-            camera: method == Method::Camera,
+            current_image_only: method == Method::Camera,
             grid_points: grid as i64,
         };
         let sid = format!("s{case}");
@@ -1029,7 +1029,7 @@ async fn a_batch_s_samples_are_read_back_exactly() {
             .map(|_| random_full_sample(&mut rng, frame))
             .collect();
         let pairing = Pairing {
-            camera: true,
+            current_image_only: true,
             grid_points: 0,
         };
         store_paired(&db, "s", None, "fp", batch.clone(), pairing)

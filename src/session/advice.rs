@@ -8,7 +8,7 @@ use nalgebra::Vector3;
 use crate::core::calib::advice as core_advice;
 use crate::core::pose::Pose;
 
-use super::{Error, Frame, Method, Result, Sample, SessionSpec};
+use super::{Error, Frame, Result, Sample, SessionSpec};
 
 /// One suggested candidate.
 #[derive(Debug, Clone, PartialEq)]
@@ -29,22 +29,38 @@ pub struct Advice {
     pub unreachable: Vec<usize>,
 }
 
-/// Advice for `count` more points among `candidates` (E_b, mm), at the
-/// estimate `base_from_current` fitted on the points `labels`.
-pub fn advise(
+/// What an advice request asks, at the session's latest estimate.
+#[derive(Debug, Clone, PartialEq)]
+pub struct AdviceRequest {
+    /// The latest estimate's T_bb1.
+    pub base_from_current: Pose,
+    /// The point labels it was fitted on.
+    pub labels: Vec<i64>,
+    /// Candidate grid points in E_b (mm).
+    pub candidates: Vec<Vector3<f64>>,
+    /// How many to suggest.
+    pub count: usize,
+}
+
+/// Advice for the session's method ([`super::MethodModule::advise`]).
+pub fn advise(spec: &SessionSpec, samples: &[Sample], request: &AdviceRequest) -> Result<Advice> {
+    spec.method.module().advise(spec, samples, request)
+}
+
+/// Method 1's advice: `count` more points among `candidates` (E_b, mm),
+/// at the estimate `base_from_current` fitted on the points `labels`.
+pub fn advise_points(
     spec: &SessionSpec,
     samples: &[Sample],
-    base_from_current: &Pose,
-    labels: &[i64],
-    candidates: &[Vector3<f64>],
-    count: usize,
+    request: &AdviceRequest,
 ) -> Result<Advice> {
-    if spec.method != Method::Internal {
-        return Err(Error::invalid(
-            "candidates",
-            "advice is for sessions of method `internal`",
-        ));
-    }
+    let AdviceRequest {
+        base_from_current,
+        labels,
+        candidates,
+        count,
+    } = request;
+    let (count, base_from_current) = (*count, base_from_current);
     let pairs = spec.pairs(samples)?;
     let mut lever = Vec::new();
     let mut ss = 0.0;

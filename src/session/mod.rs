@@ -11,11 +11,22 @@ use crate::core::{self as numcore};
 
 pub mod acceptance;
 pub mod advice;
-mod estimate;
+pub mod estimate;
 pub mod export;
+pub mod methods;
+pub mod motion;
+pub mod options;
 pub mod replan;
 pub use acceptance::{Acceptance, Rejection};
-pub use estimate::*;
+pub use estimate::{
+    check_options, estimate, CameraReport, CameraVariant, EstimateOptions, EstimateResult,
+    Estimator, InternalCheck, NamedEstimator, NoiseModel, OutlierReport, RobustReport,
+    RobustSettings, ValidationReport, VelocityReport,
+};
+pub use methods::{Method, MethodModule, Pairing};
+pub use options::{
+    EstimateParams, JointSigmas, NoiseParams, Parameterization, Solver, VelocityParams,
+};
 
 /// Errors of the session layer: numerical ones, and input that only the
 /// session can judge (a sample that does not fit the session's robot).
@@ -38,42 +49,36 @@ impl Error {
             reason: reason.into(),
         }
     }
+
+    /// Prefixes the field of bad input with `prefix` (the request member
+    /// it came from): `a.b`, `a[0]`.
+    pub fn within(self, prefix: &str) -> Self {
+        match self {
+            Error::Invalid { field, reason }
+            | Error::Core(numcore::Error::InvalidInput { field, reason }) => Error::Invalid {
+                field: join_field(prefix, &field),
+                reason,
+            },
+            other => other,
+        }
+    }
+}
+
+/// `a.b`, `a[0]` style joining of JSON paths.
+pub fn join_field(prefix: &str, field: &str) -> String {
+    if prefix.is_empty() {
+        field.to_string()
+    } else if field.is_empty() {
+        prefix.to_string()
+    } else if field.starts_with('[') {
+        format!("{prefix}{field}")
+    } else {
+        format!("{prefix}.{field}")
+    }
 }
 
 /// Result of the session layer.
 pub type Result<T> = std::result::Result<T, Error>;
-
-/// Estimation method of a session (SPEC §4–6).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Method {
-    /// Internal sensors: point pairs from joint readings (method 1).
-    Internal,
-    /// A fixed camera sees the touched points (method 2).
-    Camera,
-    /// Velocity space (method 3).
-    Velocity,
-}
-
-impl Method {
-    /// The wire name.
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Method::Internal => "internal",
-            Method::Camera => "camera",
-            Method::Velocity => "velocity",
-        }
-    }
-
-    /// From the wire name.
-    pub fn parse(s: &str) -> Option<Self> {
-        match s {
-            "internal" => Some(Method::Internal),
-            "camera" => Some(Method::Camera),
-            "velocity" => Some(Method::Velocity),
-            _ => None,
-        }
-    }
-}
 
 /// Which base a measurement was taken in.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
@@ -120,6 +125,15 @@ pub struct Sample {
     pub depth: Option<f64>,
 }
 
+/// The thesis scenario (`data/zebra_zero.json`): the grid, the Zebra
+/// Zero's noise-free joint readings touching it before and after the
+/// displacement, and the true T_bb1.
+pub const THESIS_JSON: &str = include_str!("../../data/zebra_zero.json");
+
+/// Longest robot name, session label, cell name and token label
+/// (characters).
+pub const MAX_NAME: usize = 200;
+
 /// Largest coordinate (mm) a measured or grid point may have: 10⁹ mm
 /// (1000 km) is beyond any robot cell and keeps the sums of squares of the
 /// estimators finite.
@@ -128,6 +142,24 @@ pub const MAX_COORDINATE_MM: f64 = 1e9;
 /// Whether every coordinate of `p` is within ±[`MAX_COORDINATE_MM`].
 pub fn within_reach(p: &[f64]) -> bool {
     p.iter().all(|v| v.abs() <= MAX_COORDINATE_MM)
+}
+
+/// Checks and converts grid points (E_b, mm): finite and within reach;
+/// errors name `field[i]`.
+pub fn grid_points(field: &str, grid: &[[f64; 3]]) -> Result<Vec<Vector3<f64>>> {
+    grid.iter()
+        .enumerate()
+        .map(|(i, p)| {
+            finite(&format!("{field}[{i}]"), p)?;
+            if !within_reach(p) {
+                return Err(Error::invalid(
+                    format!("{field}[{i}]"),
+                    format!("coordinates are limited to {MAX_COORDINATE_MM:.0e} mm"),
+                ));
+            }
+            Ok(Vector3::from(*p))
+        })
+        .collect()
 }
 
 /// What a session is: its method, robot, optional grid and camera.
@@ -189,13 +221,8 @@ impl SessionSpec {
                 ),
             ));
         }
+        self.method.module().check_sample(self, field, s)?;
         if let Some(im) = &s.image {
-            if self.method != Method::Camera {
-                return Err(Error::invalid(
-                    f("image"),
-                    "image points are only taken by sessions of method `camera`",
-                ));
-            }
             finite(&f("image"), im)?;
         }
         if let Some(d) = s.depth {
@@ -243,24 +270,19 @@ impl SessionSpec {
         usize::try_from(point).ok().and_then(|k| g.get(k)).copied()
     }
 
-    /// Number of points usable by the session's method: points with an
-    /// original (sample or grid) and a current sample for `internal` and
-    /// `velocity`; current samples with an image for `camera`.
+    /// Number of points usable by the session's method (its
+    /// [`MethodModule::count_pairs`]): points with an original (sample or
+    /// grid point) and a current sample for `internal` and `velocity`;
+    /// current samples with an image for `camera`.
     pub fn count_pairs(&self, samples: &[Sample]) -> usize {
-        let latest = self.latest(samples);
-        latest
-            .iter()
-            .filter(|((frame, point), s)| {
-                *frame == Frame::Current
-                    && match self.method {
-                        Method::Camera => s.image.is_some(),
-                        _ => {
-                            latest.contains_key(&(Frame::Original, *point))
-                                || self.grid_point(*point).is_some()
-                        }
-                    }
-            })
-            .count()
+        self.method
+            .module()
+            .count_pairs(self, &self.latest(samples))
+    }
+
+    /// The method's rule for counting pairs, for the stored counters.
+    pub fn pairing(&self) -> Pairing {
+        self.method.module().pairing(self)
     }
 
     /// Point pairs (original in E_b, current in E_b1) by ascending label.

@@ -38,7 +38,7 @@ use crate::core::pose::Pose;
 pub const CONSISTENCY_MM: f64 = 1e-3;
 
 /// The thesis scenario, embedded.
-pub const THESIS_JSON: &str = include_str!("../../data/zebra_zero.json");
+pub use crate::session::THESIS_JSON;
 
 #[derive(Debug, Clone, Deserialize)]
 struct CameraJson {

@@ -7,7 +7,7 @@
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
-use super::error::ApiError;
+use crate::api::error::ApiError;
 use crate::session::{self, Acceptance};
 
 /// An outlier of a robust estimate.
@@ -145,7 +145,7 @@ pub fn rejections_out(r: &[session::Rejection]) -> Vec<RejectionDto> {
 }
 
 /// Most candidates of one advice request.
-pub const MAX_CANDIDATES: usize = 10_000;
+pub use crate::app::advice::MAX_CANDIDATES;
 
 /// `POST /v1/sessions/{id}/advice`.
 #[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
@@ -186,4 +186,36 @@ pub struct AdviceResponse {
     pub suggestions: Vec<SuggestionDto>,
     /// Candidates the robot cannot reach from the estimated E_b1.
     pub unreachable: Vec<usize>,
+}
+
+impl From<&Acceptance> for AcceptanceDto {
+    fn from(a: &Acceptance) -> Self {
+        AcceptanceDto {
+            max_residual_rms: a.max_residual_rms,
+            max_position_std: a.max_position_std,
+            max_rotation_std: a.max_rotation_std,
+            max_condition_number: a.max_condition_number,
+            min_points: a.min_points.map(|n| n as u64),
+        }
+    }
+}
+
+impl From<&session::advice::Advice> for AdviceResponse {
+    fn from(advice: &session::advice::Advice) -> Self {
+        AdviceResponse {
+            suggestions: advice
+                .suggestions
+                .iter()
+                .map(|s| SuggestionDto {
+                    candidate: s.candidate,
+                    position: s.position.into(),
+                    predicted_std: PredictedStdDto {
+                        position: s.std_position,
+                        rotation: s.std_rotation,
+                    },
+                })
+                .collect(),
+            unreachable: advice.unreachable.clone(),
+        }
+    }
 }

@@ -5,13 +5,22 @@
 //! Units: lengths in mm, angles in rad, time in s, image points in px.
 //! Quaternions are `[w, x, y, z]`.
 
-use nalgebra::Vector3;
 use serde::{Deserialize, Deserializer, Serialize};
 use utoipa::ToSchema;
 
 use super::error::ApiError;
+use crate::app::robots::{RobotEntry, RobotSource};
 use crate::core::chain::{Chain, Convention, Joint, JointKind};
 use crate::core::pose::{Pose, PoseParts};
+use crate::session::{self, Method};
+
+pub mod cells;
+pub mod exports;
+pub mod motion;
+pub mod points;
+pub mod trust;
+
+pub use trust::*;
 
 /// Tolerance to which several orientations of one pose, or a matrix's
 /// orthonormality, must agree.
@@ -230,7 +239,7 @@ pub struct RobotModel {
 }
 
 /// Longest robot name, session label.
-pub const MAX_NAME: usize = 200;
+pub use crate::session::MAX_NAME;
 
 impl RobotModel {
     /// The chain, or an error naming the field (under `prefix`).
@@ -254,16 +263,16 @@ impl RobotModel {
         Chain::new(self.convention.into(), joints, base, tool).map_err(|e| core_err(e, prefix))
     }
 
+    /// The model as stored and its chain, or an error naming the field
+    /// (under `prefix`).
+    pub fn to_stored(&self, prefix: &str) -> Result<(crate::db::StoredRobot, Chain), ApiError> {
+        let chain = self.to_chain(prefix)?;
+        Ok((crate::db::StoredRobot::from(self), chain))
+    }
+
     /// The built-in Zebra Zero of the thesis (SPEC §2).
     pub fn zebra_zero() -> Self {
-        let chain = crate::core::chain::zebra_zero();
-        RobotModel {
-            name: "zebra-zero".into(),
-            convention: ConventionDto::Standard,
-            joints: chain.joints.iter().map(JointDto::from).collect(),
-            base: None,
-            tool: None,
-        }
+        RobotModel::from(&crate::app::robots::zebra_zero_model())
     }
 }
 
@@ -324,6 +333,17 @@ impl RobotOut {
     }
 }
 
+impl From<&RobotEntry> for RobotOut {
+    fn from(r: &RobotEntry) -> Self {
+        RobotOut::new(
+            r.id.clone(),
+            r.builtin,
+            r.created_at.map(rfc3339),
+            RobotModel::from(&r.model),
+        )
+    }
+}
+
 /// List of robots.
 #[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
 pub struct RobotList {
@@ -339,6 +359,20 @@ pub enum RobotRef {
     Id(String),
     /// An inline model.
     Model(RobotModel),
+}
+
+impl RobotRef {
+    /// What the reference names: an id, or the inline model (checked:
+    /// errors name `field`).
+    pub fn to_source(&self, field: &str) -> Result<RobotSource, ApiError> {
+        Ok(match self {
+            RobotRef::Id(id) => RobotSource::Id(id.clone()),
+            RobotRef::Model(m) => {
+                let (stored, chain) = m.to_stored(field)?;
+                RobotSource::Model(stored, chain)
+            }
+        })
+    }
 }
 
 impl<'de> Deserialize<'de> for RobotRef {
@@ -392,35 +426,69 @@ pub struct ForwardResponse {
 
 // ---------------------------------------------------------------- sessions
 
-/// Session method.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
-#[serde(rename_all = "lowercase")]
-pub enum MethodDto {
-    /// Internal sensors (SPEC §4).
-    Internal,
-    /// A fixed camera (SPEC §5).
-    Camera,
-    /// Velocity space (SPEC §6).
-    Velocity,
-}
+/// Session method: one of the registered methods
+/// ([`crate::session::methods`]), by its wire name.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct MethodDto(pub Method);
 
-impl From<MethodDto> for crate::session::Method {
-    fn from(m: MethodDto) -> Self {
-        match m {
-            MethodDto::Internal => crate::session::Method::Internal,
-            MethodDto::Camera => crate::session::Method::Camera,
-            MethodDto::Velocity => crate::session::Method::Velocity,
-        }
+impl Serialize for MethodDto {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(self.0.as_str())
     }
 }
 
-impl From<crate::session::Method> for MethodDto {
-    fn from(m: crate::session::Method) -> Self {
-        match m {
-            crate::session::Method::Internal => MethodDto::Internal,
-            crate::session::Method::Camera => MethodDto::Camera,
-            crate::session::Method::Velocity => MethodDto::Velocity,
+impl<'de> Deserialize<'de> for MethodDto {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct MethodVisitor;
+        impl serde::de::Visitor<'_> for MethodVisitor {
+            type Value = MethodDto;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str("a session method")
+            }
+            fn visit_str<E: serde::de::Error>(self, v: &str) -> Result<MethodDto, E> {
+                Method::parse(v).map(MethodDto).ok_or_else(|| {
+                    let names: Vec<&'static str> = Method::ALL.iter().map(|m| m.as_str()).collect();
+                    E::unknown_variant(v, leak_names(names))
+                })
+            }
         }
+        d.deserialize_str(MethodVisitor)
+    }
+}
+
+/// The wire names of every method, for serde's "expected one of" message
+/// (made once).
+fn leak_names(names: Vec<&'static str>) -> &'static [&'static str] {
+    static NAMES: std::sync::OnceLock<Vec<&'static str>> = std::sync::OnceLock::new();
+    NAMES.get_or_init(|| names)
+}
+
+impl utoipa::PartialSchema for MethodDto {
+    fn schema() -> utoipa::openapi::RefOr<utoipa::openapi::schema::Schema> {
+        use utoipa::openapi::schema::{ObjectBuilder, SchemaType, Type};
+        ObjectBuilder::new()
+            .schema_type(SchemaType::new(Type::String))
+            .description(Some("Session method."))
+            .enum_values(Some(Method::ALL.iter().map(|m| m.as_str())))
+            .into()
+    }
+}
+
+impl ToSchema for MethodDto {
+    fn name() -> std::borrow::Cow<'static, str> {
+        std::borrow::Cow::Borrowed("MethodDto")
+    }
+}
+
+impl From<Method> for MethodDto {
+    fn from(m: Method) -> Self {
+        MethodDto(m)
+    }
+}
+
+impl From<MethodDto> for Method {
+    fn from(m: MethodDto) -> Self {
+        m.0
     }
 }
 
@@ -466,7 +534,7 @@ pub struct CreateSession {
         skip_serializing_if = "Option::is_none",
         deserialize_with = "super::extract::object_only"
     )]
-    pub acceptance: Option<super::dto_estimate::AcceptanceDto>,
+    pub acceptance: Option<trust::AcceptanceDto>,
 }
 
 /// Measurement counts of a session.
@@ -520,7 +588,7 @@ pub struct SessionOut {
     pub latest_estimate: Option<Box<serde_json::value::RawValue>>,
     /// Acceptance criteria set at creation.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub acceptance: Option<super::dto_estimate::AcceptanceDto>,
+    pub acceptance: Option<trust::AcceptanceDto>,
     /// Stored replans, oldest first.
     pub replans: Vec<ReplanSummary>,
 }
@@ -913,7 +981,7 @@ pub struct EstimateResponse {
     pub inliers: Option<Vec<i64>>,
     /// Robust estimator: the outliers with their residual and reason.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub outliers: Option<Vec<super::dto_estimate::OutlierDto>>,
+    pub outliers: Option<Vec<trust::OutlierDto>>,
     /// Robust estimator: the cut on a residual norm that was used (mm; px
     /// for camera reprojection): the given `outlier_threshold`, 5σ of the
     /// noise model, or `critical · outlier_scale` from the residuals (the
@@ -935,18 +1003,18 @@ pub struct EstimateResponse {
     /// Leave-one-out prediction error over the fitted points; null when no
     /// refit without a point exists.
     #[serde(default)]
-    pub validation: Option<super::dto_estimate::ValidationDto>,
+    pub validation: Option<trust::ValidationDto>,
     /// Worst-observed direction of position and axis of rotation; null
     /// without a covariance.
     #[serde(default)]
-    pub weakest: Option<super::dto_estimate::WeakestDto>,
+    pub weakest: Option<trust::WeakestDto>,
     /// Whether the estimate meets the session's acceptance criteria (true
     /// without criteria).
     #[serde(default = "accepted_default")]
     pub accepted: bool,
     /// The criteria it fails.
     #[serde(default)]
-    pub rejections: Vec<super::dto_estimate::RejectionDto>,
+    pub rejections: Vec<trust::RejectionDto>,
 }
 
 fn accepted_default() -> bool {
@@ -973,23 +1041,540 @@ pub fn finite(v: f64) -> Option<f64> {
     v.is_finite().then_some(v)
 }
 
-/// Checks and converts grid points.
-pub fn grid_points(field: &str, grid: &[[f64; 3]]) -> Result<Vec<Vector3<f64>>, ApiError> {
-    grid.iter()
-        .enumerate()
-        .map(|(i, p)| {
-            crate::core::error::ensure_finite(&format!("{field}[{i}]"), p)
-                .map_err(|e| core_err(e, ""))?;
-            if !crate::session::within_reach(p) {
+/// RFC 3339 time (UTC, milliseconds) of a Unix-millisecond timestamp.
+pub fn rfc3339(ms: i64) -> String {
+    let t = std::time::UNIX_EPOCH + std::time::Duration::from_millis(ms.max(0) as u64);
+    humantime::format_rfc3339_millis(t).to_string()
+}
+
+// ------------------------------------------------- conversions of requests
+
+impl From<SolverDto> for session::Solver {
+    fn from(s: SolverDto) -> Self {
+        match s {
+            SolverDto::GaussNewton => session::Solver::GaussNewton,
+            SolverDto::LevenbergMarquardt => session::Solver::LevenbergMarquardt,
+            SolverDto::ClosedForm => session::Solver::ClosedForm,
+        }
+    }
+}
+
+impl From<ParameterizationDto> for session::Parameterization {
+    fn from(p: ParameterizationDto) -> Self {
+        match p {
+            ParameterizationDto::EulerZyz => session::Parameterization::EulerZyz,
+            ParameterizationDto::Quaternion => session::Parameterization::Quaternion,
+        }
+    }
+}
+
+impl From<EstimatorDto> for session::NamedEstimator {
+    fn from(e: EstimatorDto) -> Self {
+        match e {
+            EstimatorDto::LeastSquares => session::NamedEstimator::LeastSquares,
+            EstimatorDto::Weighted => session::NamedEstimator::Weighted,
+            EstimatorDto::Robust => session::NamedEstimator::Robust,
+        }
+    }
+}
+
+impl From<CameraEstimatorDto> for session::CameraVariant {
+    fn from(c: CameraEstimatorDto) -> Self {
+        match c {
+            CameraEstimatorDto::Reprojection => session::CameraVariant::Reprojection,
+            CameraEstimatorDto::Depth => session::CameraVariant::Depth,
+        }
+    }
+}
+
+impl From<session::CameraVariant> for CameraEstimatorDto {
+    fn from(c: session::CameraVariant) -> Self {
+        match c {
+            session::CameraVariant::Reprojection => CameraEstimatorDto::Reprojection,
+            session::CameraVariant::Depth => CameraEstimatorDto::Depth,
+        }
+    }
+}
+
+/// The options as given; they are read against the session (its robot's
+/// joints, its method) by [`session::EstimateParams::resolve`].
+impl From<&EstimateRequest> for session::EstimateParams {
+    fn from(req: &EstimateRequest) -> Self {
+        session::EstimateParams {
+            solver: req.solver.map(Into::into),
+            parameterization: req.parameterization.map(Into::into),
+            step: req.step,
+            armijo: req.armijo,
+            max_iterations: req.max_iterations,
+            tolerance: req.tolerance,
+            initial: req.initial.as_ref().map(PoseIn::parts),
+            estimator: req.estimator.map(Into::into),
+            noise: req.noise.as_ref().map(|n| session::NoiseParams {
+                joints_sigma: n.joints_sigma.as_ref().map(|s| match s {
+                    Sigmas::All(v) => session::JointSigmas::All(*v),
+                    Sigmas::PerJoint(v) => session::JointSigmas::PerJoint(v.clone()),
+                }),
+                position_sigma: n.position_sigma,
+                image_sigma: n.image_sigma,
+            }),
+            camera_estimator: req.camera_estimator.map(Into::into),
+            velocity: req.velocity.as_ref().map(|v| session::VelocityParams {
+                horizon: v.horizon,
+                steps: v.steps,
+                alpha: v.alpha,
+                backtracking: v.backtracking,
+                tolerance: v.tolerance,
+                max_iterations: v.max_iterations,
+            }),
+            outlier_threshold: req.outlier_threshold,
+            exclude: req.exclude.clone(),
+        }
+    }
+}
+
+impl CameraDto {
+    /// The camera as stored, checked (errors name `field`).
+    pub fn to_stored(&self, field: &str) -> Result<crate::db::StoredCamera, ApiError> {
+        let stored = crate::db::StoredCamera::from(self);
+        stored
+            .camera()
+            .map_err(|e| ApiError::from(e).within(field))?;
+        Ok(stored)
+    }
+}
+
+impl CreateSession {
+    /// The session to create, each part checked (errors name the field);
+    /// the robot is resolved and the method's own needs checked by
+    /// [`crate::app::sessions::create`].
+    pub fn to_new(&self) -> Result<crate::app::sessions::NewSession, ApiError> {
+        use crate::app::sessions::MAX_GRID_POINTS;
+        let robot = self.robot.to_source("robot")?;
+        if let Some(label) = &self.label {
+            if label.chars().count() > MAX_NAME {
                 return Err(ApiError::invalid(
-                    format!("{field}[{i}]"),
-                    format!(
-                        "coordinates are limited to {:.0e} mm",
-                        crate::session::MAX_COORDINATE_MM
-                    ),
+                    "label",
+                    format!("at most {MAX_NAME} characters"),
                 ));
             }
-            Ok(Vector3::from(*p))
+        }
+        if let Some(grid) = &self.grid {
+            if grid.is_empty() || grid.len() > MAX_GRID_POINTS {
+                return Err(ApiError::invalid(
+                    "grid",
+                    format!("give 1 to {MAX_GRID_POINTS} points, or leave it out"),
+                ));
+            }
+            session::grid_points("grid", grid)?;
+        }
+        let camera = self
+            .camera
+            .as_ref()
+            .map(|c| c.to_stored("camera"))
+            .transpose()?;
+        let acceptance = self
+            .acceptance
+            .as_ref()
+            .map(|a| a.to_acceptance("acceptance"))
+            .transpose()?;
+        Ok(crate::app::sessions::NewSession {
+            robot,
+            method: self.method.into(),
+            label: self.label.clone(),
+            grid: self.grid.clone(),
+            camera,
+            acceptance,
         })
-        .collect()
+    }
+}
+
+impl MeasurementBatch {
+    /// The batch's frame and samples.
+    pub fn samples(&self) -> (session::Frame, Vec<session::Sample>) {
+        let frame: session::Frame = self.frame.into();
+        let samples = self
+            .samples
+            .iter()
+            .map(|s| session::Sample {
+                frame,
+                point: s.point,
+                joints: s.joints.clone(),
+                position: s.position,
+                image: s.image,
+                depth: s.depth,
+            })
+            .collect();
+        (frame, samples)
+    }
+}
+
+// ------------------------------------------------- answers
+
+/// The answer of `POST .../estimate`.
+pub fn estimate_out(
+    id: String,
+    created_at: i64,
+    r: &session::EstimateResult,
+    rejections: &[session::Rejection],
+) -> EstimateResponse {
+    let q = r.quality.as_ref();
+    EstimateResponse {
+        id,
+        created_at: rfc3339(created_at),
+        method: r.method.into(),
+        solver: r.solver.to_string(),
+        parameterization: r.parameterization.to_string(),
+        estimator: r.estimator_name().to_string(),
+        transform: PoseOut::from(&r.base_from_current),
+        points: r.labels.clone(),
+        points_used: r.points_used(),
+        iterations: r.iterations,
+        converged: r.converged,
+        residual_rms: q.and_then(|q| finite(q.residual_rms)),
+        residuals: q.map(|q| q.residuals.clone()).unwrap_or_default(),
+        covariance: q.and_then(|q| matrix6_rows(&q.covariance)),
+        std: q.and_then(|q| {
+            let ok = q
+                .std_position
+                .iter()
+                .chain(&q.std_rotation)
+                .all(|v| v.is_finite());
+            ok.then_some(StdDto {
+                position: q.std_position,
+                rotation: q.std_rotation,
+            })
+        }),
+        condition_number: q.and_then(|q| finite(q.condition_number)),
+        camera: r.camera.as_ref().map(|c| CameraReportDto {
+            estimator: c.variant.into(),
+            coplanar: c.coplanar,
+            ambiguous: c.ambiguous,
+            alternative: c.alternative.as_ref().map(|(p, rms)| AlternativeDto {
+                transform: PoseOut::from(p),
+                residual_rms: *rms,
+            }),
+            internal: c.internal.as_ref().map(|i| InternalCheckDto {
+                transform: PoseOut::from(&i.estimate.base_from_current),
+                points_used: i.estimate.points_used,
+                residual_rms: i.estimate.quality.residual_rms,
+                disagreement: DisagreementDto {
+                    position: i.position_disagreement,
+                    rotation: i.rotation_disagreement,
+                },
+            }),
+        }),
+        velocity: r.velocity.as_ref().map(|v| VelocityDto {
+            dt: v.profile.dt,
+            linear: v.profile.linear.iter().map(|x| [x.x, x.y, x.z]).collect(),
+            angular: v.profile.angular.iter().map(|x| [x.x, x.y, x.z]).collect(),
+            horizon: v.options.horizon,
+            steps: v.options.steps,
+            alpha: v.options.alpha,
+            backtracking: v.options.backtracking,
+            tolerance: v.options.tolerance,
+            max_iterations: v.options.max_iterations,
+            final_error: v.final_error,
+            underdetermined: v.underdetermined,
+        }),
+        inliers: r.robust.as_ref().map(|x| x.inliers.clone()),
+        outlier_threshold: r.robust.as_ref().map(|x| x.threshold),
+        outlier_scale: r.robust.as_ref().and_then(|x| x.scale),
+        outliers: r.robust.as_ref().map(|x| {
+            x.outliers
+                .iter()
+                .map(|o| OutlierDto {
+                    point: o.point,
+                    residual: o.residual,
+                    reason: o.reason.clone(),
+                })
+                .collect()
+        }),
+        validation: r.validation.map(|v| ValidationDto {
+            loo_rms: v.loo_rms,
+            worst_point: v.worst_point,
+            worst_error: v.worst_error,
+        }),
+        weakest: r.weakest.map(|w| WeakestDto {
+            position: WeakPositionDto {
+                direction: w.position.direction.into(),
+                std: w.position.std,
+            },
+            rotation: WeakRotationDto {
+                axis: w.rotation.direction.into(),
+                std: w.rotation.std,
+            },
+        }),
+        accepted: rejections.is_empty(),
+        rejections: rejections_out(rejections),
+    }
+}
+
+/// An estimate in the session's list: what it is and how good, without
+/// residuals and covariance (`GET .../estimates/{estimate_id}` has them).
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct EstimateSummary {
+    /// Id of the stored estimate.
+    pub id: String,
+    pub created_at: String,
+    pub method: MethodDto,
+    /// Solver used.
+    pub solver: String,
+    /// Estimator used (`least-squares`, `weighted`, ...).
+    pub estimator: String,
+    /// T_bb1, the pose of E_b1 in E_b (mm; quaternion `[w, x, y, z]`).
+    pub transform: PoseOut,
+    pub points_used: usize,
+    pub converged: bool,
+    /// RMS of the per-point residuals (mm; px for camera sessions).
+    pub residual_rms: Option<f64>,
+    /// Condition number of the scaled Jacobian (dimensionless).
+    pub condition_number: Option<f64>,
+    /// Whether the estimate met the session's acceptance criteria, where the
+    /// stored answer says.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub accepted: Option<bool>,
+}
+
+/// A session's estimates, newest first.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct EstimateList {
+    pub estimates: Vec<EstimateSummary>,
+}
+
+impl From<&crate::db::EstimateRecord> for EstimateSummary {
+    fn from(r: &crate::db::EstimateRecord) -> Self {
+        let e = &r.estimate;
+        EstimateSummary {
+            id: r.id.clone(),
+            created_at: rfc3339(r.created_at),
+            method: e.method.into(),
+            solver: e.solver.clone(),
+            estimator: e.estimator.clone(),
+            transform: PoseOut::from(&e.base_from_current),
+            points_used: e.points.len(),
+            converged: e.converged,
+            residual_rms: e.residual_rms,
+            condition_number: e.condition_number,
+            accepted: e.accepted,
+        }
+    }
+}
+
+impl From<&crate::db::ReplanSummaryRecord> for ReplanSummary {
+    fn from(r: &crate::db::ReplanSummaryRecord) -> Self {
+        ReplanSummary {
+            id: r.id.clone(),
+            estimate: r.estimate_id.clone(),
+            created_at: rfc3339(r.created_at),
+            samples: r.samples,
+            dt: r.dt,
+            max_position_error: r.max_position_error,
+            max_orientation_error: r.max_orientation_error,
+        }
+    }
+}
+
+impl From<crate::db::Counts> for MeasurementCounts {
+    fn from(c: crate::db::Counts) -> Self {
+        MeasurementCounts {
+            batches: c.batches,
+            original: c.original,
+            current: c.current,
+            pairs: c.pairs as usize,
+        }
+    }
+}
+
+fn to_json<T: Serialize>(v: &T) -> Result<String, ApiError> {
+    serde_json::to_string(v).map_err(|e| ApiError::Internal(format!("serialising: {e}")))
+}
+
+/// The typed answer for a session, each stored part read back.
+pub fn session_out(view: crate::db::SessionView) -> Result<SessionOut, ApiError> {
+    // The latest answer as it was given (a cache column, never parsed).
+    let latest_estimate = view
+        .latest_estimate
+        .map(serde_json::value::RawValue::from_string)
+        .transpose()
+        .map_err(|e| ApiError::Internal(format!("stored estimate: {e}")))?;
+    let r = view.record;
+    Ok(SessionOut {
+        method: r.method()?.into(),
+        robot: RobotModel::from(&r.robot.get("robot")?),
+        grid: r.grid.as_ref().map(|g| g.get("grid")).transpose()?,
+        camera: match &r.camera {
+            Some(c) => Some(CameraDto::from(&c.get("camera")?)),
+            None => None,
+        },
+        id: r.id,
+        label: r.label,
+        robot_id: r.robot_id,
+        created_at: rfc3339(r.created_at),
+        measurements: view.counts.into(),
+        latest_estimate,
+        acceptance: r.acceptance.as_ref().map(AcceptanceDto::from),
+        replans: view.replans.iter().map(ReplanSummary::from).collect(),
+    })
+}
+
+/// The JSON of [`SessionOut`] for `GET`, written from the one query of
+/// [`crate::db::Db::session_view`] without parsing what is stored as JSON:
+/// the stored robot, grid and camera ([`crate::db::records`]) are written
+/// in the same JSON as their wire types and the latest estimate is the
+/// answer as given, so they go into the answer as they are; the acceptance
+/// criteria and replan summaries are rendered from their records, and the
+/// other members are written as [`SessionOut`] writes them, in its order.
+/// A test holds this to [`session_out`]'s typed answer.
+pub fn session_json(view: &crate::db::SessionView) -> Result<String, ApiError> {
+    let r = &view.record;
+    let counts = MeasurementCounts::from(view.counts);
+    let mut out = String::with_capacity(
+        256 + r.robot.json().len()
+            + r.grid.as_ref().map_or(0, |g| g.json().len())
+            + r.camera.as_ref().map_or(0, |c| c.json().len())
+            + view.latest_estimate.as_ref().map_or(0, String::len)
+            + 128 * view.replans.len(),
+    );
+    let member = |out: &mut String, name: &str, json: &str| {
+        out.push(if out.is_empty() { '{' } else { ',' });
+        out.push('"');
+        out.push_str(name);
+        out.push_str("\":");
+        out.push_str(json);
+    };
+    member(&mut out, "id", &to_json(&r.id)?);
+    member(&mut out, "method", &to_json(&MethodDto::from(r.method()?))?);
+    if let Some(label) = &r.label {
+        member(&mut out, "label", &to_json(label)?);
+    }
+    if let Some(robot_id) = &r.robot_id {
+        member(&mut out, "robot_id", &to_json(robot_id)?);
+    }
+    member(&mut out, "robot", r.robot.json());
+    if let Some(grid) = &r.grid {
+        member(&mut out, "grid", grid.json());
+    }
+    if let Some(camera) = &r.camera {
+        member(&mut out, "camera", camera.json());
+    }
+    member(&mut out, "created_at", &to_json(&rfc3339(r.created_at))?);
+    member(&mut out, "measurements", &to_json(&counts)?);
+    member(
+        &mut out,
+        "latest_estimate",
+        view.latest_estimate.as_deref().unwrap_or("null"),
+    );
+    if let Some(acceptance) = &r.acceptance {
+        member(
+            &mut out,
+            "acceptance",
+            &to_json(&AcceptanceDto::from(acceptance))?,
+        );
+    }
+    let replans: Vec<ReplanSummary> = view.replans.iter().map(ReplanSummary::from).collect();
+    member(&mut out, "replans", &to_json(&replans)?);
+    out.push('}');
+    Ok(out)
+}
+
+// ------------------------------------------------- stored models and cameras
+
+impl From<&RobotModel> for crate::db::StoredRobot {
+    fn from(m: &RobotModel) -> Self {
+        use crate::db::records::{StoredJoint, StoredPose};
+        crate::db::StoredRobot {
+            name: m.name.clone(),
+            convention: m.convention.into(),
+            joints: m.joints.iter().map(|j| StoredJoint(j.into())).collect(),
+            base: m.base.as_ref().map(|p| StoredPose(p.parts())),
+            tool: m.tool.as_ref().map(|p| StoredPose(p.parts())),
+        }
+    }
+}
+
+impl From<&crate::db::StoredRobot> for RobotModel {
+    fn from(r: &crate::db::StoredRobot) -> Self {
+        RobotModel {
+            name: r.name.clone(),
+            convention: r.convention.into(),
+            joints: r.joints.iter().map(|j| JointDto::from(&j.0)).collect(),
+            base: r.base.map(|p| p.0.into()),
+            tool: r.tool.map(|p| p.0.into()),
+        }
+    }
+}
+
+impl From<&CameraDto> for crate::db::StoredCamera {
+    fn from(c: &CameraDto) -> Self {
+        crate::db::StoredCamera {
+            focal_length: c.focal_length,
+            scale: c.scale,
+            principal_point: c.principal_point,
+            pose: crate::db::records::StoredPose(c.pose.parts()),
+        }
+    }
+}
+
+impl From<&crate::db::StoredCamera> for CameraDto {
+    fn from(c: &crate::db::StoredCamera) -> Self {
+        CameraDto {
+            focal_length: c.focal_length,
+            scale: c.scale,
+            principal_point: c.principal_point,
+            pose: c.pose.0.into(),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use serde_json::json;
+
+    use super::*;
+    use crate::db::{Stored, StoredCamera, StoredRobot};
+
+    /// A stored model or camera is the JSON of its wire type byte for byte
+    /// (`GET /v1/sessions/{id}` passes it on as it is), reads back into
+    /// the same wire value and into the same domain value.
+    #[test]
+    fn stored_models_and_cameras_are_written_as_their_wire_types() {
+        let model: RobotModel = serde_json::from_value(json!({
+            "name": "two-link \"t\"", "convention": "modified",
+            "joints": [
+                {"type": "revolute", "a": 0.0, "alpha": 0.5, "d": 12.5, "limits": [-1.0, 1.0]},
+                {"type": "prismatic", "a": 300.25, "alpha": -std::f64::consts::FRAC_PI_2,
+                 "theta": 0.1, "offset": 2.0}],
+            "base": {"position": [1.0, 2.0, 3.0], "euler_zyz": [0.1, 0.2, 0.3]},
+            "tool": {"matrix": [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 100], [0, 0, 0, 1]]}
+        }))
+        .unwrap();
+        for model in [model, RobotModel::zebra_zero()] {
+            let wire = serde_json::to_string(&model).unwrap();
+            let stored = Stored::new(&StoredRobot::from(&model)).unwrap();
+            assert_eq!(stored.json(), wire);
+            let back = stored.get("robot").unwrap();
+            assert_eq!(
+                serde_json::to_string(&RobotModel::from(&back)).unwrap(),
+                wire
+            );
+            assert_eq!(back.chain().unwrap(), model.to_chain("").unwrap());
+        }
+        let camera: CameraDto = serde_json::from_value(json!({
+            "focal_length": 6.0, "scale": [100.0, 100.5],
+            "pose": {"position": [1200.0, 0.0, 280.0], "quaternion": [0.5, -0.5, -0.5, 0.5]}
+        }))
+        .unwrap();
+        let wire = serde_json::to_string(&camera).unwrap();
+        let stored = Stored::new(&StoredCamera::from(&camera)).unwrap();
+        assert_eq!(stored.json(), wire);
+        let back = stored.get("camera").unwrap();
+        assert_eq!(
+            serde_json::to_string(&CameraDto::from(&back)).unwrap(),
+            wire
+        );
+        assert_eq!(
+            back.camera().unwrap(),
+            camera.to_stored("camera").unwrap().camera().unwrap()
+        );
+    }
 }
