@@ -1,17 +1,22 @@
 #!/usr/bin/env bash
-# Schemathesis against a real recal server: all checks, all phases
-# (examples, coverage, fuzzing, stateful), a fixed seed; exits non-zero on
-# any failure. The server runs with an admin token on a temporary database,
-# so the auth checks (ignored_auth) are exercised too.
+# Schemathesis against a real recal server: every check at its default
+# (positive-data acceptance expects only 2xx/401/403/404/409 for a
+# schema-valid request), all phases (examples, coverage, fuzzing,
+# stateful); exits non-zero on any failure. The server runs with an admin
+# token on a temporary database, so the auth checks (ignored_auth) are
+# exercised too. The only failures dropped are the documented data-dependent
+# 422s, each listed by operation and reason in scripts/schemathesis_hooks.py.
 #
-#   scripts/schemathesis.sh                 # as CI runs it
+#   scripts/schemathesis.sh                 # a fresh seed (printed)
+#   CI=1 scripts/schemathesis.sh            # as CI runs it: a fixed seed
 #   SCHEMATHESIS_EXAMPLES=100 scripts/schemathesis.sh   # a longer run
 #
 # Environment: RECAL_BIN (default: target/debug/recal, built if missing),
 # SCHEMATHESIS_VENV (default: target/venv), SCHEMATHESIS_EXAMPLES (default
-# 50 per operation), SCHEMATHESIS_SEED (default 20261215),
-# SCHEMATHESIS_MAX_TIME (seconds, default: none), SCHEMATHESIS_REPORT_DIR (the
-# HAR file of every request and answer is kept there).
+# 50 per operation), SCHEMATHESIS_SEED (default: 20261215 with CI set, else
+# a fresh one), SCHEMATHESIS_MAX_TIME (seconds, default: none),
+# SCHEMATHESIS_REPORT_DIR (the HAR file of every request and answer is kept
+# there).
 #
 # Besides Schemathesis' own verdict, the run fails when its stateful phase
 # did not walk a whole session: no 2xx answer to POST measurements, estimate
@@ -70,11 +75,20 @@ extra=(--report har --report-dir "$REPORT_DIR")
 if [ -n "${SCHEMATHESIS_MAX_TIME:-}" ]; then
   extra+=(--max-time "$SCHEMATHESIS_MAX_TIME")
 fi
+if [ -n "${SCHEMATHESIS_SEED:-}" ]; then
+  SEED=$SCHEMATHESIS_SEED
+elif [ -n "${CI:-}" ]; then
+  SEED=20261215
+else
+  SEED=$(python3 -c 'import secrets; print(secrets.randbelow(2**31))')
+fi
+echo "schemathesis: seed $SEED (SCHEMATHESIS_SEED=$SEED repeats this run)" >&2
 status=0
+PYTHONPATH="$PWD/scripts${PYTHONPATH:+:$PYTHONPATH}" SCHEMATHESIS_HOOKS=schemathesis_hooks \
 "$VENV/bin/schemathesis" --config-file scripts/schemathesis.toml run "$BASE/openapi.json" \
   --checks all \
   --phases examples,coverage,fuzzing,stateful \
-  --seed "${SCHEMATHESIS_SEED:-20261215}" \
+  --seed "$SEED" \
   --max-examples "${SCHEMATHESIS_EXAMPLES:-50}" \
   --header "Authorization: Bearer $TOKEN" \
   --workers 2 \

@@ -22,6 +22,7 @@ use crate::app;
 #[into_params(parameter_in = Query)]
 pub struct ListQuery {
     /// Most estimates returned (1 to 1000, default 100), newest first.
+    #[serde(default, deserialize_with = "super::dto::whole::query_opt")]
     pub limit: Option<i64>,
 }
 

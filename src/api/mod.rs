@@ -11,6 +11,7 @@
 
 pub mod advice;
 pub mod auth;
+pub mod bounds;
 pub mod cells;
 pub mod dto;
 pub mod error;
@@ -25,6 +26,7 @@ pub mod openapi_extra;
 pub mod ops;
 pub mod page;
 pub mod points;
+pub mod refusals;
 pub mod replans;
 pub mod responses;
 pub mod robots;

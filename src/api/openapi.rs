@@ -45,7 +45,9 @@ use super::{
         MeasurementBatch, SampleDto, FrameDto, BatchResponse,
         EstimateRequest, SolverDto, ParameterizationDto, EstimatorDto, NoiseDto, Sigmas, CameraEstimatorDto, VelocityParamsDto,
         EstimateResponse, StdDto, CameraReportDto, InternalCheckDto, DisagreementDto, AlternativeDto, VelocityDto,
-        InverseRequest, InverseResponse, ProfileDto, TrajectoryRequest, TrajectoryResponse, PathKindDto,
+        InverseRequest, InverseResponse, TrajectoryRequest, TrajectoryResponse,
+        CubicTrajectory, QuinticTrajectory, TrapezoidalTrajectory, SplineTrajectory, LinePath, ArcPath,
+        CubicKind, QuinticKind, TrapezoidalKind, SplineKind, LineKind, ArcKind,
         CartesianRequest, CartesianResponse, PlannedTrajectory, ReplanRequest, ReplanResponse,
         EstimateSummary, EstimateList,
         TransformFormatDto, ExportFrameDto, TrajectoryFormatDto, TransformExport,
@@ -74,6 +76,11 @@ pub fn document_json() -> String {
     DOC.get_or_init(|| {
         let mut doc = ApiDoc::openapi();
         super::openapi_extra::complete(&mut doc);
+        let missing = super::bounds::apply(&mut doc);
+        debug_assert!(
+            missing.is_empty(),
+            "bounds not in the document: {missing:?}"
+        );
         doc.to_pretty_json()
             // utoipa 5.5 writes a link's `operationId` and `requestBody` as
             // `operation_id` and `request_body`; no other member of the

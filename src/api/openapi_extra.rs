@@ -30,6 +30,10 @@ use utoipa::openapi::{
 /// Name of the security scheme.
 pub const BEARER: &str = "bearer";
 
+/// The link extension holding the request body a stateful tester sends
+/// along a link (see [`walk_links`]).
+pub const REQUEST_BODY_EXTENSION: &str = "x-recal-request-body";
+
 /// Completes the generated document (see the module docs).
 pub fn complete(doc: &mut OpenApi) {
     security(doc);
@@ -45,6 +49,81 @@ pub fn complete(doc: &mut OpenApi) {
     unique_operation_ids(doc);
     links(doc);
     walk_links(doc);
+    generator_friendly_order(doc);
+    data_dependent_refusals(doc);
+}
+
+/// The extension of a 422 answer listing the refusals no schema can state
+/// (see [`super::refusals`]).
+pub const REFUSALS_EXTENSION: &str = "x-recal-data-dependent";
+
+/// Each refusal of [`super::refusals::REFUSALS`] as an example of its
+/// operations' 422 answer, and listed (code, field and detail patterns,
+/// reason) in the answer's [`REFUSALS_EXTENSION`].
+fn data_dependent_refusals(doc: &mut OpenApi) {
+    use super::refusals::{example, REFUSALS};
+    use utoipa::openapi::example::ExampleBuilder;
+    for item in doc.paths.paths.values_mut() {
+        for (_, op) in operations(item) {
+            let Some(id) = op.operation_id.clone() else {
+                continue;
+            };
+            let mine: Vec<_> = REFUSALS
+                .iter()
+                .filter(|r| r.operations.contains(&id.as_str()))
+                .collect();
+            if mine.is_empty() {
+                continue;
+            }
+            let Some(RefOr::T(resp)) = op.responses.responses.get_mut("422") else {
+                continue;
+            };
+            let Some(content) = resp.content.get_mut("application/problem+json") else {
+                continue;
+            };
+            let mut listed = Vec::new();
+            for r in mine {
+                content.examples.insert(
+                    r.name.to_string(),
+                    RefOr::T(
+                        ExampleBuilder::new()
+                            .summary(r.why)
+                            .value(Some(example(r)))
+                            .build(),
+                    ),
+                );
+                listed.push(serde_json::json!({
+                    "name": r.name, "code": r.code, "field": r.field, "detail": r.detail, "why": r.why,
+                }));
+            }
+            content
+                .extensions
+                .get_or_insert_with(Default::default)
+                .insert(REFUSALS_EXTENSION.into(), serde_json::Value::Array(listed));
+        }
+    }
+}
+
+/// Puts the DH parameter `d` last among the members of `JointDto`'s
+/// schema. Member order means nothing to JSON Schema (answers keep their
+/// own order), but openapi-python-client 0.29.1 names the dictionary it
+/// reads a model from `d` and assigns each member to a local variable of
+/// the member's name, in the schema's order: a member `d` read before the
+/// others overwrites the dictionary and every later read fails
+/// (`AttributeError: 'float' object has no attribute 'pop'`). Read last,
+/// it overwrites nothing still needed. `scripts/generated_client.sh`
+/// builds that client from the served document and runs a whole session
+/// through it, so a change that brings the failure back fails CI.
+fn generator_friendly_order(doc: &mut OpenApi) {
+    use utoipa::openapi::schema::Schema;
+    let Some(components) = doc.components.as_mut() else {
+        return;
+    };
+    if let Some(RefOr::T(Schema::Object(joint))) = components.schemas.get_mut("JointDto") {
+        if let Some(d) = joint.properties.shift_remove("d") {
+            joint.properties.insert("d".to_string(), d);
+        }
+    }
 }
 
 fn is_v1(path: &str) -> bool {
@@ -478,6 +557,17 @@ type BodyLink = (
 /// [`ReplanRequest`](super::motion::ReplanRequest) example).
 /// Random bodies never make a valid calibration; with these a stateful
 /// tester walks a whole session to a 200 estimate and replan.
+///
+/// The body is the link's [`REQUEST_BODY_EXTENSION`], not its
+/// `requestBody`: OpenAPI allows any value there, but the parser of
+/// openapi-generator (swagger-parser) reads a link's `requestBody` as a
+/// string only and refuses the document otherwise, and the one string a
+/// stateful tester turns into an object is a runtime expression into the
+/// source operation's request or response, none of which holds the
+/// thesis grid, its readings or a trajectory. So the document carries the
+/// bodies in the extension, which every validator ignores, and the
+/// stateful run (`scripts/schemathesis_hooks.py`) copies each into its
+/// link's `requestBody` when it loads the document.
 /// `x-schemathesis: {"merge_body": false}` asks Schemathesis to send the
 /// body as given instead of merging it into a generated one.
 fn walk_links(doc: &mut OpenApi) {
@@ -558,10 +648,8 @@ fn walk_links(doc: &mut OpenApi) {
         };
         let mut ext = utoipa::openapi::extensions::Extensions::default();
         ext.insert("x-schemathesis".into(), json!({"merge_body": false}));
-        let mut link = LinkBuilder::new()
-            .operation_id(id)
-            .request_body(Some(body))
-            .extensions(Some(ext));
+        ext.insert(REQUEST_BODY_EXTENSION.into(), body);
+        let mut link = LinkBuilder::new().operation_id(id).extensions(Some(ext));
         for (k, v) in params {
             link = link.parameter(*k, *v);
         }

@@ -37,6 +37,7 @@ pub async fn create(
 pub struct ListQuery {
     /// Most sessions returned (1 to 1000, default 100), newest first.
     #[param(minimum = 1, maximum = 1000, nullable = false)]
+    #[serde(default, deserialize_with = "super::dto::whole::query_opt")]
     pub limit: Option<i64>,
 }
 

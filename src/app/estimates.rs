@@ -29,8 +29,11 @@ pub(crate) async fn stored(
 
 /// The session's estimates, newest first, at most `limit` (1 to 1000).
 pub async fn list(app: &App, session_id: &str, limit: i64) -> Result<Vec<EstimateRecord>> {
-    if !(1..=1000).contains(&limit) {
-        return Err(Error::invalid("limit", "must be 1 to 1000"));
+    if !(1..=super::sessions::MAX_LIST).contains(&limit) {
+        return Err(Error::invalid(
+            "limit",
+            format!("must be 1 to {}", super::sessions::MAX_LIST),
+        ));
     }
     load(app, session_id).await?;
     Ok(app.db.list_estimates(session_id, limit).await?)

@@ -14,6 +14,9 @@ use super::{App, Error, Result};
 /// Most joint vectors in one forward request.
 pub const MAX_FORWARD: usize = 100_000;
 
+/// Most iterations an inverse-kinematics request may be given.
+pub const MAX_IK_ITERATIONS: usize = 10_000;
+
 /// Tool poses in E_b and 6 x n geometric Jacobians of `joints` (rad / mm),
 /// handed to `render` on the CPU pool (a large answer is written there,
 /// not by a runtime thread).
@@ -72,8 +75,11 @@ pub async fn inverse(
     chain.check_joints("seed", &seed)?;
     let mut opts = IkOptions::default();
     if let Some(n) = max_iterations {
-        if !(1..=10_000).contains(&n) {
-            return Err(Error::invalid("max_iterations", "must be 1 to 10000"));
+        if !(1..=MAX_IK_ITERATIONS).contains(&n) {
+            return Err(Error::invalid(
+                "max_iterations",
+                format!("must be 1 to {MAX_IK_ITERATIONS}"),
+            ));
         }
         opts.max_iterations = n;
     }

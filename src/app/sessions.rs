@@ -24,6 +24,9 @@ use super::{App, Error, Result};
 pub const MAX_BATCH_SAMPLES: usize = 100_000;
 /// Most grid points of a session.
 pub const MAX_GRID_POINTS: usize = 100_000;
+/// Most items of one list answer (sessions, estimates): `limit` is 1 to
+/// this.
+pub const MAX_LIST: i64 = 1000;
 
 /// A session as stored, with what it is read back from its record.
 pub struct Loaded {
@@ -129,8 +132,8 @@ pub async fn view(app: &App, id: &str) -> Result<SessionView> {
 
 /// Sessions the caller may see, newest first, at most `limit` (1 to 1000).
 pub async fn list(app: &App, caller: &Caller, limit: i64) -> Result<Vec<SessionRecord>> {
-    if !(1..=1000).contains(&limit) {
-        return Err(Error::invalid("limit", "must be 1 to 1000"));
+    if !(1..=MAX_LIST).contains(&limit) {
+        return Err(Error::invalid("limit", format!("must be 1 to {MAX_LIST}")));
     }
     Ok(app.db.list_sessions(limit, caller.list_filter()).await?)
 }

@@ -10,6 +10,12 @@ use crate::core::lsq::Stopping;
 use crate::core::pose::PoseParts;
 
 pub use crate::core::calib::points::{Options as PointsOptions, Parameterization, Solver};
+pub use crate::core::calib::velocity::{
+    MAX_ITERATIONS as VELOCITY_MAX_ITERATIONS, MAX_STEPS as VELOCITY_MAX_STEPS,
+};
+
+/// Most iterations an estimate may be given (`max_iterations`).
+pub const MAX_ITERATIONS: u32 = 10_000;
 
 use super::estimate::{
     CameraVariant, EstimateOptions, Estimator, NamedEstimator, NoiseModel, RobustSettings,
@@ -113,8 +119,13 @@ impl EstimateParams {
         };
         let max_iterations = match self.max_iterations {
             None => 100,
-            Some(n) if (1..=10_000).contains(&n) => n as usize,
-            Some(_) => return Err(Error::invalid("max_iterations", "must be 1 to 10000")),
+            Some(n) if (1..=MAX_ITERATIONS).contains(&n) => n as usize,
+            Some(_) => {
+                return Err(Error::invalid(
+                    "max_iterations",
+                    format!("must be 1 to {MAX_ITERATIONS}"),
+                ))
+            }
         };
         let tolerance = match self.tolerance {
             None => 1e-12,

@@ -19,6 +19,7 @@ pub mod exports;
 pub mod motion;
 pub mod points;
 pub mod trust;
+pub mod whole;
 
 pub use trust::*;
 
@@ -637,6 +638,7 @@ pub struct SampleDto {
     /// Grid index or client label pairing an original sample with a
     /// current one. A later sample of the same point and frame replaces an
     /// earlier one.
+    #[serde(deserialize_with = "whole::one")]
     pub point: i64,
     /// Encoder readings (rad; mm for prismatic joints), one per joint.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -768,7 +770,7 @@ pub struct EstimateRequest {
     #[serde(default)]
     pub armijo: Option<bool>,
     /// Iteration cap, 1 to 10000; default 100.
-    #[serde(default)]
+    #[serde(default, deserialize_with = "whole::opt")]
     pub max_iterations: Option<u32>,
     /// Relative tolerance on the step, > 0; default 1e-12.
     #[serde(default)]
@@ -808,7 +810,11 @@ pub struct EstimateRequest {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub outlier_threshold: Option<f64>,
     /// Point labels left out of any estimator.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(
+        default,
+        skip_serializing_if = "Option::is_none",
+        deserialize_with = "whole::opt_vec"
+    )]
     pub exclude: Option<Vec<i64>>,
 }
 
@@ -832,7 +838,11 @@ pub struct VelocityParamsDto {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub horizon: Option<f64>,
     /// Number M of piecewise-constant steps, h = T/M; default 10.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(
+        default,
+        skip_serializing_if = "Option::is_none",
+        deserialize_with = "whole::opt"
+    )]
     pub steps: Option<usize>,
     /// Newton step α ∈ (0, 1] of (4.7); default 1 (the thesis used 0.75).
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -845,7 +855,11 @@ pub struct VelocityParamsDto {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub tolerance: Option<f64>,
     /// Cap on the Newton updates; default 200.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(
+        default,
+        skip_serializing_if = "Option::is_none",
+        deserialize_with = "whole::opt"
+    )]
     pub max_iterations: Option<usize>,
 }
 

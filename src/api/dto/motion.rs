@@ -25,7 +25,7 @@ pub struct InverseRequest {
     #[serde(default)]
     pub seed: Option<Vec<f64>>,
     /// Iteration cap, 1 to 10000 (default 200).
-    #[serde(default)]
+    #[serde(default, deserialize_with = "super::whole::opt")]
     pub max_iterations: Option<usize>,
 }
 
@@ -58,9 +58,11 @@ pub enum ProfileDto {
     Spline,
 }
 
-/// `POST /v1/trajectories`.
-#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
-#[schema(example = json!({"kind": "quintic", "waypoints": [[0, 0, 0, 0, 0, 0], [0.5, 0.3, -0.2, 0.1, 0.4, 0]], "times": [0, 2], "dt": 0.01}))]
+/// `POST /v1/trajectories`, as read: every member of every profile. Its
+/// schema is [`TrajectoryPlan`], one schema per profile selected by
+/// `kind`; the planner refuses a member the profile does not take, and a
+/// test holds the two to each other.
+#[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TrajectoryRequest {
     pub kind: ProfileDto,
@@ -111,9 +113,9 @@ pub enum PathKindDto {
     Arc,
 }
 
-/// `POST /v1/trajectories/cartesian`.
-#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
-#[schema(example = json!({"kind": "arc", "poses": [{"position": [300, 0, 300]}, {"position": [300, 0, 100]}], "via": [400, 0, 200], "duration": 2.0, "dt": 0.01}))]
+/// `POST /v1/trajectories/cartesian`, as read. Its schema is
+/// [`CartesianPath`], one schema per kind selected by `kind`.
+#[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct CartesianRequest {
     pub kind: PathKindDto,
@@ -291,6 +293,282 @@ impl From<crate::db::ReplanRecord> for ReplanResponse {
             max_orientation_error: s.max_orientation_error,
             position_sigma: r.position_sigma,
             max_position_sigma: r.max_position_sigma,
+        }
+    }
+}
+
+// ------------------------------------------------- one schema per profile
+
+/// Declares a one-valued string enum for a `kind` member of a schema.
+macro_rules! kind {
+    ($name:ident, $value:literal) => {
+        #[doc = concat!("`", $value, "`.")]
+        #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+        pub enum $name {
+            #[serde(rename = $value)]
+            #[schema(rename = $value)]
+            Only,
+        }
+    };
+}
+
+kind!(CubicKind, "cubic");
+kind!(QuinticKind, "quintic");
+kind!(TrapezoidalKind, "trapezoidal");
+kind!(SplineKind, "spline");
+kind!(LineKind, "line");
+kind!(ArcKind, "arc");
+
+/// A piecewise cubic through the waypoints, with boundary positions and
+/// velocities (2.35–2.37).
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+#[schema(example = json!({"kind": "cubic", "waypoints": [[0, 0, 0, 0, 0, 0], [0.5, 0.3, -0.2, 0.1, 0.4, 0]], "times": [0, 2], "dt": 0.01}))]
+#[serde(deny_unknown_fields)]
+pub struct CubicTrajectory {
+    pub kind: CubicKind,
+    /// At least 2 joint vectors (rad / mm), all of one length.
+    pub waypoints: Vec<Vec<f64>>,
+    /// Time of each waypoint (s), strictly increasing.
+    pub times: Vec<f64>,
+    /// Sampling step (s), > 0.
+    pub dt: f64,
+    /// One velocity row per waypoint (rad/s; default 0).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub velocities: Option<Vec<Vec<f64>>>,
+}
+
+/// A piecewise quintic through the waypoints, adding boundary
+/// accelerations (2.38).
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+#[schema(example = json!({"kind": "quintic", "waypoints": [[0, 0, 0, 0, 0, 0], [0.5, 0.3, -0.2, 0.1, 0.4, 0]], "times": [0, 2], "dt": 0.01}))]
+#[serde(deny_unknown_fields)]
+pub struct QuinticTrajectory {
+    pub kind: QuinticKind,
+    /// At least 2 joint vectors (rad / mm), all of one length.
+    pub waypoints: Vec<Vec<f64>>,
+    /// Time of each waypoint (s), strictly increasing.
+    pub times: Vec<f64>,
+    /// Sampling step (s), > 0.
+    pub dt: f64,
+    /// One velocity row per waypoint (rad/s; default 0).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub velocities: Option<Vec<Vec<f64>>>,
+    /// One acceleration row per waypoint (rad/s²; default 0).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub accelerations: Option<Vec<Vec<f64>>>,
+}
+
+/// A trapezoidal velocity profile with per-joint limits, all joints
+/// synchronised; it starts at 0 and takes the least time.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+#[schema(example = json!({"kind": "trapezoidal", "waypoints": [[0, 0], [1, -0.5]], "dt": 0.01, "max_velocity": [1, 1], "max_acceleration": [2, 2]}))]
+#[serde(deny_unknown_fields)]
+pub struct TrapezoidalTrajectory {
+    pub kind: TrapezoidalKind,
+    /// At least 2 joint vectors (rad / mm), all of one length.
+    pub waypoints: Vec<Vec<f64>>,
+    /// Sampling step (s), > 0.
+    pub dt: f64,
+    /// Per-joint velocity limit (rad/s or mm/s), > 0.
+    pub max_velocity: Vec<f64>,
+    /// Per-joint acceleration limit (rad/s² or mm/s²), > 0.
+    pub max_acceleration: Vec<f64>,
+}
+
+/// A C2 cubic spline through the via points.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+#[schema(example = json!({"kind": "spline", "waypoints": [[0, 0], [0.5, 0.2], [1, -0.5]], "times": [0, 1, 2], "dt": 0.01}))]
+#[serde(deny_unknown_fields)]
+pub struct SplineTrajectory {
+    pub kind: SplineKind,
+    /// At least 2 joint vectors (rad / mm), all of one length.
+    pub waypoints: Vec<Vec<f64>>,
+    /// Time of each waypoint (s), strictly increasing.
+    pub times: Vec<f64>,
+    /// Sampling step (s), > 0.
+    pub dt: f64,
+    /// Two rows, the start and end velocities (rad/s; default 0).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub velocities: Option<Vec<Vec<f64>>>,
+}
+
+/// `POST /v1/trajectories`: one schema per profile, selected by `kind`.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+#[serde(untagged)]
+#[schema(discriminator(property_name = "kind", mapping(
+    ("cubic" = "#/components/schemas/CubicTrajectory"),
+    ("quintic" = "#/components/schemas/QuinticTrajectory"),
+    ("trapezoidal" = "#/components/schemas/TrapezoidalTrajectory"),
+    ("spline" = "#/components/schemas/SplineTrajectory"),
+)))]
+pub enum TrajectoryPlan {
+    Cubic(CubicTrajectory),
+    Quintic(QuinticTrajectory),
+    Trapezoidal(TrapezoidalTrajectory),
+    Spline(SplineTrajectory),
+}
+
+impl utoipa::PartialSchema for TrajectoryRequest {
+    fn schema() -> utoipa::openapi::RefOr<utoipa::openapi::schema::Schema> {
+        TrajectoryPlan::schema()
+    }
+}
+
+impl ToSchema for TrajectoryRequest {
+    fn name() -> std::borrow::Cow<'static, str> {
+        std::borrow::Cow::Borrowed("TrajectoryRequest")
+    }
+
+    fn schemas(
+        schemas: &mut Vec<(
+            String,
+            utoipa::openapi::RefOr<utoipa::openapi::schema::Schema>,
+        )>,
+    ) {
+        <TrajectoryPlan as ToSchema>::schemas(schemas);
+    }
+}
+
+/// A straight line between two poses.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+#[schema(example = json!({"kind": "line", "poses": [{"position": [300, 0, 300]}, {"position": [300, 0, 100]}], "duration": 2.0, "dt": 0.01}))]
+#[serde(deny_unknown_fields)]
+pub struct LinePath {
+    pub kind: LineKind,
+    /// Start and end poses in E_b.
+    pub poses: Vec<PoseIn>,
+    /// Duration (s), > 0; the time law is a quintic in time (zero velocity
+    /// and acceleration at both ends); orientation by slerp.
+    pub duration: f64,
+    /// Sampling step (s), > 0.
+    pub dt: f64,
+}
+
+/// A circular arc from the first pose through `via` to the second.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+#[schema(example = json!({"kind": "arc", "poses": [{"position": [300, 0, 300]}, {"position": [300, 0, 100]}], "via": [400, 0, 200], "duration": 2.0, "dt": 0.01}))]
+#[serde(deny_unknown_fields)]
+pub struct ArcPath {
+    pub kind: ArcKind,
+    /// Start and end poses in E_b.
+    pub poses: Vec<PoseIn>,
+    /// A point the arc passes through (mm), off the line of the two poses.
+    pub via: [f64; 3],
+    /// Duration (s), > 0; the time law is a quintic in time (zero velocity
+    /// and acceleration at both ends); orientation by slerp.
+    pub duration: f64,
+    /// Sampling step (s), > 0.
+    pub dt: f64,
+}
+
+/// `POST /v1/trajectories/cartesian`: one schema per kind, selected by
+/// `kind`.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+#[serde(untagged)]
+#[schema(discriminator(property_name = "kind", mapping(
+    ("line" = "#/components/schemas/LinePath"),
+    ("arc" = "#/components/schemas/ArcPath"),
+)))]
+pub enum CartesianPath {
+    Line(LinePath),
+    Arc(ArcPath),
+}
+
+impl utoipa::PartialSchema for CartesianRequest {
+    fn schema() -> utoipa::openapi::RefOr<utoipa::openapi::schema::Schema> {
+        CartesianPath::schema()
+    }
+}
+
+impl ToSchema for CartesianRequest {
+    fn name() -> std::borrow::Cow<'static, str> {
+        std::borrow::Cow::Borrowed("CartesianRequest")
+    }
+
+    fn schemas(
+        schemas: &mut Vec<(
+            String,
+            utoipa::openapi::RefOr<utoipa::openapi::schema::Schema>,
+        )>,
+    ) {
+        <CartesianPath as ToSchema>::schemas(schemas);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use serde_json::{json, Value};
+
+    use super::*;
+    use crate::session::motion::plan_joints;
+
+    /// The members of a profile's schema.
+    fn members<T: ToSchema>() -> Vec<String> {
+        let RefOr::T(Schema::Object(o)) = T::schema() else {
+            panic!("{} is not an object schema", T::name());
+        };
+        o.properties.keys().cloned().collect()
+    }
+
+    use utoipa::openapi::schema::Schema;
+    use utoipa::openapi::RefOr;
+
+    /// Every profile's schema holds exactly the members the planner takes
+    /// for it: its example plans; any other member of the request is
+    /// refused by name.
+    #[test]
+    fn each_profile_schema_is_what_the_planner_takes() {
+        let all = [
+            "kind",
+            "waypoints",
+            "times",
+            "dt",
+            "velocities",
+            "accelerations",
+            "max_velocity",
+            "max_acceleration",
+        ];
+        // a valid value of each member for two waypoints of two joints
+        let value = |m: &str| -> Value {
+            match m {
+                "times" => json!([0.0, 1.0]),
+                "velocities" | "accelerations" => json!([[0.0, 0.0], [0.0, 0.0]]),
+                "max_velocity" | "max_acceleration" => json!([1.0, 1.0]),
+                _ => unreachable!(),
+            }
+        };
+        let profiles = [
+            ("cubic", members::<CubicTrajectory>()),
+            ("quintic", members::<QuinticTrajectory>()),
+            ("trapezoidal", members::<TrapezoidalTrajectory>()),
+            ("spline", members::<SplineTrajectory>()),
+        ];
+        for (kind, taken) in &profiles {
+            for m in taken {
+                assert!(
+                    all.contains(&m.as_str()),
+                    "{kind}: {m} is not a request member"
+                );
+            }
+            let mut body = json!({"kind": kind, "waypoints": [[0.0, 0.0], [1.0, -1.0]], "dt": 0.1});
+            for m in taken {
+                if !["kind", "waypoints", "dt"].contains(&m.as_str()) {
+                    body[m] = value(m);
+                }
+            }
+            let req: TrajectoryRequest = serde_json::from_value(body.clone()).unwrap();
+            plan_joints(&req.into()).unwrap_or_else(|e| panic!("{kind}: {body}: {e}"));
+            for other in all.iter().filter(|m| !taken.iter().any(|t| t == *m)) {
+                let mut bad = body.clone();
+                bad[*other] = value(other);
+                let req: TrajectoryRequest = serde_json::from_value(bad.clone()).unwrap();
+                match plan_joints(&req.into()) {
+                    Err(crate::core::Error::InvalidInput { field, .. }) => {
+                        assert_eq!(field, *other, "{kind}: {bad}")
+                    }
+                    other_result => panic!("{kind}: {bad} gave {other_result:?}"),
+                }
+            }
         }
     }
 }

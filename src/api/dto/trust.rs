@@ -93,8 +93,11 @@ pub struct AcceptanceDto {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub max_condition_number: Option<f64>,
     /// Fewest points used, from 1 to [`MAX_MIN_POINTS`].
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    #[schema(minimum = 1, maximum = 1_000_000)]
+    #[serde(
+        default,
+        skip_serializing_if = "Option::is_none",
+        deserialize_with = "super::whole::opt"
+    )]
     pub min_points: Option<u64>,
 }
 
@@ -155,8 +158,7 @@ pub struct AdviceRequest {
     /// Candidate grid points in E_b (mm), 1 to 10000.
     pub candidates: Vec<[f64; 3]>,
     /// How many to suggest, 1 to the number of candidates (default 1).
-    #[serde(default)]
-    #[schema(minimum = 1)]
+    #[serde(default, deserialize_with = "super::whole::opt")]
     pub count: Option<u64>,
 }
 

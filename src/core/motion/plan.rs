@@ -386,6 +386,12 @@ pub fn plan_joints(req: &JointPlanRequest) -> Result<JointTrajectory> {
             let vmax = check_limits("max_velocity", &req.max_velocity, n)?;
             let amax = check_limits("max_acceleration", &req.max_acceleration, n)?;
             let (pieces, total) = trapezoidal(wp, &vmax, &amax);
+            if !total.is_finite() {
+                return Err(Error::invalid(
+                    "max_velocity",
+                    "with these limits the profile takes longer than any representable time (distance over the velocity and acceleration limits overflows)",
+                ));
+            }
             (pieces, 0.0, total)
         }
     };

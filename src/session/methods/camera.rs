@@ -35,6 +35,10 @@ impl MethodModule for Camera {
         "A fixed camera (SPEC §5): image points of the points touched from E_b1"
     }
 
+    fn needs(&self) -> &'static [&'static str] {
+        &["camera"]
+    }
+
     fn check_session(&self, spec: &SessionSpec) -> Result<()> {
         if spec.camera.is_none() {
             return Err(Error::invalid(

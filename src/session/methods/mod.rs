@@ -49,6 +49,13 @@ pub trait MethodModule: Send + Sync + 'static {
     /// One line for people (the OpenAPI description of the method).
     fn summary(&self) -> &'static str;
 
+    /// The members of the session-creation request this method needs
+    /// (`camera`), for the OpenAPI document; [`MethodModule::check_session`]
+    /// refuses a session without them.
+    fn needs(&self) -> &'static [&'static str] {
+        &[]
+    }
+
     /// What a session of this method needs at creation (e.g. a camera);
     /// errors name the request field.
     fn check_session(&self, spec: &SessionSpec) -> Result<()> {
