@@ -184,7 +184,9 @@ fn api_imports() -> BTreeMap<String, BTreeSet<String>> {
         } else {
             "super::".repeat(depth - 1 + usize::from(!rel.ends_with("mod.rs")))
         };
-        let code = code(&text);
+        let Some(code) = production(&path, &code(&text)) else {
+            continue;
+        };
         let names = graph.entry(module.clone()).or_default();
         for m in &modules {
             if *m == module {
