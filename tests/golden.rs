@@ -58,6 +58,7 @@ fn chain_of(robot: &Value) -> Chain {
             d: j.get("d").map(f).unwrap_or(0.0),
             theta: j.get("theta").map(f).unwrap_or(0.0),
             offset: j.get("offset").map(f).unwrap_or(0.0),
+            beta: j.get("beta").map(f),
             limits: j.get("limits").map(|l| [f(&l[0]), f(&l[1])]),
         })
         .collect();

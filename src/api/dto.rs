@@ -182,6 +182,8 @@ impl From<&JointDto> for Joint {
             d: j.d,
             theta: j.theta,
             offset: j.offset,
+            // the wire field `beta` is the integrator's (issue 32)
+            beta: None,
             limits: j.limits,
         }
     }

@@ -110,6 +110,10 @@ struct JointDef {
     theta: f64,
     #[serde(default)]
     offset: f64,
+    /// Hayati's β (rad), absent when the model has none (records without
+    /// it read as before).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    beta: Option<f64>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     limits: Option<[f64; 2]>,
 }

@@ -1,18 +1,37 @@
 //! Serial chains in Denavit–Hartenberg parameters (SPEC §2): forward
-//! kinematics `x = k(θ)` (2.25) and the geometric Jacobian (4.2).
+//! kinematics `x = k(θ)` (2.25) and the geometric Jacobian (4.2), with
+//! Hayati's β (API v1.2) for near-parallel consecutive axes:
 //!
-//! - standard (Sciavicco–Siciliano / Corke): `A_i = Rz(θ_i) Tz(d_i) Tx(a_i) Rx(α_i)`;
-//! - modified (Craig): `A_i = Rx(α_{i−1}) Tx(a_{i−1}) Rz(θ_i) Tz(d_i)`, the
-//!   `a`, `alpha` of joint i being those of the link before it.
+//! - standard (Sciavicco–Siciliano / Corke):
+//!   `A_i = Rz(θ_i) Tz(d_i) Tx(a_i) Rx(α_i) Ry(β_i)`;
+//! - modified (Craig): `A_i = Rx(α_{i−1}) Tx(a_{i−1}) Ry(β_i) Rz(θ_i) Tz(d_i)`,
+//!   the `a`, `alpha` of joint i being those of the link before it.
+//!
+//! A joint without β ([`Joint::beta`] `None`) has no `Ry` factor; one with
+//! `Some(0.0)` computes the same transforms but counts β as a parameter for
+//! identification ([`identification`]). Chains without any β take a code
+//! path with no β work at all.
 //!
 //! Revolute joints: θ = q + offset, `d` fixed. Prismatic joints:
 //! d = q + offset, `theta` fixed. The tool pose in the base frame E_b is
 //! `base · A_1 ⋯ A_n · tool`. Lengths in mm, angles in rad.
+//!
+//! Where the axes are (used by the geometric Jacobian and by the
+//! identification Jacobian): in the standard convention joint i turns about
+//! the z axis of frame i−1 (before `A_i`), and β_i, the last factor of
+//! `A_i`, tilts the z axis of frame i, so joint i+1's axis; in the modified
+//! convention joint i turns about the z axis of frame i (after `A_i`),
+//! which `Ry(β_i)`, standing before `Rz(θ_i)`, has already tilted.
+
+pub mod identification;
+#[cfg(test)]
+mod tests;
 
 use nalgebra::{Matrix3, Matrix6xX, Vector3};
 
 use super::error::{ensure_finite, ensure_finite_at, Error, Result};
 use super::pose::Pose;
+use super::rotation;
 
 /// Most joints a chain may have.
 pub const MAX_JOINTS: usize = 32;
@@ -20,9 +39,9 @@ pub const MAX_JOINTS: usize = 32;
 /// DH convention.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Convention {
-    /// `A_i = Rz(θ) Tz(d) Tx(a) Rx(α)`.
+    /// `A_i = Rz(θ) Tz(d) Tx(a) Rx(α) Ry(β)`.
     Standard,
-    /// `A_i = Rx(α) Tx(a) Rz(θ) Tz(d)` (Craig).
+    /// `A_i = Rx(α) Tx(a) Ry(β) Rz(θ) Tz(d)` (Craig).
     Modified,
 }
 
@@ -49,6 +68,10 @@ pub struct Joint {
     pub theta: f64,
     /// Added to the joint coordinate q (rad or mm).
     pub offset: f64,
+    /// Hayati's β (rad), a rotation about y (see the module doc); `None`
+    /// when the model has no β on this joint, which transforms like
+    /// `Some(0.0)` but leaves β out of identification.
+    pub beta: Option<f64>,
     /// Joint limits on q `[lower, upper]` (rad or mm), if any.
     pub limits: Option<[f64; 2]>,
 }
@@ -63,6 +86,7 @@ impl Joint {
             d,
             theta: 0.0,
             offset: 0.0,
+            beta: None,
             limits: None,
         }
     }
@@ -76,6 +100,7 @@ impl Joint {
             d: 0.0,
             theta,
             offset: 0.0,
+            beta: None,
             limits: None,
         }
     }
@@ -90,6 +115,15 @@ impl Joint {
     }
 }
 
+/// Cached per-link trigonometry: (sin α, cos α) and, when the joint has a
+/// β, (sin β, cos β).
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct LinkTrig {
+    sa: f64,
+    ca: f64,
+    beta: Option<(f64, f64)>,
+}
+
 /// A serial chain with base and tool transforms.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Chain {
@@ -101,13 +135,15 @@ pub struct Chain {
     /// The tool point and orientation in the last link's frame (the flange):
     /// `p_flange = flange_from_tool * p_tool` (mm); the model's `tool`.
     pub flange_from_tool: Pose,
-    /// cached (sin α, cos α) per joint
-    trig_alpha: Vec<(f64, f64)>,
+    /// cached trigonometry per joint
+    trig: Vec<LinkTrig>,
+    /// whether any joint has a β (selects the loop with the `Ry` factor)
+    any_beta: bool,
 }
 
 impl Chain {
     /// Builds and validates a chain: 1..=[`MAX_JOINTS`] joints, finite
-    /// parameters, limits with lower < upper.
+    /// parameters (β included), limits with lower < upper.
     pub fn new(convention: Convention, joints: Vec<Joint>, base: Pose, tool: Pose) -> Result<Self> {
         if joints.is_empty() {
             return Err(Error::invalid("joints", "a chain needs at least one joint"));
@@ -120,6 +156,14 @@ impl Chain {
         }
         for (i, j) in joints.iter().enumerate() {
             ensure_finite_at("joints", i, &[j.a, j.alpha, j.d, j.theta, j.offset])?;
+            if let Some(b) = j.beta {
+                if !b.is_finite() {
+                    return Err(Error::invalid(
+                        format!("joints[{i}].beta"),
+                        "must be a finite number",
+                    ));
+                }
+            }
             if let Some([lo, hi]) = j.limits {
                 ensure_finite(&format!("joints[{i}].limits"), &[lo, hi])?;
                 if lo >= hi {
@@ -134,20 +178,44 @@ impl Chain {
             ensure_finite(name, p.rotation.as_slice())?;
             ensure_finite(name, p.translation.as_slice())?;
         }
-        let trig_alpha = joints.iter().map(|j| j.alpha.sin_cos()).collect();
+        let trig = joints
+            .iter()
+            .map(|j| {
+                let (sa, ca) = j.alpha.sin_cos();
+                LinkTrig {
+                    sa,
+                    ca,
+                    beta: j.beta.map(f64::sin_cos),
+                }
+            })
+            .collect();
+        let any_beta = joints.iter().any(|j| j.beta.is_some());
         Ok(Self {
             convention,
             joints,
             base_from_link0: base,
             flange_from_tool: tool,
-            trig_alpha,
+            trig,
+            any_beta,
         })
+    }
+
+    /// The same chain with other joints, base and tool (validated as by
+    /// [`Chain::new`]).
+    pub fn with(&self, joints: Vec<Joint>, base: Pose, tool: Pose) -> Result<Self> {
+        Self::new(self.convention, joints, base, tool)
     }
 
     /// Number of joints.
     #[inline]
     pub fn dof(&self) -> usize {
         self.joints.len()
+    }
+
+    /// Whether any joint has a β.
+    #[inline]
+    pub fn has_beta(&self) -> bool {
+        self.any_beta
     }
 
     /// Checks a joint vector's length and finiteness.
@@ -173,14 +241,14 @@ impl Chain {
         })
     }
 
-    /// Link transform `A_i(q_i)`.
+    /// Link transform `A_i(q_i)` (`link_{i−1}_from_link_i`).
     #[inline]
     pub fn link(&self, i: usize, q: f64) -> Pose {
         let j = &self.joints[i];
         let (theta, d) = j.theta_d(q);
         let (st, ct) = theta.sin_cos();
-        let (sa, ca) = self.trig_alpha[i];
-        match self.convention {
+        let LinkTrig { sa, ca, beta } = self.trig[i];
+        let mut a = match self.convention {
             Convention::Standard => Pose::new(
                 Matrix3::new(ct, -st * ca, st * sa, st, ct * ca, -ct * sa, 0.0, sa, ca),
                 Vector3::new(j.a * ct, j.a * st, d),
@@ -189,19 +257,39 @@ impl Chain {
                 Matrix3::new(ct, -st, 0.0, st * ca, ct * ca, -sa, st * sa, ct * sa, ca),
                 Vector3::new(j.a, -sa * d, ca * d),
             ),
+        };
+        if let (Some(b), Some(_)) = (j.beta, beta) {
+            // with β, from the elementary factors
+            let (rx, ry, rz) = (
+                rotation::rot_x(j.alpha),
+                rotation::rot_y(b),
+                rotation::rot_z(theta),
+            );
+            a = match self.convention {
+                Convention::Standard => Pose::new(rz * rx * ry, a.translation),
+                Convention::Modified => Pose::new(
+                    rx * ry * rz,
+                    Vector3::new(j.a, 0.0, 0.0) + rx * ry * Vector3::new(0.0, 0.0, d),
+                ),
+            };
         }
+        a
     }
 
     /// `t ← t · A_i(q)`, multiplied out column by column so the zeros and
-    /// ones of the elementary rotations cost nothing:
-    /// standard: `R' = R Rz(θ) Rx(α)`, `t' = t + R [a cθ, a sθ, d]`;
-    /// modified: `R' = R Rx(α) Rz(θ)`, `t' = t + a R e_x + d R Rx(α) e_z`.
-    #[inline]
-    fn apply_link(&self, t: &mut Pose, i: usize, q: f64) {
+    /// ones of the elementary rotations cost nothing. With `R = [c0 c1 c2]`:
+    ///
+    /// - standard: `R' = R Rz(θ) Rx(α) Ry(β)`, `t' = t + R [a cθ, a sθ, d]`;
+    /// - modified: `R' = R Rx(α) Ry(β) Rz(θ)`,
+    ///   `t' = t + a c0 + d R Rx(α) Ry(β) e_z`.
+    ///
+    /// `BETA` false skips the `Ry(β)` factor (the chain has no β at all).
+    #[inline(always)]
+    fn apply_link<const BETA: bool>(&self, t: &mut Pose, i: usize, q: f64) {
         let j = &self.joints[i];
         let (theta, d) = j.theta_d(q);
         let (st, ct) = theta.sin_cos();
-        let (sa, ca) = self.trig_alpha[i];
+        let LinkTrig { sa, ca, beta } = self.trig[i];
         let c0 = t.rotation.column(0).into_owned();
         let c1 = t.rotation.column(1).into_owned();
         let c2 = t.rotation.column(2).into_owned();
@@ -209,33 +297,69 @@ impl Chain {
             Convention::Standard => {
                 let u0 = c0 * ct + c1 * st;
                 let u1 = c1 * ct - c0 * st;
-                (u0, u1 * ca + c2 * sa, c2 * ca - u1 * sa, u0 * j.a + c2 * d)
+                let v1 = u1 * ca + c2 * sa;
+                let v2 = c2 * ca - u1 * sa;
+                let dt = u0 * j.a + c2 * d;
+                match beta {
+                    Some((sb, cb)) if BETA => (u0 * cb - v2 * sb, v1, u0 * sb + v2 * cb, dt),
+                    _ => (u0, v1, v2, dt),
+                }
             }
             Convention::Modified => {
                 let w1 = c1 * ca + c2 * sa;
-                let w2 = c2 * ca - c1 * sa;
-                (c0 * ct + w1 * st, w1 * ct - c0 * st, w2, c0 * j.a + w2 * d)
+                let mut w0 = c0;
+                let mut w2 = c2 * ca - c1 * sa;
+                if BETA {
+                    if let Some((sb, cb)) = beta {
+                        let v0 = c0 * cb - w2 * sb;
+                        w2 = c0 * sb + w2 * cb;
+                        w0 = v0;
+                    }
+                }
+                (w0 * ct + w1 * st, w1 * ct - w0 * st, w2, c0 * j.a + w2 * d)
             }
         };
         t.rotation = Matrix3::from_columns(&[n0, n1, n2]);
         t.translation += dt;
     }
 
+    #[inline(always)]
+    fn flange_with<const BETA: bool>(&self, q: &[f64]) -> Pose {
+        let mut t = self.base_from_link0;
+        for (i, qi) in q.iter().enumerate() {
+            self.apply_link::<BETA>(&mut t, i, *qi);
+        }
+        t
+    }
+
+    /// The flange pose in E_b (`base · A_1 ⋯ A_n`, the tool not applied);
+    /// `q` must have [`Chain::dof`] values (unchecked).
+    #[inline]
+    pub fn flange_unchecked(&self, q: &[f64]) -> Pose {
+        if self.any_beta {
+            self.flange_with::<true>(q)
+        } else {
+            self.flange_with::<false>(q)
+        }
+    }
+
     /// Forward kinematics: the tool pose in E_b, `base_from_tool`. `q` must
     /// have [`Chain::dof`] values (unchecked here: see [`Chain::forward`]).
     #[inline]
     pub fn forward_unchecked(&self, q: &[f64]) -> Pose {
-        let mut t = self.base_from_link0;
-        for (i, qi) in q.iter().enumerate() {
-            self.apply_link(&mut t, i, *qi);
-        }
-        t.compose(&self.flange_from_tool)
+        self.flange_unchecked(q).compose(&self.flange_from_tool)
     }
 
     /// Forward kinematics with the joint vector checked.
     pub fn forward(&self, q: &[f64]) -> Result<Pose> {
         self.check_joints("joints", q)?;
         Ok(self.forward_unchecked(q))
+    }
+
+    /// The flange pose (the tool not applied) with the joint vector checked.
+    pub fn flange(&self, q: &[f64]) -> Result<Pose> {
+        self.check_joints("joints", q)?;
+        Ok(self.flange_unchecked(q))
     }
 
     /// The tool pose and the geometric Jacobian (6 x n, rows vx vy vz wx wy
@@ -248,28 +372,50 @@ impl Chain {
 
     /// [`Chain::forward_and_jacobian_unchecked`] writing the Jacobian into
     /// `jac` (6 x n, every entry overwritten), so iterations need not
-    /// allocate; returns the tool pose `base_from_tool`.
+    /// allocate; returns the tool pose `base_from_tool`. The one FK loop
+    /// shared with [`Chain::forward_unchecked`] ([`Chain::apply_link`]),
+    /// recording each joint's axis on the way.
+    #[inline]
     pub fn forward_and_jacobian_into(&self, q: &[f64], jac: &mut Matrix6xX<f64>) -> Pose {
+        if self.any_beta {
+            self.forward_and_jacobian_with::<true>(q, jac)
+        } else {
+            self.forward_and_jacobian_with::<false>(q, jac)
+        }
+    }
+
+    #[inline(always)]
+    fn forward_and_jacobian_with<const BETA: bool>(
+        &self,
+        q: &[f64],
+        jac: &mut Matrix6xX<f64>,
+    ) -> Pose {
+        let n = q.len();
         // axis z and point o of each joint, in E_b
-        let mut axes = [(Vector3::zeros(), Vector3::zeros()); MAX_JOINTS];
+        let mut z = [Vector3::zeros(); MAX_JOINTS];
+        let mut o = [Vector3::zeros(); MAX_JOINTS];
         let mut t = self.base_from_link0;
-        for (i, qi) in q.iter().enumerate() {
-            match self.convention {
-                Convention::Standard => {
-                    axes[i] = (t.rotation.column(2).into_owned(), t.translation);
-                    self.apply_link(&mut t, i, *qi);
+        match self.convention {
+            Convention::Standard => {
+                for i in 0..n {
+                    z[i] = t.rotation.column(2).into_owned();
+                    o[i] = t.translation;
+                    self.apply_link::<BETA>(&mut t, i, q[i]);
                 }
-                Convention::Modified => {
-                    self.apply_link(&mut t, i, *qi);
-                    axes[i] = (t.rotation.column(2).into_owned(), t.translation);
+            }
+            Convention::Modified => {
+                for i in 0..n {
+                    self.apply_link::<BETA>(&mut t, i, q[i]);
+                    z[i] = t.rotation.column(2).into_owned();
+                    o[i] = t.translation;
                 }
             }
         }
         let end = t.compose(&self.flange_from_tool);
-        for (i, (&(z, o), joint)) in axes.iter().zip(&self.joints).enumerate() {
+        for (i, joint) in self.joints.iter().enumerate().take(n) {
             let (v, w) = match joint.kind {
-                JointKind::Revolute => (z.cross(&(end.translation - o)), z),
-                JointKind::Prismatic => (z, Vector3::zeros()),
+                JointKind::Revolute => (z[i].cross(&(end.translation - o[i])), z[i]),
+                JointKind::Prismatic => (z[i], Vector3::zeros()),
             };
             jac.fixed_view_mut::<3, 1>(0, i).copy_from(&v);
             jac.fixed_view_mut::<3, 1>(3, i).copy_from(&w);
@@ -308,115 +454,4 @@ pub fn zebra_zero() -> Chain {
         Pose::identity(),
     )
     .expect("the built-in model is valid")
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::core::rotation;
-    use proptest::prelude::*;
-
-    #[test]
-    fn zebra_zero_home() {
-        let p = zebra_zero().forward(&[0.0; 6]).unwrap();
-        assert!((p.translation - Vector3::new(279.4, 0.0, 228.6)).norm() < 1e-12);
-        assert!((p.rotation - Matrix3::identity()).amax() < 1e-15);
-    }
-
-    #[test]
-    fn wrong_joint_count_is_an_error() {
-        assert!(zebra_zero().forward(&[0.0; 5]).is_err());
-        assert!(zebra_zero()
-            .forward(&[0.0, 0.0, 0.0, 0.0, 0.0, f64::NAN])
-            .is_err());
-    }
-
-    fn random_chain(
-        conv: Convention,
-        kinds: Vec<bool>,
-        params: Vec<(f64, f64, f64, f64)>,
-    ) -> Chain {
-        let joints = kinds
-            .iter()
-            .zip(params)
-            .map(|(pris, (a, al, d, off))| {
-                let mut j = if *pris {
-                    Joint::prismatic(a, al, d / 100.0)
-                } else {
-                    Joint::revolute(a, al, d)
-                };
-                j.offset = off;
-                j
-            })
-            .collect();
-        let base = Pose::new(
-            rotation::exp_so3(&Vector3::new(0.1, -0.2, 0.3)),
-            Vector3::new(10.0, -5.0, 30.0),
-        );
-        let tool = Pose::new(
-            rotation::exp_so3(&Vector3::new(-0.3, 0.1, 0.2)),
-            Vector3::new(0.0, 5.0, 80.0),
-        );
-        Chain::new(conv, joints, base, tool).unwrap()
-    }
-
-    /// A random 6-joint chain of either convention and joint kinds, with a
-    /// joint vector.
-    fn any_chain_and_joints() -> impl Strategy<Value = (Chain, Vec<f64>)> {
-        (
-            any::<bool>(),
-            proptest::collection::vec(any::<bool>(), 6),
-            proptest::collection::vec(
-                (
-                    -300.0..300.0f64,
-                    -3.0..3.0f64,
-                    -300.0..300.0f64,
-                    -1.0..1.0f64,
-                ),
-                6,
-            ),
-            proptest::collection::vec(-3.0..3.0f64, 6),
-        )
-            .prop_map(|(modified, kinds, params, q)| {
-                let conv = if modified {
-                    Convention::Modified
-                } else {
-                    Convention::Standard
-                };
-                (random_chain(conv, kinds, params), q)
-            })
-    }
-
-    proptest! {
-        #[test]
-        fn fast_product_equals_link_matrices((chain, q) in any_chain_and_joints()) {
-            let mut t = chain.base_from_link0;
-            for (i, qi) in q.iter().enumerate() {
-                t = t.compose(&chain.link(i, *qi));
-            }
-            let t = t.compose(&chain.flange_from_tool);
-            let f = chain.forward(&q).unwrap();
-            prop_assert!((t.rotation - f.rotation).amax() < 1e-13);
-            prop_assert!((t.translation - f.translation).amax() < 1e-10);
-        }
-
-        #[test]
-        fn jacobian_matches_finite_differences((chain, q) in any_chain_and_joints()) {
-            let (p0, jac) = chain.forward_and_jacobian(&q).unwrap();
-            for i in 0..6 {
-                let h = 1e-6;
-                let mut qp = q.clone(); qp[i] += h;
-                let mut qm = q.clone(); qm[i] -= h;
-                let pp = chain.forward(&qp).unwrap();
-                let pm = chain.forward(&qm).unwrap();
-                let dv = (pp.translation - pm.translation) / (2.0 * h);
-                let dr = (pp.rotation - pm.rotation) / (2.0 * h) * p0.rotation.transpose();
-                let dw = Vector3::new(dr[(2, 1)], dr[(0, 2)], dr[(1, 0)]);
-                for k in 0..3 {
-                    prop_assert!((dv[k] - jac[(k, i)]).abs() < 1e-4, "v {} {} {}", i, dv[k], jac[(k, i)]);
-                    prop_assert!((dw[k] - jac[(3 + k, i)]).abs() < 1e-6, "w {} {} {}", i, dw[k], jac[(3 + k, i)]);
-                }
-            }
-        }
-    }
 }

@@ -802,6 +802,48 @@ pub(crate) mod tests {
             check_round_trip(&zebra_zero(), &q, &seed);
         }
 
+        /// IK through chains with Hayati's β (tilted parallel axes 2-3
+        /// of the PUMA in standard DH, of the modified robot's 2-3, and a
+        /// β on the Stanford arm's prismatic joint).
+        #[test]
+        fn round_trip_with_beta(
+            q in proptest::collection::vec(-1.0..1.0f64, 6),
+            d in proptest::collection::vec(-0.15..0.15f64, 6),
+            beta in -0.01..0.01f64,
+        ) {
+            let tilt = |c: Chain, i: usize| {
+                let mut j = c.joints.clone();
+                j[i].beta = Some(beta);
+                c.with(j, c.base_from_link0, c.flange_from_tool).unwrap()
+            };
+            let seed: Vec<f64> = q.iter().zip(&d).map(|(a, b)| a + b).collect();
+            let mut qm = q.clone();
+            qm[4] = 0.4 + qm[4].abs();
+            let mut sm = seed.clone();
+            sm[4] = qm[4] + d[4];
+            let modified = tilt(modified_robot(), 2);
+            prop_assume!(well_conditioned(&modified, &qm));
+            check_round_trip(&modified, &qm, &sm);
+            let puma = tilt(puma560(), 1);
+            let mut qp = qm.clone();
+            qp[2] = -1.2 + 0.3 * q[2];
+            let sp: Vec<f64> = qp.iter().zip(&d).map(|(a, b)| a + b).collect();
+            if puma.limit_violation(&qp, 0.0).is_none()
+                && puma.limit_violation(&sp, 0.0).is_none()
+                && well_conditioned(&puma, &qp)
+            {
+                check_round_trip(&puma, &qp, &sp);
+            }
+            let stanford = tilt(stanford(), 2);
+            let mut qs = qm.clone();
+            qs[2] = 400.0;
+            let mut ss = sm.clone();
+            ss[2] = 400.0 + 50.0 * d[2];
+            if well_conditioned(&stanford, &qs) {
+                check_round_trip(&stanford, &qs, &ss);
+            }
+        }
+
         #[test]
         fn round_trip_modified_and_prismatic(
             q in proptest::collection::vec(-1.0..1.0f64, 6),
