@@ -5,14 +5,19 @@
 //! - [`points`]: method 1, internal sensors (point pairs);
 //! - [`camera`]: method 2, a fixed camera (perspective-n-point);
 //! - [`velocity`]: method 3, velocity space (Divelbiss & Wen);
+//! - [`kinematic`]: robot calibration (base, tool point and DH
+//!   parameters from an instrument's positions, SPEC §10);
+//! - [`tcp`]: the tool point from touches of one fixed point;
 //! - [`weighted`]: maximum likelihood with propagated covariances and the
 //!   Cramér–Rao bound.
 
 pub mod advice;
 pub mod camera;
 pub mod geometry;
+pub mod kinematic;
 pub mod points;
 pub mod robust;
+pub mod tcp;
 pub mod validation;
 pub mod velocity;
 pub mod weakest;

@@ -25,7 +25,7 @@
 
 pub mod identification;
 #[cfg(test)]
-mod tests;
+pub(crate) mod tests;
 
 use nalgebra::{Matrix3, Matrix6xX, Vector3};
 

@@ -202,7 +202,8 @@ LIMITS = [(-170, 170), (-150, -10), (-110, 150), (-185, 185), (-120, 120), (-350
 
 def kuka_like(conv):
     """A KUKA-like 6R arm; axes 2 and 3 parallel with a β on the joint
-    between them; the wrist axes meet; the tool 150 mm out of the flange."""
+    between them; the wrist axes meet; the tool point 180 mm out of the
+    flange and 60 mm off its axis."""
     h = math.pi / 2
     if conv == "standard":
         rows = [  # a, alpha, d, beta
@@ -233,7 +234,7 @@ def kuka_like(conv):
         "convention": conv,
         "joints": joints,
         "base": np.eye(4).tolist(),
-        "tool": pose_matrix([0, 0, 0], [0, 0, 150.0]).tolist(),
+        "tool": pose_matrix([0, 0, 0], [60.0, 0.0, 180.0]).tolist(),
     }
 
 
@@ -263,7 +264,7 @@ def perturbed(robot, rng):
 
 
 INSTRUMENT_FROM_BASE = pose_matrix([0.15, -0.1, 2.2], [2400.0, -900.0, 350.0])
-TRUE_TOOL = [0.7, -0.4, 150.9]
+TRUE_TOOL = [60.7, -0.4, 180.9]
 
 
 def measure(truth, q):
@@ -352,14 +353,15 @@ def unidentifiable(conv):
     """The parameters recal must find unidentifiable for kuka_like(conv),
     by the model's structure (derived by hand, see docs/kinematic.md)."""
     if conv == "standard":
-        # base absorbs d1, θ1; (d2, a2) absorb d3 (parallel axes); the tool
-        # point absorbs a6, α6, d6
+        # the base absorbs d1, θ1; the pair of axes 2-3 with β has one
+        # parameter too many (d3 is dropped); the tool point absorbs a6,
+        # α6, d6 and θ6
         return ["joints[0].d", "joints[0].offset", "joints[2].d",
-                "joints[5].a", "joints[5].alpha", "joints[5].d"]
-    # modified: the base absorbs α0, a0, θ1, d1; (d2, a2) absorb d3; the
-    # tool point absorbs d6
+                "joints[5].a", "joints[5].alpha", "joints[5].d", "joints[5].offset"]
+    # modified: the base absorbs α0, a0, θ1, d1; d3 as above; the tool
+    # point absorbs d6 and θ6
     return ["joints[0].a", "joints[0].alpha", "joints[0].d", "joints[0].offset",
-            "joints[2].d", "joints[5].d"]
+            "joints[2].d", "joints[5].d", "joints[5].offset"]
 
 
 def calibration_case(rng, conv, noise, n_samples, n_validation, with_generic):
