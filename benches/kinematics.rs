@@ -1,4 +1,5 @@
-//! Forward kinematics, Jacobian and method 1 on the thesis grid.
+//! Forward kinematics, Jacobian (the Zebra Zero, and with a β on joint 2)
+//! and method 1 on the thesis grid.
 //!
 //! `cargo bench --bench kinematics`
 
@@ -48,6 +49,18 @@ fn bench(c: &mut Criterion) {
     });
     c.bench_function("fk_jacobian_6dof", |b| {
         b.iter(|| chain.forward_and_jacobian_unchecked(black_box(&q)))
+    });
+    // the same arm with a β on joint 2 (what a β costs when a model has one)
+    let mut joints = chain.joints.clone();
+    joints[1].beta = Some(1e-3);
+    let tilted = chain
+        .with(joints, chain.base_from_link0, chain.flange_from_tool)
+        .unwrap();
+    c.bench_function("fk_6dof_beta", |b| {
+        b.iter(|| tilted.forward_unchecked(black_box(&q)))
+    });
+    c.bench_function("fk_jacobian_6dof_beta", |b| {
+        b.iter(|| tilted.forward_and_jacobian_unchecked(black_box(&q)))
     });
     let (original, current) = thesis_pairs();
     let mut g = c.benchmark_group("method1_18_points");

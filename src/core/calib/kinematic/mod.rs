@@ -192,7 +192,8 @@ pub struct Estimate {
     /// (σ_max / σ_min).
     pub condition_number: f64,
     /// Singular values of the scaled Jacobian over the refined parameters
-    /// at the start, relative to the largest (descending).
+    /// at the first fit (where identifiability is decided), relative to the
+    /// largest (descending).
     pub relative_singular_values: Vec<f64>,
     /// The identifiability tolerance τ relative to the largest.
     pub relative_tolerance: f64,
@@ -752,19 +753,12 @@ fn check_samples(chain: &Chain, name: &str, samples: &[Sample]) -> Result<()> {
 }
 
 /// The reason text of a dropped parameter.
-fn reason(
-    name: &str,
-    partners: &[String],
-    d: &analysis::Dropped,
-    structural: bool,
-    tolerance: f64,
-) -> String {
+fn reason(partners: &[String], d: &analysis::Dropped, structural: bool, tolerance: f64) -> String {
     let list = |v: &[String]| match v.len() {
         0 => String::new(),
         1 => v[0].clone(),
         _ => format!("{} and {}", v[..v.len() - 1].join(", "), v[v.len() - 1]),
     };
-    let _ = name;
     if partners.is_empty() {
         return if structural {
             "has no effect on the tool position in any configuration".into()
@@ -930,10 +924,14 @@ pub fn estimate(
         Error::singular("the SVD of the identification Jacobian did not converge")
     })?;
     let cols: Vec<usize> = an.identified.iter().map(|&c| refined_cols[c]).collect();
-    let solved = if cols == round0 && first.converged {
-        first
-    } else {
-        levenberg_marquardt(&problem, samples, start.clone(), &cols, opts.max_iterations)?
+    let solved = match (cols == round0, first.converged) {
+        (true, true) => first,
+        (true, false) => {
+            levenberg_marquardt(&problem, samples, first.state, &cols, opts.max_iterations)?
+        }
+        (false, _) => {
+            levenberg_marquardt(&problem, samples, start.clone(), &cols, opts.max_iterations)?
+        }
     }
     .require()?;
     let params = problem.params(&cols);
@@ -1050,13 +1048,7 @@ pub fn estimate(
             Unidentifiable {
                 parameter,
                 name: parameter.name(),
-                reason: reason(
-                    &parameter.name(),
-                    &partners,
-                    d,
-                    is_structural,
-                    an.relative_tolerance,
-                ),
+                reason: reason(&partners, d, is_structural, an.relative_tolerance),
                 partners,
                 relative_effect: d.relative_effect,
                 structural: is_structural,

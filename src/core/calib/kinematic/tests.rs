@@ -571,7 +571,7 @@ fn relocation_errors(
     grid: &[Vector3<f64>],
     orientation: &Matrix3<f64>,
     seed: &[f64],
-) -> ((f64, f64), (f64, f64)) {
+) -> Option<((f64, f64), (f64, f64))> {
     let after = truth
         .with(
             truth.joints.clone(),
@@ -579,21 +579,24 @@ fn relocation_errors(
             truth.flange_from_tool,
         )
         .unwrap();
-    let touch = |robot: &Chain| -> Vec<Vec<f64>> {
+    // IK of the true robot, each point from the given seed
+    let touch = |robot: &Chain, seeds: &[Vec<f64>]| -> Option<Vec<Vec<f64>>> {
         grid.iter()
-            .map(|g| {
+            .zip(seeds)
+            .map(|(g, s)| {
                 inverse(
                     robot,
                     &Pose::new(*orientation, *g),
-                    seed,
+                    s,
                     &IkOptions::default(),
                 )
-                .unwrap()
-                .joints
+                .ok()
+                .map(|sol| sol.joints)
             })
             .collect()
     };
-    let (q1, q2) = (touch(truth), touch(&after));
+    let q1 = touch(truth, &vec![seed.to_vec(); grid.len()])?;
+    let q2 = touch(&after, &q1)?;
     let error = |model: &Chain| {
         let original: Vec<Vector3<f64>> = q1
             .iter()
@@ -606,7 +609,7 @@ fn relocation_errors(
         let e = points::estimate(&original, &current, &points::Options::default()).unwrap();
         e.base_from_current.distance(moved)
     };
-    (error(calibrated), error(nominal))
+    Some((error(calibrated), error(nominal)))
 }
 
 fn relocation_setup(
@@ -649,7 +652,8 @@ fn relocation_with_the_calibrated_model() {
         &grid,
         &orientation,
         &seed,
-    );
+    )
+    .expect("the grid is reachable before and after");
     println!(
         "calibrated: {:.4} mm {:.2e} rad; nominal: {:.4} mm {:.2e} rad",
         cal.0, cal.1, nom.0, nom.1
@@ -666,6 +670,7 @@ fn relocation_with_the_calibrated_model() {
     };
     let mut rng = ChaCha8Rng::seed_from_u64(777);
     let mut rows = Vec::new();
+    let mut unreachable = 0;
     for _ in 0..k {
         let w: [f64; 3] = std::array::from_fn(|_| StandardNormal.sample(&mut rng));
         let t: [f64; 3] = std::array::from_fn(|_| StandardNormal.sample(&mut rng));
@@ -673,7 +678,7 @@ fn relocation_with_the_calibrated_model() {
             rotation::exp_so3(&(Vector3::from(w) * 0.05)),
             Vector3::from(t) * 50.0,
         );
-        rows.push(relocation_errors(
+        match relocation_errors(
             &truth,
             &e.robot,
             &e.before_robot,
@@ -681,8 +686,15 @@ fn relocation_with_the_calibrated_model() {
             &grid,
             &orientation,
             &seed,
-        ));
+        ) {
+            Some(r) => rows.push(r),
+            None => unreachable += 1,
+        }
     }
+    println!(
+        "{} displacements (rotation vector N(0, 0.05² rad²) per axis, translation N(0, 50² mm²)); {unreachable} more left out, some grid point out of reach after the move",
+        rows.len()
+    );
     let rms = |f: &dyn Fn(&((f64, f64), (f64, f64))) -> f64| {
         (rows.iter().map(|r| f(r).powi(2)).sum::<f64>() / rows.len() as f64).sqrt()
     };
