@@ -105,7 +105,7 @@ pub fn estimate_from_flanges(flanges: &[Pose], noise: Option<f64>) -> Result<Tcp
     let mut s: Vec<f64> = svd.singular_values.iter().copied().collect();
     s.sort_by(|a, b| b.total_cmp(a));
     let sv = [s[0], s[1], s[2]];
-    if !(sv[2] > ROTATION_RANK_TOLERANCE * sv[0]) {
+    if sv[2].is_nan() || sv[2] <= ROTATION_RANK_TOLERANCE * sv[0] {
         return Err(Error::degenerate(format!(
             "the touches' orientations do not span two independent rotation axes: the \
              stacked R_i − R̄ has singular values [{:.3e}, {:.3e}, {:.3e}], the smallest at \

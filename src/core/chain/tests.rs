@@ -302,10 +302,10 @@ fn forward_and_jacobian_match_the_independent_vectors() {
                 .map(floats)
                 .collect();
             let (pose, jac) = chain.forward_and_jacobian(&q).unwrap();
-            for i in 0..3 {
-                assert!((pose.translation[i] - rows[i][3]).abs() < 1e-9);
-                for k in 0..3 {
-                    assert!((pose.rotation[(i, k)] - rows[i][k]).abs() < 1e-9);
+            for (i, row) in rows.iter().take(3).enumerate() {
+                assert!((pose.translation[i] - row[3]).abs() < 1e-9);
+                for (k, x) in row.iter().take(3).enumerate() {
+                    assert!((pose.rotation[(i, k)] - x).abs() < 1e-9);
                 }
             }
             for (i, row) in jrows.iter().enumerate() {

@@ -109,7 +109,7 @@ fn check_configs(chain: &Chain, name: &str, configs: &[Vec<f64>]) -> Result<()> 
 fn predicted_std(a: &DMatrix<f64>, d: &[f64], sigma: f64) -> Option<Vec<f64>> {
     let e = a.clone().symmetric_eigenvalues();
     let (lmin, lmax) = (e.min(), e.max());
-    if !(lmin > 1e-12 * lmax) {
+    if lmin.is_nan() || lmin <= 1e-12 * lmax {
         return None;
     }
     let inv = a.clone().cholesky()?.inverse();

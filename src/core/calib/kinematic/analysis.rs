@@ -122,7 +122,7 @@ pub fn analyse(j: &DMatrix<f64>, noise_term: f64, preference: &[usize]) -> Optio
     let mut dropped: Vec<Dropped> = Vec::new();
     let effective: Vec<usize> = (0..p)
         .filter(|&c| {
-            let none = !(norms[c] > 1e-12 * max_norm);
+            let none = norms[c].is_nan() || norms[c] <= 1e-12 * max_norm;
             if none {
                 dropped.push(Dropped {
                     index: c,

@@ -999,7 +999,7 @@ pub fn estimate(
     let mut loo = Vec::with_capacity(samples.len());
     for k in 0..samples.len() {
         let jk = j.rows(3 * k, 3);
-        let h = &jk * &inv * jk.transpose();
+        let h = jk * &inv * jk.transpose();
         let i_h = Matrix3::identity() - Matrix3::from_fn(|a_, b| h[(a_, b)]);
         let rk = r.fixed_rows::<3>(3 * k).into_owned();
         loo.push(i_h.try_inverse().map(|m| (m * rk).norm()));

@@ -695,10 +695,11 @@ fn relocation_with_the_calibrated_model() {
         "{} displacements (rotation vector N(0, 0.05² rad²) per axis, translation N(0, 50² mm²)); {unreachable} more left out, some grid point out of reach after the move",
         rows.len()
     );
-    let rms = |f: &dyn Fn(&((f64, f64), (f64, f64))) -> f64| {
+    type Row = ((f64, f64), (f64, f64));
+    let rms = |f: &dyn Fn(&Row) -> f64| {
         (rows.iter().map(|r| f(r).powi(2)).sum::<f64>() / rows.len() as f64).sqrt()
     };
-    let max = |f: &dyn Fn(&((f64, f64), (f64, f64))) -> f64| rows.iter().map(f).fold(0.0, f64::max);
+    let max = |f: &dyn Fn(&Row) -> f64| rows.iter().map(f).fold(0.0, f64::max);
     println!("| model | position error RMS (max) mm | rotation error RMS (max) mrad |");
     println!("|---|---|---|");
     println!(
@@ -805,4 +806,43 @@ fn d_optimal_advice() {
     assert!(observability_index(&nominal, &a.parameters, &same).unwrap() < 1e-9);
     assert!(observability_index(&nominal, &a.parameters, &joints[..20]).unwrap() > 1e-3);
     assert!(a.observability_before > 0.0);
+}
+
+/// Samples that never move a joint: what they cannot separate is dropped
+/// and blamed on the configurations, not on the model.
+#[test]
+fn a_joint_never_moved() {
+    let v = kinematic_vectors("kinematic_standard.json");
+    let nominal = robot_of(&v["nominal"]);
+    let truth = truth_of(&v);
+    let joints: Vec<Vec<f64>> = samples_of(&v["samples"])
+        .into_iter()
+        .map(|mut s| {
+            s.joints[3] = 0.4;
+            s.joints
+        })
+        .collect();
+    let samples: Vec<Sample> = joints
+        .iter()
+        .map(|q| Sample {
+            joints: q.clone(),
+            position: truth.forward(q).unwrap().translation,
+        })
+        .collect();
+    let refine = parse_refine(&nominal, &DEFAULT_REFINE).unwrap();
+    let e = estimate(&nominal, &samples, &[], &refine, &Options::default()).unwrap();
+    let data: Vec<&Unidentifiable> = e.unidentifiable.iter().filter(|u| !u.structural).collect();
+    for u in &data {
+        println!("{}: {}", u.name, u.reason);
+    }
+    assert!(!data.is_empty());
+    for u in &data {
+        assert!(
+            u.reason.contains("these samples' configurations"),
+            "{}",
+            u.reason
+        );
+    }
+    // the positions at those configurations are still fitted exactly
+    assert!(e.after.max < 1e-6, "{:?}", e.after);
 }
