@@ -94,6 +94,7 @@ error_table! {
     "singular", 422, "Singular problem", false, "a linear system is singular for this data";
     "not_converged", 422, "Not converged", false, "an iteration stopped before its tolerance";
     "unreachable", 422, "Unreachable", false, "a pose is out of the robot's reach or limits";
+    "not_visible", 422, "Not visible", false, "a point has no image: behind the camera, or not beyond its port's outer surface (the `field` member names it)";
     "idempotency_conflict", 422, "Idempotency key conflict", false, "the same `Idempotency-Key` with another body";
     "estimate_not_accepted", 422, "Estimate not accepted", false, "the estimate asked for may not drive motion";
     "internal", 500, "Internal server error", true, "a bug: the detail stays in the log";
@@ -163,6 +164,8 @@ pub enum ApiError {
         /// The trajectory sample at fault, as a JSON path.
         field: Option<String>,
     },
+    #[error("{field}: {reason}")]
+    NotVisible { field: String, reason: String },
     #[error("Idempotency-Key {0:?} was already used with a different body")]
     IdempotencyConflict(String),
     #[error("the session has no estimate yet: POST /v1/sessions/{0}/estimate first")]
@@ -192,11 +195,15 @@ impl ApiError {
         }
     }
 
-    /// Prefixes the field of an `Invalid` error with `prefix` (e.g. the
+    /// Prefixes the field of an `Invalid` (or `NotVisible`) error with `prefix` (e.g. the
     /// request member it came from).
     pub fn within(self, prefix: &str) -> Self {
         match self {
             ApiError::Invalid { field, reason } => ApiError::Invalid {
+                field: join_field(prefix, &field),
+                reason,
+            },
+            ApiError::NotVisible { field, reason } => ApiError::NotVisible {
                 field: join_field(prefix, &field),
                 reason,
             },
@@ -219,6 +226,7 @@ impl ApiError {
             Singular(_) => "singular",
             NotConverged(_) => "not_converged",
             Unreachable { .. } => "unreachable",
+            NotVisible { .. } => "not_visible",
             IdempotencyConflict(_) => "idempotency_conflict",
             NoEstimate(_) => "no_estimate",
             EstimateNotAccepted(_) => "estimate_not_accepted",
@@ -247,6 +255,7 @@ impl ApiError {
             ApiError::Invalid { field, .. } => Some(field.clone()),
             ApiError::InvalidHeader { header, .. } => Some(header.clone()),
             ApiError::Unreachable { field, .. } => field.clone(),
+            ApiError::NotVisible { field, .. } => Some(field.clone()),
             _ => None,
         };
         Problem {
@@ -317,6 +326,7 @@ impl From<core::Error> for ApiError {
             E::Singular { .. } => ApiError::Singular(e.to_string()),
             E::NotConverged { .. } => ApiError::NotConverged(e.to_string()),
             E::InvalidInput { field, reason } => ApiError::Invalid { field, reason },
+            E::NotVisible { field, reason } => ApiError::NotVisible { field, reason },
             E::Unreachable { sample, .. } => ApiError::Unreachable {
                 detail: e.to_string(),
                 field: sample.map(|k| format!("trajectory[{k}]")),
@@ -419,6 +429,10 @@ mod tests {
             ApiError::Unreachable {
                 detail: "u".into(),
                 field: None,
+            },
+            ApiError::NotVisible {
+                field: "points[0]".into(),
+                reason: "r".into(),
             },
             ApiError::IdempotencyConflict("k".into()),
             ApiError::NoEstimate("s".into()),

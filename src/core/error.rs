@@ -41,6 +41,13 @@ pub enum Error {
     /// quaternion, wrong length, ...). `field` names the offending input.
     #[error("{field}: {reason}")]
     InvalidInput { field: String, reason: String },
+    /// A point has no image: behind the camera (`z_c ≤ 0` without a port),
+    /// or not beyond a flat port's outer surface (between the centre and
+    /// the window, or inside the glass), or its ray leaves the lens model's
+    /// domain. `field` names the point (`point`, `points[i]`,
+    /// `samples[i]`); `reason` gives the numbers.
+    #[error("{field}: not visible: {reason}")]
+    NotVisible { field: String, reason: String },
     /// A pose cannot be reached by the chain; `sample` names the trajectory
     /// sample when the pose was one of a path.
     #[error("unreachable{}: position error {position_error:e} mm, orientation error {orientation_error:e} rad", sample.map(|k| format!(" at sample {k}")).unwrap_or_default())]
@@ -57,6 +64,29 @@ impl Error {
         Error::InvalidInput {
             field: field.into(),
             reason: reason.into(),
+        }
+    }
+    /// Shorthand for [`Error::NotVisible`].
+    pub fn not_visible(field: impl Into<String>, reason: impl Into<String>) -> Self {
+        Error::NotVisible {
+            field: field.into(),
+            reason: reason.into(),
+        }
+    }
+    /// The same error with its `field` (of [`Error::InvalidInput`] or
+    /// [`Error::NotVisible`]) replaced by `field`; other errors unchanged.
+    /// Lets a per-point routine report `point` and its caller `points[i]`.
+    pub fn at_field(self, field: impl Into<String>) -> Self {
+        match self {
+            Error::InvalidInput { reason, .. } => Error::InvalidInput {
+                field: field.into(),
+                reason,
+            },
+            Error::NotVisible { reason, .. } => Error::NotVisible {
+                field: field.into(),
+                reason,
+            },
+            other => other,
         }
     }
     /// [`Error::Degenerate`] with no numbers beyond the message.

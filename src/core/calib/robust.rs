@@ -1206,25 +1206,27 @@ pub struct ImagePoints<'a, F> {
     pub image: &'a [Vector2<f64>],
     pub fit: F,
     camera_from_base: Pose,
-    fx: f64,
-    fy: f64,
+    /// The bearings of the images for the minimal solver (normalised
+    /// coordinates; NaN where a pixel has no ray).
     normalised: Vec<Vector2<f64>>,
 }
 
 impl<'a, F> ImagePoints<'a, F> {
-    /// The problem for a camera, its points and their images.
+    /// The problem for a camera (any lens model, with or without a port),
+    /// its points and their images.
     pub fn new(
         camera: &'a Camera,
         current: &'a [Vector3<f64>],
         image: &'a [Vector2<f64>],
         fit: F,
     ) -> Self {
-        let fx = camera.focal_length * camera.scale[0];
-        let fy = camera.focal_length * camera.scale[1];
-        let [cx, cy] = camera.principal_point;
+        let proj = camera.projector();
         let normalised = image
             .iter()
-            .map(|m| Vector2::new((m.x - cx) / fx, (m.y - cy) / fy))
+            .map(|m| {
+                proj.bearing(m)
+                    .unwrap_or_else(|_| Vector2::new(f64::NAN, f64::NAN))
+            })
             .collect();
         Self {
             camera,
@@ -1232,8 +1234,6 @@ impl<'a, F> ImagePoints<'a, F> {
             image,
             fit,
             camera_from_base: camera.camera_from_base(),
-            fx,
-            fy,
             normalised,
         }
     }
@@ -1258,15 +1258,11 @@ impl<F: Fn(&[usize]) -> Result<Pose>> RobustProblem for ImagePoints<'_, F> {
     }
     fn residuals(&self, m: &Pose, out: &mut [f64]) {
         let camera_from_current = self.camera_from_base.compose(m);
-        let [cx, cy] = self.camera.principal_point;
         for ((c, im), r) in self.current.iter().zip(self.image).zip(out.iter_mut()) {
             let pc = camera_from_current.transform_point(c);
-            *r = if pc.z > camera::MIN_DEPTH_MM {
-                let u = self.fx * pc.x / pc.z + cx;
-                let v = self.fy * pc.y / pc.z + cy;
-                ((u - im.x).powi(2) + (v - im.y).powi(2)).sqrt()
-            } else {
-                f64::INFINITY
+            *r = match self.camera.image_in_camera(&pc) {
+                Ok(uv) => ((uv.x - im.x).powi(2) + (uv.y - im.y).powi(2)).sqrt(),
+                Err(_) => f64::INFINITY,
             };
         }
     }
@@ -1283,33 +1279,26 @@ impl<F> ImagePoints<'_, F> {
     fn minimal_pose(&self, set: &[usize]) -> Option<Pose> {
         let c: Vec<Vector3<f64>> = set.iter().map(|&i| self.current[i]).collect();
         let m: Vec<Vector2<f64>> = set.iter().map(|&i| self.normalised[i]).collect();
+        if m.iter().any(|v| !(v.x.is_finite() && v.y.is_finite())) {
+            return None;
+        }
         let camera_from_current = camera::p3p_triple(&c, &m, [0, 1, 2])?;
         Some(self.camera.base_from_camera.compose(&camera_from_current))
     }
 
     /// The residual `m_i − project(T c_i)` (px, third row 0) and its
-    /// Jacobian in the left perturbation, or `None` behind the camera.
+    /// Jacobian in the left perturbation, or `None` where the point has no
+    /// image.
     fn linearized(&self, m: &Pose, i: usize) -> Option<(Vector3<f64>, Matrix3x6<f64>)> {
         // p = C (exp(δθ) R c + t + δt) ≈ p₀ + C_R ([R c]ᵀ× δθ + δt); the
-        // residual m − π(p), π the pinhole projection
+        // residual m − π(p), π the camera's projection (lens and port)
         let q = m.rotation * self.current[i];
         let pc = self.camera_from_base.transform_point(&(q + m.translation));
-        if pc.z <= camera::MIN_DEPTH_MM {
-            return None;
-        }
-        let [cx, cy] = self.camera.principal_point;
-        let (x, y, z) = (pc.x, pc.y, pc.z);
+        let (uv, a) = self.camera.jacobian_in_camera(&pc).ok()?;
         let im = self.image[i];
-        let r = Vector3::new(
-            im.x - (self.fx * x / z + cx),
-            im.y - (self.fy * y / z + cy),
-            0.0,
-        );
+        let r = Vector3::new(im.x - uv.x, im.y - uv.y, 0.0);
         let mut dpi = Matrix3::zeros();
-        dpi[(0, 0)] = self.fx / z;
-        dpi[(0, 2)] = -self.fx * x / (z * z);
-        dpi[(1, 1)] = self.fy / z;
-        dpi[(1, 2)] = -self.fy * y / (z * z);
+        dpi.fixed_view_mut::<2, 3>(0, 0).copy_from(&a);
         let mut dp = Matrix3x6::zeros();
         dp.fixed_view_mut::<3, 3>(0, 0)
             .copy_from(&(-q.cross_matrix()));

@@ -67,14 +67,24 @@
 //! - [`search`]: the start strategy, the best pick, [`estimate_pnp`] and
 //!   [`estimate_lifted`].
 
+pub mod fisheye;
+pub mod lens;
 pub mod model;
+pub mod pinhole;
+pub mod port;
 pub mod refine;
 pub mod search;
 pub mod starts;
 #[cfg(test)]
 mod tests;
+pub mod thesis;
 
-pub use model::{Camera, MIN_DEPTH_MM};
+pub use lens::{
+    FisheyeLens, Lens, LensModel, ParameterJacobian, PinholeLens, ThesisLens, MAX_LENS_PARAMETERS,
+    MIN_DEPTH_MM,
+};
+pub use model::{Camera, CameraDerivatives};
+pub use port::{FlatPort, Ray, RefractiveIndex};
 pub use search::{
     estimate_lifted, estimate_pnp, Alternative, CameraEstimate, CameraOptions,
     AMBIGUITY_COST_RATIO, COPLANAR_RATIO, DEFAULT_TOLERANCE,

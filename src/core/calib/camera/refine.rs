@@ -3,9 +3,9 @@
 //! where the projection Jacobian is sparse) and retraction, and the
 //! refinement of one start.
 
-use nalgebra::{Matrix3, Matrix6, SVector, Vector2, Vector3, Vector6};
+use nalgebra::{Matrix6, SVector, Vector2, Vector3, Vector6};
 
-use super::model::{check_depth, Camera, Projector, MIN_DEPTH_MM};
+use super::model::{as_invalid, Camera, Projector};
 use crate::core::error::{Error, Result};
 use crate::core::lsq::{self, Normal, Problem, Stopping};
 use crate::core::pose::Pose;
@@ -57,20 +57,20 @@ impl<'a> PnpProblem<'a> {
             .enumerate()
             .map(|(i, (c, m))| {
                 let pc = self.camera_point(x, c);
-                if pc.z > MIN_DEPTH_MM {
-                    Ok((self.proj.image_of(&pc) - m).norm())
-                } else {
-                    Err(i)
+                match self.proj.try_image(&pc) {
+                    Some(uv) => Ok((uv - m).norm()),
+                    None => Err(i),
                 }
             })
             .collect()
     }
 
-    /// Index of the first point at or behind the camera plane.
+    /// Index of the first point without an image (at or behind the camera
+    /// plane, or not beyond the port).
     pub(crate) fn first_behind(&self, x: &Pose) -> Option<usize> {
         self.current
             .iter()
-            .position(|c| self.camera_point(x, c).z <= MIN_DEPTH_MM)
+            .position(|c| !self.proj.visible(&self.camera_point(x, c)))
     }
 }
 
@@ -84,10 +84,10 @@ impl Problem<6> for PnpProblem<'_> {
         let mut cost = 0.0;
         for (c, uv) in self.current.iter().zip(self.image) {
             let pc = m.rotation * c + m.translation;
-            if pc.z <= MIN_DEPTH_MM {
+            let Some(im) = self.proj.try_image(&pc) else {
                 return Ok(f64::INFINITY);
-            }
-            cost += (self.proj.image_of(&pc) - uv).norm_squared();
+            };
+            cost += (im - uv).norm_squared();
         }
         Ok(cost)
     }
@@ -131,78 +131,33 @@ impl PnpProblem<'_> {
     /// Normal equations in the camera-frame perturbation `[ε_p; s ε_r]`,
     /// `ε = R_cb δ`: with `w_i = R_cb R c_i` and `p_c = w_i + t_c`, `p_c`
     /// moves by `ε_p − w_i × ε_r`, so row k of the Jacobian is
-    /// `[a_k, (w_i × a_k)/s]` with `a_k` row k of `∂[u, v]/∂p_c` =
-    /// `[[f_x/z, 0, −f_x x/z²], [0, f_y/z, −f_y y/z²]]`, whose zeros the
-    /// accumulation skips.
+    /// `[a_k, (w_i × a_k)/s]` with `a_k` row k of `∂[u, v]/∂p_c`, the
+    /// camera's Jacobian (lens and port) at the point.
     pub(crate) fn normal_in_camera(&self, x: &Pose, s: f64) -> Result<Normal<6>> {
         let m = self.proj.camera_from_base.compose(x);
-        let (fx, fy) = (self.proj.fx, self.proj.fy);
         let q = 1.0 / s;
-        // sums of the position block [A², AC, B², BD, C² + D²], the 3x3
-        // position-rotation block, the rotation block's upper triangle
-        // [00, 01, 02, 11, 12, 22], and Jᵀf
-        let mut pp = [0.0f64; 5];
-        let mut pr = Matrix3::zeros();
-        let mut rr = [0.0f64; 6];
-        let mut g = [0.0f64; 6];
+        let mut jtj = Matrix6::zeros();
+        let mut jtf = Vector6::zeros();
         let mut cost = 0.0;
         for (i, (c, uv)) in self.current.iter().zip(self.image).enumerate() {
             let w = m.rotation * c;
             let pc = w + m.translation;
-            if pc.z <= MIN_DEPTH_MM {
-                check_depth(&format!("points_in_current[{i}]"), pc.z)?;
-            }
-            let iz = 1.0 / pc.z;
-            let (xn, yn) = (pc.x * iz, pc.y * iz);
-            let r1 = fx * xn + self.proj.cx - uv.x;
-            let r2 = fy * yn + self.proj.cy - uv.y;
-            // a1 = [a, 0, c], a2 = [0, b, d]
-            let (a, cc) = (fx * iz, -fx * xn * iz);
-            let (b, d) = (fy * iz, -fy * yn * iz);
-            // (w × a1)/s and (w × a2)/s
-            let u = Vector3::new(w.y * cc * q, (w.z * a - w.x * cc) * q, -w.y * a * q);
-            let v = Vector3::new((w.y * d - w.z * b) * q, -w.x * d * q, w.x * b * q);
-            pp[0] += a * a;
-            pp[1] += a * cc;
-            pp[2] += b * b;
-            pp[3] += b * d;
-            pp[4] += cc * cc + d * d;
-            let row0 = u * a;
-            let row1 = v * b;
-            let row2 = u * cc + v * d;
-            for k in 0..3 {
-                pr[(0, k)] += row0[k];
-                pr[(1, k)] += row1[k];
-                pr[(2, k)] += row2[k];
-            }
-            rr[0] += u.x * u.x + v.x * v.x;
-            rr[1] += u.x * u.y + v.x * v.y;
-            rr[2] += u.x * u.z + v.x * v.z;
-            rr[3] += u.y * u.y + v.y * v.y;
-            rr[4] += u.y * u.z + v.y * v.z;
-            rr[5] += u.z * u.z + v.z * v.z;
-            g[0] += a * r1;
-            g[1] += b * r2;
-            g[2] += cc * r1 + d * r2;
-            g[3] += u.x * r1 + v.x * r2;
-            g[4] += u.y * r1 + v.y * r2;
-            g[5] += u.z * r1 + v.z * r2;
-            cost += r1 * r1 + r2 * r2;
+            let (im, a) = self
+                .proj
+                .jacobian(&pc)
+                .map_err(|e| as_invalid(e).at_field(format!("points_in_current[{i}]")))?;
+            let r = im - uv;
+            let a1 = Vector3::new(a[(0, 0)], a[(0, 1)], a[(0, 2)]);
+            let a2 = Vector3::new(a[(1, 0)], a[(1, 1)], a[(1, 2)]);
+            let u = w.cross(&a1) * q;
+            let v = w.cross(&a2) * q;
+            let j1 = Vector6::new(a1.x, a1.y, a1.z, u.x, u.y, u.z);
+            let j2 = Vector6::new(a2.x, a2.y, a2.z, v.x, v.y, v.z);
+            jtj += j1 * j1.transpose() + j2 * j2.transpose();
+            jtf += j1 * r.x + j2 * r.y;
+            cost += r.norm_squared();
         }
-        let pos = Matrix3::new(pp[0], 0.0, pp[1], 0.0, pp[2], pp[3], pp[1], pp[3], pp[4]);
-        let rot = Matrix3::new(
-            rr[0], rr[1], rr[2], rr[1], rr[3], rr[4], rr[2], rr[4], rr[5],
-        );
-        let mut jtj = Matrix6::zeros();
-        jtj.fixed_view_mut::<3, 3>(0, 0).copy_from(&pos);
-        jtj.fixed_view_mut::<3, 3>(0, 3).copy_from(&pr);
-        jtj.fixed_view_mut::<3, 3>(3, 0).copy_from(&pr.transpose());
-        jtj.fixed_view_mut::<3, 3>(3, 3).copy_from(&rot);
-        Ok(Normal {
-            jtj,
-            jtf: Vector6::from_column_slice(&g),
-            cost,
-        })
+        Ok(Normal { jtj, jtf, cost })
     }
 }
 

@@ -4,7 +4,8 @@
 
 use nalgebra::{Vector2, Vector3};
 
-use super::model::{check_depth, Camera, MIN_DEPTH_MM};
+use super::lens::MIN_DEPTH_MM;
+use super::model::{check_depth, Camera};
 use super::refine::{orthonormalised, refine, PnpProblem};
 use super::starts::{mirror, Axes, StartKind};
 use crate::core::calib::geometry::principal_axes;
@@ -264,7 +265,14 @@ pub fn estimate_pnp(
         search.refine_starts(&[initial]);
         search.try_mirror();
     } else {
-        let normalised: Vec<Vector2<f64>> = image.iter().map(|m| proj.normalise(m)).collect();
+        let normalised: Vec<Vector2<f64>> = image
+            .iter()
+            .enumerate()
+            .map(|(i, m)| {
+                proj.bearing(m)
+                    .map_err(|e| e.at_field(format!("image[{i}]")))
+            })
+            .collect::<Result<_>>()?;
         let n = points_in_current.len();
         let has_depth = s3 >= EPNP_MIN_RATIO * s1;
         // The closed-form starts: EPnP where the set has depth; P3P below

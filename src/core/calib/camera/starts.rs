@@ -6,7 +6,7 @@
 
 use nalgebra::{Matrix3, Matrix4, SMatrix, SVector, Vector2, Vector3, Vector4};
 
-use super::model::MIN_DEPTH_MM;
+use super::lens::MIN_DEPTH_MM;
 use crate::core::calib::geometry::centroid;
 pub(crate) use crate::core::calib::geometry::PrincipalAxes as Axes;
 use crate::core::calib::points;
