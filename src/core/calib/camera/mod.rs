@@ -77,6 +77,8 @@ pub mod search;
 pub mod starts;
 #[cfg(test)]
 mod tests;
+#[cfg(test)]
+mod tests_models;
 pub mod thesis;
 
 pub use lens::{

@@ -449,33 +449,33 @@ impl PinholeLens {
         Ok((uv, jp, jt))
     }
 
-    /// `(x', y')` with `D(x', y') = target` by damped Newton from `target`.
-    fn undistort(&self, target: &Vector2<f64>) -> Result<Vector2<f64>> {
-        let residual = |q: &Vector2<f64>| -> Option<Vector2<f64>> {
-            self.distort(q.x, q.y).map(|d| d - target)
-        };
-        let mut q = *target;
-        let mut f = residual(&q).ok_or_else(|| undistort_failed(0, f64::INFINITY))?;
-        let mut norm = f.amax();
-        let mut iterations = 0;
-        while norm > UNDISTORT_TARGET * (1.0 + target.amax()) && iterations < UNDISTORT_ITERATIONS {
-            iterations += 1;
-            let (_, _, j, _) = self
-                .distort_derivatives(q.x, q.y)
-                .ok_or_else(|| undistort_failed(iterations, norm))?;
-            let Some(step) = j.lu().solve(&f) else {
-                return Err(undistort_failed(iterations, norm));
-            };
+    /// Newton on `D(q) = goal` from `q` (backtracking on `|D(q) − goal|∞`):
+    /// the root reached and its residual, or `None` where the map is not
+    /// defined or its Jacobian singular.
+    fn newton(
+        &self,
+        mut q: Vector2<f64>,
+        goal: &Vector2<f64>,
+        target: f64,
+        iterations: usize,
+        count: &mut usize,
+    ) -> Option<(Vector2<f64>, f64)> {
+        let mut norm = (self.distort(q.x, q.y)? - goal).amax();
+        for _ in 0..iterations {
+            if norm <= target {
+                break;
+            }
+            *count += 1;
+            let (d, _, j, _) = self.distort_derivatives(q.x, q.y)?;
+            let step = j.lu().solve(&(d - goal))?;
             let mut alpha = 1.0;
             let mut accepted = false;
-            for _ in 0..40 {
+            for _ in 0..30 {
                 let next = q - step * alpha;
-                if let Some(fn_) = residual(&next) {
-                    let nn = fn_.amax();
+                if let Some(dn) = self.distort(next.x, next.y) {
+                    let nn = (dn - goal).amax();
                     if nn < norm {
-                        q = next;
-                        f = fn_;
-                        norm = nn;
+                        (q, norm) = (next, nn);
                         accepted = true;
                         break;
                     }
@@ -486,21 +486,75 @@ impl PinholeLens {
                 break;
             }
         }
-        if !(norm <= UNDISTORT_TOLERANCE) {
-            return Err(undistort_failed(iterations, norm));
+        Some((q, norm))
+    }
+
+    /// Whether `q` is on the sheet of the map that holds the image centre
+    /// locally: `ρ > 0` and a positive Jacobian determinant.
+    fn on_sheet(&self, q: &Vector2<f64>) -> bool {
+        self.distort_derivatives(q.x, q.y)
+            .is_some_and(|(_, rho, j, _)| rho > 0.0 && j.determinant() > 0.0)
+    }
+
+    /// `(x', y')` with `D(x', y') = target` on the sheet of the map that
+    /// holds the image centre (`D(0) = 0`): Newton along the path of goals
+    /// `s · target`, `s` from 0 to 1 in adaptive stages (each started from
+    /// the last stage's root and required to stay on the sheet), then
+    /// polished at `s = 1`. A fold met on the way (the target is not the
+    /// image of any ray of the model's valid field of view) is refused.
+    fn undistort(&self, target: &Vector2<f64>) -> Result<Vector2<f64>> {
+        let scale = 1.0 + target.amax();
+        let mut count = 0;
+        // the direct Newton from the target is right for mild distortion
+        if let Some((q, r)) = self.newton(*target, target, UNDISTORT_TARGET * scale, 12, &mut count)
+        {
+            if r <= UNDISTORT_TOLERANCE && self.on_sheet(&q) && self.sheet_path(&q) {
+                return Ok(q);
+            }
         }
-        // the solution must lie on the sheet of the map that holds the
-        // image centre: ρ > 0 and a positive Jacobian determinant
-        let (_, rho, j, _) = self
-            .distort_derivatives(q.x, q.y)
-            .ok_or_else(|| undistort_failed(iterations, norm))?;
-        if !(rho > 0.0 && j.determinant() > 0.0) {
-            return Err(Error::not_visible(
-                "image",
-                "lies beyond the fold of the distortion model (where it stops being one-to-one): no ray in its valid field of view images there",
-            ));
+        let mut q = Vector2::zeros();
+        let mut s = 0.0f64;
+        let mut ds = 0.125f64;
+        while s < 1.0 {
+            let next = (s + ds).min(1.0);
+            let goal = target * next;
+            match self.newton(q, &goal, 1e-13 * scale, 15, &mut count) {
+                Some((qn, r)) if r <= 1e-13 * scale && self.on_sheet(&qn) => {
+                    q = qn;
+                    s = next;
+                    ds = (ds * 1.5).min(0.5);
+                }
+                _ => {
+                    ds *= 0.5;
+                    if ds < 1e-4 {
+                        return Err(Error::not_visible(
+                            "image",
+                            "lies beyond the fold of the distortion model (where it stops being one-to-one): no ray in its valid field of view images there",
+                        ));
+                    }
+                }
+            }
+        }
+        let (q, r) = self
+            .newton(
+                q,
+                target,
+                UNDISTORT_TARGET * scale,
+                UNDISTORT_ITERATIONS,
+                &mut count,
+            )
+            .ok_or_else(|| undistort_failed(count, f64::INFINITY))?;
+        if !(r <= UNDISTORT_TOLERANCE) {
+            return Err(undistort_failed(count, r));
         }
         Ok(q)
+    }
+
+    /// Whether the segment from the centre to `q` is free of folds (the
+    /// map's determinant stays positive at 16 points along it): the direct
+    /// Newton root is then the one on the centre's sheet.
+    fn sheet_path(&self, q: &Vector2<f64>) -> bool {
+        (1..16).all(|k| self.on_sheet(&(q * (k as f64 / 16.0))))
     }
 }
 
