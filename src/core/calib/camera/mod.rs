@@ -70,15 +70,20 @@
 pub mod fisheye;
 pub mod lens;
 pub mod model;
+pub mod multi;
 pub mod pinhole;
 pub mod port;
 pub mod refine;
+#[cfg(test)]
+mod scenes;
 pub mod search;
 pub mod starts;
 #[cfg(test)]
 mod tests;
 #[cfg(test)]
 mod tests_models;
+#[cfg(test)]
+mod tests_pnp;
 pub mod thesis;
 
 pub use lens::{
@@ -86,6 +91,7 @@ pub use lens::{
     MIN_DEPTH_MM,
 };
 pub use model::{Camera, CameraDerivatives};
+pub use multi::{estimate_pnp_multi, MultiCameraEstimate, View};
 pub use port::{FlatPort, Ray, RefractiveIndex};
 pub use search::{
     estimate_lifted, estimate_pnp, Alternative, CameraEstimate, CameraOptions,

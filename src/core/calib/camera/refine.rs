@@ -186,7 +186,7 @@ const GAUSS_NEWTON_ITERATIONS: usize = 10;
 /// Levenberg–Marquardt from the start. The reported iterations are the
 /// linearisations of both.
 pub(crate) fn refine(
-    problem: &PnpProblem<'_>,
+    problem: &impl Problem<6, Params = Pose>,
     start: Pose,
     stop: Stopping,
 ) -> Result<lsq::Solution<Pose>> {
