@@ -4,6 +4,8 @@
 //!   checks and the quality block;
 //! - [`points`]: method 1, internal sensors (point pairs);
 //! - [`camera`]: method 2, a fixed camera (perspective-n-point);
+//! - [`model_check`]: the χ² test of a fit against its declared noise and
+//!   the pattern of a failing fit's residuals;
 //! - [`velocity`]: method 3, velocity space (Divelbiss & Wen);
 //! - [`weighted`]: maximum likelihood with propagated covariances and the
 //!   Cramér–Rao bound.
@@ -11,6 +13,7 @@
 pub mod advice;
 pub mod camera;
 pub mod geometry;
+pub mod model_check;
 pub mod points;
 pub mod robust;
 pub mod validation;

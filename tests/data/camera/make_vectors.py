@@ -18,11 +18,12 @@ Writes, next to this file:
   search then polished by scipy.optimize.least_squares, the lens applied
   by OpenCV), and the ray in the water of each pixel (traced forward
   through both planes by vector Snell);
-- gamma.json: scipy.special.gammaincc / scipy.stats.chi2.sf values, tails
-  included, for the model check's p-value.
+- gamma.json: scipy.special.gammaincc / scipy.stats.chi2.sf values and
+  ln Q by mpmath (40 digits), far tails included, for the model check's
+  p-value.
 
 Run:  python3 -m venv /work/venv-vectors
-      /work/venv-vectors/bin/pip install numpy scipy opencv-python-headless
+      /work/venv-vectors/bin/pip install numpy scipy opencv-python-headless mpmath
       /work/venv-vectors/bin/python tests/data/camera/make_vectors.py
 Seeded: the output is reproducible with the same library versions (they
 are written into each file).
@@ -33,6 +34,7 @@ import os
 import sys
 
 import cv2
+import mpmath
 import numpy as np
 import scipy
 import scipy.optimize
@@ -46,6 +48,7 @@ VERSIONS = {
     "opencv": cv2.__version__,
     "numpy": np.__version__,
     "scipy": scipy.__version__,
+    "mpmath": mpmath.__version__,
     "python": sys.version.split()[0],
 }
 
@@ -419,27 +422,54 @@ def port_cases():
     return cases
 
 
+def q_mp(a, x):
+    """Q(a, x) to 40 digits by mpmath."""
+    mpmath.mp.dps = 40
+    return mpmath.gammainc(mpmath.mpf(a), mpmath.mpf(x), mpmath.inf, regularized=True)
+
+
+def ln_q_mp(a, x):
+    """ln Q(a, x) by mpmath (finite where Q underflows a double)."""
+    return float(mpmath.log(q_mp(a, x)))
+
+
 def gamma_cases():
+    """Q(a, x) and ln Q by mpmath (the reference), tails included, with
+    scipy.special.gammaincc's Q and scipy.stats.chi2.sf beside them."""
     out = []
     for a in [0.5, 1.0, 1.5, 2.5, 5.0, 10.0, 17.0, 50.0, 150.0, 500.0, 2000.0]:
-        for rel in [0.01, 0.2, 0.6, 0.9, 1.0, 1.1, 1.5, 2.0, 3.0, 5.0, 8.0]:
+        for rel in [0.01, 0.2, 0.6, 0.9, 1.0, 1.1, 1.5, 2.0, 3.0, 5.0, 8.0, 40.0]:
             x = a * rel
             q = float(scipy.special.gammaincc(a, x))
-            lq = float(np.log(q)) if q > 0 else None
-            out.append({"a": a, "x": x, "q": q, "log_q": lq})
+            out.append(
+                {"a": a, "x": x, "q_scipy": q, "q": float(q_mp(a, x)), "log_q": ln_q_mp(a, x)}
+            )
     chi = []
     for dof in [1, 2, 3, 7, 12, 30, 94, 194, 500]:
-        for rel in [0.1, 0.5, 0.9, 1.0, 1.2, 1.6, 2.5, 4.0, 10.0]:
+        for rel in [0.1, 0.5, 0.9, 1.0, 1.2, 1.6, 2.5, 4.0, 10.0, 100.0]:
             x = dof * rel
             p = float(scipy.stats.chi2.sf(x, dof))
-            chi.append({"chi2": x, "dof": dof, "p": p, "log_p": float(scipy.stats.chi2.logsf(x, dof))})
+            chi.append(
+                {
+                    "chi2": x,
+                    "dof": dof,
+                    "p_scipy": p,
+                    "p": float(q_mp(dof / 2, x / 2)),
+                    "log_p": ln_q_mp(dof / 2, x / 2),
+                }
+            )
     return {"gammaincc": out, "chi2_sf": chi}
 
 
 def write(name, cases):
     path = os.path.join(HERE, name)
     with open(path, "w") as f:
-        json.dump({"generator": "make_vectors.py", "versions": VERSIONS, "cases": cases}, f, indent=1)
+        json.dump(
+            {"generator": "make_vectors.py", "versions": VERSIONS, "cases": cases},
+            f,
+            indent=1,
+            allow_nan=False,
+        )
         f.write("\n")
     print(name, len(cases) if isinstance(cases, list) else "")
 
