@@ -16,7 +16,8 @@
 //!
 //! # The pattern of a failing fit (score tests)
 //!
-//! A candidate cause `c` is a set of extra columns `A_c` (whitened, like
+//! A candidate cause `c` is, to first order, a set of extra columns `A_c`
+//! (whitened, like
 //! the Jacobian `J̃` of the fitted parameters): the first-order change of
 //! the predictions that the unmodelled effect would make (radial
 //! distortion terms, a flat port's refraction, a configuration-dependent
@@ -30,10 +31,19 @@
 //!
 //! (`U_c` an orthonormal basis of `A⊥`): the score (Lagrange multiplier)
 //! statistic of the extended model, χ² with `k_c = rank A⊥` dof under the
-//! null. The candidate with the largest `Δχ²_c` that is itself significant
-//! names the likely cause when it explains at least [`MIN_EXPLAINED`] of
-//! χ²; otherwise the pattern is `none` and the reason says that no
-//! structure was found (noise larger than declared, or outliers).
+//! null. (By Frisch–Waugh–Lovell the coefficients of that projected fit
+//! are those of the joint fit of `[J̃, A_c]`; a candidate whose effect has a
+//! known sign is fitted with non-negative coefficients, and its p-value
+//! taken from χ² on all its columns, a conservative bound.) An effect too
+//! large for the first order (a window into water changes the image by a
+//! third) comes instead as the drop of χ² of a refit with the effect in
+//! the model, a likelihood ratio ([`Evidence::Refit`]). Of the candidates that are themselves significant, the one with
+//! the largest `Δχ²_c − 2 k_c` (the least χ² left, its extra dof counted as
+//! Akaike's criterion counts parameters) names the likely cause when it
+//! explains at least [`MIN_EXPLAINED`] of χ²; otherwise the pattern is
+//! `none` and the reason says that no structure was found (noise larger
+//! than declared, or outliers). A runner-up that also explains most of χ²
+//! is named in the reason.
 
 use nalgebra::{DMatrix, DVector};
 
@@ -66,13 +76,30 @@ impl Pattern {
     }
 }
 
-/// A candidate cause: its pattern, extra whitened columns (one row per
-/// scalar residual), and the words for the reason.
+/// The evidence for a candidate cause.
+#[derive(Debug, Clone)]
+pub enum Evidence {
+    /// Extra whitened columns, one row per scalar residual: the linear
+    /// score test. With `nonnegative` the effect's coefficients on them
+    /// are physically non-negative and the candidate is fitted by
+    /// non-negative least squares.
+    Columns {
+        columns: DMatrix<f64>,
+        nonnegative: bool,
+    },
+    /// The drop of χ² when the fit is redone with the candidate's effect
+    /// in the model (a likelihood ratio, for effects too large for the
+    /// first order), and the number of parameters or choices it adds.
+    Refit { delta_chi2: f64, dof: usize },
+}
+
+/// A candidate cause: its pattern, its evidence and the words for the
+/// reason.
 #[derive(Debug, Clone)]
 pub struct Candidate {
     pub pattern: Pattern,
-    pub columns: DMatrix<f64>,
-    /// What the columns are (e.g. "radial terms r³, r⁵, r⁷ about the
+    pub evidence: Evidence,
+    /// What the evidence is (e.g. "radial terms r³, r⁵, r⁷ about the
     /// principal point").
     pub what: String,
     /// The cause and what to do (e.g. "unmodelled lens distortion: give
@@ -324,22 +351,35 @@ pub fn check(
     let r_perp = residuals - &q * (q.transpose() * residuals);
     let mut explained = Vec::with_capacity(candidates.len());
     for c in candidates {
-        if c.columns.nrows() != m {
-            return Err(Error::invalid(
-                "candidates",
-                format!("{}: {} rows for {m} residuals", c.what, c.columns.nrows()),
-            ));
-        }
-        let a_perp = &c.columns - &q * (q.transpose() * &c.columns);
-        // drop columns J̃ already spans (relative to the columns' own size)
-        let size = c.columns.norm().max(f64::MIN_POSITIVE);
-        let u = if a_perp.norm() <= 1e-9 * size {
-            DMatrix::zeros(m, 0)
-        } else {
-            basis(&a_perp)
+        let (delta, k) = match &c.evidence {
+            Evidence::Refit { delta_chi2, dof } => (delta_chi2.max(0.0), *dof),
+            Evidence::Columns {
+                columns,
+                nonnegative,
+            } => {
+                if columns.nrows() != m {
+                    return Err(Error::invalid(
+                        "candidates",
+                        format!("{}: {} rows for {m} residuals", c.what, columns.nrows()),
+                    ));
+                }
+                let a_perp = columns - &q * (q.transpose() * columns);
+                // drop columns J̃ already spans (relative to their own size)
+                let size = columns.norm().max(f64::MIN_POSITIVE);
+                let u = if a_perp.norm() <= 1e-9 * size {
+                    DMatrix::zeros(m, 0)
+                } else {
+                    basis(&a_perp)
+                };
+                if u.ncols() == 0 {
+                    (0.0, 0)
+                } else if *nonnegative {
+                    (nonnegative_fit(&a_perp, &r_perp), columns.ncols())
+                } else {
+                    ((u.transpose() * &r_perp).norm_squared(), u.ncols())
+                }
+            }
         };
-        let k = u.ncols();
-        let delta = (u.transpose() * &r_perp).norm_squared();
         let pc = if k > 0 {
             upper_gamma(k as f64 / 2.0, delta / 2.0)?
         } else {
@@ -366,25 +406,43 @@ pub fn check(
             ),
         )
     } else {
-        let best = (0..explained.len())
+        // the candidate that leaves the least χ², its dof counted as
+        // Akaike's criterion counts parameters (Δχ² − 2k)
+        let score = |i: usize| explained[i].delta_chi2 - 2.0 * explained[i].dof as f64;
+        let mut order: Vec<usize> = (0..explained.len())
             .filter(|&i| explained[i].dof > 0 && explained[i].p_value < significance)
-            .max_by(|&a, &b| explained[a].delta_chi2.total_cmp(&explained[b].delta_chi2));
+            .collect();
+        order.sort_by(|&a, &b| score(b).total_cmp(&score(a)));
+        let best = order.first().copied();
         match best {
-            Some(i) if explained[i].fraction >= MIN_EXPLAINED => (
-                candidates[i].pattern,
-                format!(
-                    "{head} < {significance}: the residuals are not the declared noise; {} explain {:.0}% of χ² (Δχ² = {} on {} dof): {}",
-                    candidates[i].what,
-                    100.0 * explained[i].fraction,
-                    short(explained[i].delta_chi2),
-                    explained[i].dof,
-                    candidates[i].cause
-                ),
-            ),
+            Some(i) if explained[i].fraction >= MIN_EXPLAINED => {
+                let runner_up = order
+                    .get(1)
+                    .filter(|&&k| explained[k].fraction >= MIN_EXPLAINED)
+                    .map(|&k| {
+                        format!(
+                            "; next, {}: {:.1}%",
+                            candidates[k].what,
+                            100.0 * explained[k].fraction
+                        )
+                    })
+                    .unwrap_or_default();
+                (
+                    candidates[i].pattern,
+                    format!(
+                        "{head} < {significance}: the residuals are not the declared noise. Best explanation, {}: {:.1}% of χ² (Δχ² = {} on {} dof){runner_up}. {}",
+                        candidates[i].what,
+                        100.0 * explained[i].fraction,
+                        short(explained[i].delta_chi2),
+                        explained[i].dof,
+                        candidates[i].cause
+                    ),
+                )
+            }
             other => {
                 let best_text = match other {
                     Some(i) => format!(
-                        " (the most, {}, explain {:.0}% of χ²)",
+                        " (the best, {}, accounts for {:.0}% of χ²)",
                         candidates[i].what,
                         100.0 * explained[i].fraction
                     ),
@@ -410,6 +468,29 @@ pub fn check(
         reason,
         candidates: explained,
     })
+}
+
+/// The largest `‖A c‖²` over `c ≥ 0` with `A c` the least-squares fit of
+/// `r` on a subset of the columns (every subset tried: the candidates have
+/// a few columns), i.e. the drop of `‖r − A c‖²` by non-negative least
+/// squares.
+fn nonnegative_fit(a: &DMatrix<f64>, r: &DVector<f64>) -> f64 {
+    let k = a.ncols().min(8);
+    let mut best = 0.0f64;
+    for mask in 1u32..(1 << k) {
+        let cols: Vec<usize> = (0..k).filter(|j| mask & (1 << j) != 0).collect();
+        let sub = DMatrix::from_fn(a.nrows(), cols.len(), |i, j| a[(i, cols[j])]);
+        let ata = sub.transpose() * &sub;
+        let atr = sub.transpose() * r;
+        let Some(ch) = ata.cholesky() else {
+            continue;
+        };
+        let c = ch.solve(&atr);
+        if c.iter().all(|v| *v >= 0.0) {
+            best = best.max(c.dot(&atr));
+        }
+    }
+    best
 }
 
 fn short(x: f64) -> String {
@@ -512,13 +593,19 @@ mod tests {
         let cands = [
             Candidate {
                 pattern: Pattern::Radial,
-                columns: trend.clone(),
+                evidence: Evidence::Columns {
+                    columns: trend.clone(),
+                    nonnegative: false,
+                },
                 what: "a trend".into(),
                 cause: "the trend".into(),
             },
             Candidate {
                 pattern: Pattern::Port,
-                columns: j.clone() * 2.0,
+                evidence: Evidence::Columns {
+                    columns: j.clone() * 2.0,
+                    nonnegative: false,
+                },
                 what: "a constant".into(),
                 cause: "nothing".into(),
             },
@@ -529,5 +616,31 @@ mod tests {
         assert!(c.candidates[0].fraction > 0.9);
         assert_eq!(c.candidates[1].dof, 0);
         assert!(c.reason.contains("the trend"), "{}", c.reason);
+        // the same trend with the sign a non-negative candidate forbids
+        let r2 = -&r;
+        let signed = [Candidate {
+            evidence: Evidence::Columns {
+                columns: trend.clone(),
+                nonnegative: true,
+            },
+            ..cands[0].clone()
+        }];
+        let c = check(&r2, &j, &signed, 0.001).unwrap();
+        assert!(c.candidates[0].fraction < 1e-12, "{:?}", c.candidates);
+        assert_eq!(c.pattern, Pattern::None);
+        let c = check(&r, &j, &signed, 0.001).unwrap();
+        assert_eq!(c.pattern, Pattern::Radial);
+        // a refit's likelihood ratio counts as given
+        let refit = [Candidate {
+            evidence: Evidence::Refit {
+                delta_chi2: 0.9 * r.norm_squared(),
+                dof: 1,
+            },
+            pattern: Pattern::Port,
+            ..cands[1].clone()
+        }];
+        let c = check(&r, &j, &refit, 0.001).unwrap();
+        assert_eq!(c.pattern, Pattern::Port);
+        assert!((c.candidates[0].fraction - 0.9).abs() < 1e-12);
     }
 }

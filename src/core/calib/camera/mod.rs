@@ -67,6 +67,7 @@
 //! - [`search`]: the start strategy, the best pick, [`estimate_pnp`] and
 //!   [`estimate_lifted`].
 
+pub mod check;
 pub mod fisheye;
 pub mod lens;
 pub mod model;
@@ -81,11 +82,14 @@ pub mod starts;
 #[cfg(test)]
 mod tests;
 #[cfg(test)]
+mod tests_check;
+#[cfg(test)]
 mod tests_models;
 #[cfg(test)]
 mod tests_pnp;
 pub mod thesis;
 
+pub use check::{multi_pnp_model_check, pnp_model_check};
 pub use lens::{
     FisheyeLens, Lens, LensModel, ParameterJacobian, PinholeLens, ThesisLens, MAX_LENS_PARAMETERS,
     MIN_DEPTH_MM,
