@@ -8,8 +8,10 @@
 //!   predicted pixel): residuals that grow with the image radius, what an
 //!   unmodelled (or wrong) lens distortion leaves. Model-independent: the
 //!   same field for every lens.
-//! - **port**: with a modelled port, `∂[u, v]/∂(d, n_x, n_y, t, μ_w)` (a
-//!   mis-modelled port, first order); without one, a refit with a nominal
+//! - **port**: with a modelled port whose geometry is not fitted,
+//!   `∂[u, v]/∂(d, n_x, n_y)` (a mis-placed port, first order; its
+//!   thickness and indices are given, and their changes mimic a radial
+//!   distortion too closely to be told from one); without one, a refit with a nominal
 //!   window into water on the optical axis ([`nominal_ports`]) and the drop
 //!   of χ² it gives, a likelihood ratio. (The effect, a magnification by
 //!   the water's index growing with the angle to the normal as
@@ -64,8 +66,9 @@ pub(crate) fn camera_candidates(
     let nc = cameras.len();
     // radial: 3 columns per camera
     let mut radial = DMatrix::zeros(m, 3 * nc);
-    // port: up to 5 columns per camera with a port
-    let mut port = DMatrix::zeros(m, 5 * nc);
+    // port: its distance and normal, per camera with a port (the
+    // thickness and indices are given, API "port")
+    let mut port = DMatrix::zeros(m, 3 * nc);
     for (i, r) in rows.iter().enumerate() {
         let cam = &cameras[r.camera];
         let uv = cam.image_in_camera(&r.pc)?;
@@ -78,17 +81,11 @@ pub(crate) fn camera_candidates(
             radial[(2 * i, 3 * r.camera + j)] = fx * xn * pw / sigma;
             radial[(2 * i + 1, 3 * r.camera + j)] = fy * yn * pw / sigma;
         }
-        if let Some(p) = &cam.port {
-            let (_, _, _, dport, dmu) = cam.derivatives_in_camera(&r.pc)?;
-            let s = p.inside_direction_derivatives(&r.pc)?;
-            let (_, l) = cam.lens.project_jacobian(&s.direction)?;
-            let mut cols = vec![l * s.d_thickness, dmu];
-            if !fitted.port {
-                cols.extend((0..3).map(|k| dport.column(k).into_owned()));
-            }
-            for (k, c) in cols.iter().enumerate() {
-                port[(2 * i, 5 * r.camera + k)] = c.x / sigma;
-                port[(2 * i + 1, 5 * r.camera + k)] = c.y / sigma;
+        if cam.port.is_some() && !fitted.port {
+            let (_, _, _, dport, _) = cam.derivatives_in_camera(&r.pc)?;
+            for k in 0..3 {
+                port[(2 * i, 3 * r.camera + k)] = dport[(0, k)] / sigma;
+                port[(2 * i + 1, 3 * r.camera + k)] = dport[(1, k)] / sigma;
             }
         }
     }
@@ -101,15 +98,15 @@ pub(crate) fn camera_candidates(
         what: "radial terms r³, r⁵, r⁷ about the principal point".into(),
         cause: "The residuals grow with the image radius: unmodelled or wrong lens distortion (give the lens' distortion coefficients, or calibrate them with refine \"distortion\")".into(),
     }];
-    if cameras.iter().any(|c| c.port.is_some()) {
+    if !fitted.port && cameras.iter().any(|c| c.port.is_some()) {
         out.push(Candidate {
             pattern: Pattern::Port,
             evidence: Evidence::Columns {
                 columns: port,
                 nonnegative: false,
             },
-            what: "changes of the flat port's geometry and indices".into(),
-            cause: "The residuals grow with the angle to the port's normal: the port is mis-modelled (check its distance, normal, thickness and indices, or refine \"port\")".into(),
+            what: "changes of the flat port's distance and normal".into(),
+            cause: "The residuals grow with the angle to the port's normal: the port is mis-modelled (check its distance and normal, or refine \"port\"; and its thickness and indices)".into(),
         });
     }
     Ok(out)

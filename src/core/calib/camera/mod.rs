@@ -67,9 +67,11 @@
 //! - [`search`]: the start strategy, the best pick, [`estimate_pnp`] and
 //!   [`estimate_lifted`].
 
+pub mod calibrate;
 pub mod check;
 pub mod fisheye;
 pub mod lens;
+pub(crate) mod lm;
 pub mod model;
 pub mod multi;
 pub mod pinhole;
@@ -82,6 +84,8 @@ pub mod starts;
 #[cfg(test)]
 mod tests;
 #[cfg(test)]
+mod tests_calibrate;
+#[cfg(test)]
 mod tests_check;
 #[cfg(test)]
 mod tests_models;
@@ -89,6 +93,10 @@ mod tests_models;
 mod tests_pnp;
 pub mod thesis;
 
+pub use calibrate::{
+    calibrate_cameras, CalibrationCamera, CalibrationOptions, CalibrationSample, CameraCalibration,
+    LeaveOneOut, Naming, Refine,
+};
 pub use check::{multi_pnp_model_check, pnp_model_check};
 pub use lens::{
     FisheyeLens, Lens, LensModel, ParameterJacobian, PinholeLens, ThesisLens, MAX_LENS_PARAMETERS,

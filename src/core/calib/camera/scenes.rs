@@ -87,3 +87,48 @@ pub(crate) fn noise(rng: &mut ChaCha8Rng, sigma: f64) -> Vector2<f64> {
     let b: f64 = StandardNormal.sample(rng);
     Vector2::new(a, b) * sigma
 }
+
+/// `n` tool poses in E_b holding `marker` (tool frame) in view of every
+/// one of `cameras` in turn (sample `s` seen by camera `s % len`): tool
+/// positions uniform in the box `half` around `centre`, orientations
+/// within `rad` of the identity; a pose whose marker images outside the
+/// 1280 x 960 sensor (or not at all) is drawn again. Images exact, plus
+/// Gaussian noise of `sigma` px.
+pub(crate) fn robot_samples(
+    rng: &mut ChaCha8Rng,
+    n: usize,
+    cameras: &[Camera],
+    marker: &Vector3<f64>,
+    centre: Vector3<f64>,
+    half: Vector3<f64>,
+    rad: f64,
+    sigma: f64,
+) -> Vec<super::CalibrationSample> {
+    let mut out = Vec::with_capacity(n);
+    while out.len() < n {
+        let k = out.len() % cameras.len();
+        let p = box_points(rng, 1, centre, half)[0];
+        let w = if rad > 0.0 {
+            Vector3::new(
+                rng.gen_range(-rad..rad),
+                rng.gen_range(-rad..rad),
+                rng.gen_range(-rad..rad),
+            )
+        } else {
+            Vector3::zeros()
+        };
+        let tool = Pose::new(rotation::exp_so3(&w), p);
+        let Ok(uv) = cameras[k].image(&tool.transform_point(marker)) else {
+            continue;
+        };
+        if !(20.0..1260.0).contains(&uv.x) || !(20.0..940.0).contains(&uv.y) {
+            continue;
+        }
+        out.push(super::CalibrationSample {
+            base_from_tool: tool,
+            image: uv + noise(rng, sigma),
+            camera: k,
+        });
+    }
+    out
+}
