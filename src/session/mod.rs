@@ -59,6 +59,12 @@ impl Error {
                 field: join_field(prefix, &field),
                 reason,
             },
+            Error::Core(numcore::Error::NotVisible { field, reason }) => {
+                Error::Core(numcore::Error::NotVisible {
+                    field: join_field(prefix, &field),
+                    reason,
+                })
+            }
             other => other,
         }
     }
