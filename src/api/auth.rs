@@ -69,6 +69,7 @@ fn bearer(parts: &Parts) -> Result<&str, ApiError> {
 /// Routes a read token may POST to: computations that store nothing.
 fn is_pure_computation(route: &str) -> bool {
     route.starts_with("/v1/kinematics/")
+        || route.starts_with("/v1/cameras/")
         || route.starts_with("/v1/trajectories")
         || (route.starts_with("/v1/sessions/{id}/") && route.ends_with("/advice"))
 }

@@ -79,6 +79,26 @@ const fn b(schema: &'static str, path: &'static str, rule: Rule) -> Bound {
 pub const NON_BLANK: &str =
     "[^\\t\\n\\u000b\\f\\r \\u0085\\u00a0\\u1680\\u2000-\\u200a\\u2028\\u2029\\u202f\\u205f\\u3000]";
 
+/// A pinhole or fisheye camera matrix: `[[fx, 0, cx], [0, fy, cy], [0, 0,
+/// 1]]` with fx, fy > 0 (the skew 0: OpenCV's projection has none).
+const CAMERA_MATRIX: &str = r#"{"type": "array", "prefixItems": [
+    {"type": "array", "prefixItems": [{"type": "number", "exclusiveMinimum": 0}, {"type": "number", "enum": [0]}, {"type": "number"}]},
+    {"type": "array", "prefixItems": [{"type": "number", "enum": [0]}, {"type": "number", "exclusiveMinimum": 0}, {"type": "number"}]},
+    {"type": "array", "prefixItems": [{"type": "number", "enum": [0]}, {"type": "number", "enum": [0]}, {"type": "number", "enum": [1]}]}]}"#;
+
+/// OpenCV's coefficient counts of the pinhole model (0, 4, 5, 8, 12, 14;
+/// `PINHOLE_COEFFICIENT_COUNTS`), the sensor tilts below π/2 in magnitude.
+const PINHOLE_DISTORTION: &str = r#"{"anyOf": [{"type": "null"},
+    {"type": "array", "maxItems": 0}, {"type": "array", "minItems": 4, "maxItems": 4},
+    {"type": "array", "minItems": 5, "maxItems": 5}, {"type": "array", "minItems": 8, "maxItems": 8},
+    {"type": "array", "minItems": 12, "maxItems": 12},
+    {"type": "array", "minItems": 14, "maxItems": 14, "prefixItems": [{"type": "number"}, {"type": "number"}, {"type": "number"}, {"type": "number"}, {"type": "number"}, {"type": "number"}, {"type": "number"}, {"type": "number"}, {"type": "number"}, {"type": "number"}, {"type": "number"}, {"type": "number"},
+        {"type": "number", "exclusiveMinimum": -1.5707963267948966, "exclusiveMaximum": 1.5707963267948966},
+        {"type": "number", "exclusiveMinimum": -1.5707963267948966, "exclusiveMaximum": 1.5707963267948966}]}]}"#;
+
+/// A request whose `camera` must carry its pose.
+const CAMERA_WITH_POSE: &str = r#"{"type": "object", "properties": {"camera": {"type": "object", "required": ["pose"], "properties": {"pose": {"type": "object"}}}}}"#;
+
 use Rule::*;
 
 /// Every bound the document states beyond types (see the module docs).
@@ -115,6 +135,62 @@ pub const BOUNDS: &[Bound] = &[
         "max_iterations",
         Max(app::kinematics::MAX_IK_ITERATIONS as f64),
     ),
+    // cameras
+    b("ThesisCamera", "focal_length", ExclusiveMin(0.0)),
+    b("ThesisCamera", "scale", Items(2, 2)),
+    b("ThesisCamera", "scale/[]", ExclusiveMin(0.0)),
+    b("ThesisCamera", "principal_point", Items(2, 2)),
+    b("ThesisCamera", "image_size", Items(2, 2)),
+    b("ThesisCamera", "image_size/[]", ExclusiveMin(0.0)),
+    b("PinholeCamera", "matrix", Items(3, 3)),
+    b("PinholeCamera", "matrix/[]", Items(3, 3)),
+    b("PinholeCamera", "matrix", Also(CAMERA_MATRIX)),
+    b("PinholeCamera", "distortion", Also(PINHOLE_DISTORTION)),
+    b("PinholeCamera", "image_size", Items(2, 2)),
+    b("PinholeCamera", "image_size/[]", ExclusiveMin(0.0)),
+    b("FisheyeCamera", "matrix", Items(3, 3)),
+    b("FisheyeCamera", "matrix/[]", Items(3, 3)),
+    b("FisheyeCamera", "matrix", Also(CAMERA_MATRIX)),
+    b("FisheyeCamera", "distortion", Items(4, 4)),
+    b("FisheyeCamera", "image_size", Items(2, 2)),
+    b("FisheyeCamera", "image_size/[]", ExclusiveMin(0.0)),
+    b("PortDto", "normal", Items(3, 3)),
+    b(
+        "PortDto",
+        "normal",
+        Also(
+            r#"{"type": ["array", "null"], "prefixItems": [{"type": "number"}, {"type": "number"}, {"type": "number", "exclusiveMinimum": 0}]}"#,
+        ),
+    ),
+    b("PortDto", "distance", ExclusiveMin(0.0)),
+    b("PortDto", "thickness", Min(0.0)),
+    b("RefractiveIndexDto", "inside", ExclusiveMin(0.0)),
+    b("RefractiveIndexDto", "glass", ExclusiveMin(0.0)),
+    b("RefractiveIndexDto", "outside", ExclusiveMin(0.0)),
+    b(
+        "ProjectRequest",
+        "points",
+        Items(1, app::cameras::MAX_POINTS),
+    ),
+    b("ProjectRequest", "points/[]", Items(3, 3)),
+    b(
+        "ProjectRequest",
+        "points/[]/[]",
+        Min(-session::MAX_COORDINATE_MM),
+    ),
+    b(
+        "ProjectRequest",
+        "points/[]/[]",
+        Max(session::MAX_COORDINATE_MM),
+    ),
+    b("ProjectRequest", "", Also(CAMERA_WITH_POSE)),
+    b(
+        "UnprojectRequest",
+        "image",
+        Items(1, app::cameras::MAX_POINTS),
+    ),
+    b("UnprojectRequest", "image/[]", Items(2, 2)),
+    b("UnprojectRequest", "", Also(CAMERA_WITH_POSE)),
     // trajectories
     b("CubicTrajectory", "waypoints", MinItems(2)),
     b("CubicTrajectory", "waypoints/[]", MinItems(1)),
@@ -173,10 +249,6 @@ pub const BOUNDS: &[Bound] = &[
         Max(session::MAX_COORDINATE_MM),
     ),
     b("CreateSession", "", AlsoMade(members_each_method_needs)),
-    b("CameraDto", "focal_length", ExclusiveMin(0.0)),
-    b("CameraDto", "scale", Items(2, 2)),
-    b("CameraDto", "scale/[]", ExclusiveMin(0.0)),
-    b("CameraDto", "principal_point", Items(2, 2)),
     b("AcceptanceDto", "max_residual_rms", ExclusiveMin(0.0)),
     b("AcceptanceDto", "max_position_std", ExclusiveMin(0.0)),
     b("AcceptanceDto", "max_rotation_std", ExclusiveMin(0.0)),
@@ -332,10 +404,14 @@ fn members_each_method_needs() -> String {
                 "method".into(),
                 serde_json::json!({"type": "string", "enum": [m.as_str()]}),
             );
-            for n in needs {
-                properties.insert((*n).into(), serde_json::json!({"type": "object"}));
+            let mut required = Vec::new();
+            for (member, schema) in needs {
+                let schema: serde_json::Value =
+                    serde_json::from_str(schema).unwrap_or(serde_json::json!({"type": "object"}));
+                properties.insert((*member).into(), schema);
+                required.push(*member);
             }
-            serde_json::json!({"type": "object", "required": needs, "properties": properties})
+            serde_json::json!({"type": "object", "required": required, "properties": properties})
         })
         .collect();
     serde_json::json!({ "anyOf": each }).to_string()
@@ -470,19 +546,19 @@ fn set(s: &mut Schema, rule: Rule) -> bool {
         (Schema::Object(o), ExclusiveMin(v)) => o.exclusive_minimum = number(v),
         (Schema::Object(o), Max(v)) => o.maximum = number(v),
         (Schema::Object(o), Pattern(p)) => o.pattern = Some(p.to_string()),
-        (s @ (Schema::Object(_) | Schema::AllOf(_)), AlsoMade(make)) => return also(s, &make()),
-        (s @ (Schema::Object(_) | Schema::AllOf(_)), Also(json)) => return also(s, json),
+        (s, AlsoMade(make)) => return also(s, &make()),
+        (s, Also(json)) => return also(s, json),
         _ => return false,
     }
     true
 }
 
-/// Adds `json` (a schema) to the `allOf` of `s`, making one of an object.
+/// Adds `json` (a schema) to the `allOf` of `s`, making one of `s`.
 fn also(s: &mut Schema, json: &str) -> bool {
     let Ok(extra) = serde_json::from_str::<Schema>(json) else {
         return false;
     };
-    if let Schema::Object(_) = s {
+    if !matches!(s, Schema::AllOf(_)) {
         let object = std::mem::replace(s, Schema::Object(Default::default()));
         *s = Schema::AllOf(
             utoipa::openapi::schema::AllOfBuilder::new()

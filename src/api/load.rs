@@ -55,6 +55,7 @@ impl axum::response::IntoResponse for JsonBytes {
 /// Whether a route (its matched path) does CPU-bound work.
 pub fn is_cpu_route(route: &str) -> bool {
     route.starts_with("/v1/kinematics/")
+        || route.starts_with("/v1/cameras/")
         || route.starts_with("/v1/trajectories")
         || (route.starts_with("/v1/sessions/{id}/")
             && (route.ends_with("/estimate")

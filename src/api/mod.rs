@@ -12,6 +12,7 @@
 pub mod advice;
 pub mod auth;
 pub mod bounds;
+pub mod cameras;
 pub mod cells;
 pub mod dto;
 pub mod error;

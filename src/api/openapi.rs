@@ -5,6 +5,11 @@ use std::sync::OnceLock;
 use axum::response::{IntoResponse, Response};
 use utoipa::OpenApi;
 
+use super::dto::camera::{
+    FisheyeCamera, FisheyeKind, PinholeCamera, PinholeKind, PortDto, PortKind, ProjectRequest,
+    ProjectResponse, RayDto, RefractiveIndexDto, ThesisCamera, ThesisKind, UnprojectRequest,
+    UnprojectResponse,
+};
 use super::dto::cells::{CellList, CellOut, CreateCell, CreateToken, TokenCreated, TokenScopeDto};
 use super::dto::exports::{
     ExportFrameDto, TrajectoryFormatDto, TransformExport, TransformFormatDto,
@@ -15,7 +20,7 @@ use super::dto::*;
 use super::error::Problem;
 use super::ops::Health;
 use super::{
-    advice, cells, estimates, exports, kinematics, ops, points, replans, robots, sessions,
+    advice, cameras, cells, estimates, exports, kinematics, ops, points, replans, robots, sessions,
     trajectories,
 };
 
@@ -30,6 +35,7 @@ use super::{
         ops::health,
         robots::list, robots::create, robots::get_one,
         kinematics::forward, kinematics::inverse,
+        cameras::project, cameras::unproject,
         trajectories::trajectory, trajectories::cartesian_path,
         sessions::create, sessions::list, sessions::get_one, sessions::measurements, sessions::estimate,
         replans::replan_session, replans::get_replan,
@@ -41,7 +47,9 @@ use super::{
     components(schemas(
         Problem, Health, PoseIn, PoseOut, RobotModel, JointDto, ConventionDto, JointTypeDto, RobotOut, RobotList, RobotRef,
         ForwardRequest, ForwardResponse,
-        CreateSession, CameraDto, MethodDto, SessionOut, SessionList, SessionListItem, MeasurementCounts, ReplanSummary,
+        CreateSession, CameraDto, ThesisCamera, PinholeCamera, FisheyeCamera, ThesisKind, PinholeKind, FisheyeKind,
+        PortDto, PortKind, RefractiveIndexDto, ProjectRequest, ProjectResponse, UnprojectRequest, UnprojectResponse, RayDto,
+        MethodDto, SessionOut, SessionList, SessionListItem, MeasurementCounts, ReplanSummary,
         MeasurementBatch, SampleDto, FrameDto, BatchResponse,
         EstimateRequest, SolverDto, ParameterizationDto, EstimatorDto, NoiseDto, Sigmas, CameraEstimatorDto, VelocityParamsDto,
         EstimateResponse, StdDto, CameraReportDto, InternalCheckDto, DisagreementDto, AlternativeDto, VelocityDto,
@@ -59,6 +67,7 @@ use super::{
     tags(
         (name = "robots", description = "Kinematic models"),
         (name = "kinematics", description = "Forward and inverse kinematics"),
+        (name = "cameras", description = "Camera models: the image of points, the rays of image points"),
         (name = "trajectories", description = "Joint-space and Cartesian trajectory planning"),
         (name = "sessions", description = "Calibration sessions: measurements, estimates"),
         (name = "exports", description = "Estimates and replans in the notations of robot controllers"),

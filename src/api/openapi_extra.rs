@@ -196,7 +196,9 @@ fn add(op: &mut Operation, status: &str, response: Response) {
 /// Operations a read token may call although they are POSTs: computations
 /// that store nothing (as in `auth`).
 fn is_pure_computation(path: &str) -> bool {
-    path.starts_with("/v1/kinematics/") || path.starts_with("/v1/trajectories")
+    path.starts_with("/v1/kinematics/")
+        || path.starts_with("/v1/cameras/")
+        || path.starts_with("/v1/trajectories")
 }
 
 /// What `Idempotency-Key` accepts (`extract::parse_idempotency_key`): a

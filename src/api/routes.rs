@@ -13,8 +13,8 @@ use tower_http::trace::{DefaultOnFailure, TraceLayer};
 use super::error::{self, ApiError};
 use super::state::{AppState, ControlListener};
 use super::{
-    advice, auth, cells, estimates, exports, kinematics, load, openapi, ops, page, points, replans,
-    robots, sessions, trajectories,
+    advice, auth, cameras, cells, estimates, exports, kinematics, load, openapi, ops, page, points,
+    replans, robots, sessions, trajectories,
 };
 
 async fn no_route(uri: Uri) -> ApiError {
@@ -70,6 +70,8 @@ pub fn router(state: AppState) -> Router {
         .route("/v1/robots/{id}", get(robots::get_one))
         .route("/v1/kinematics/forward", post(kinematics::forward))
         .route("/v1/kinematics/inverse", post(kinematics::inverse))
+        .route("/v1/cameras/project", post(cameras::project))
+        .route("/v1/cameras/unproject", post(cameras::unproject))
         .route("/v1/trajectories", post(trajectories::trajectory))
         .route(
             "/v1/trajectories/cartesian",

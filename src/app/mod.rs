@@ -17,6 +17,7 @@ use crate::db::Db;
 
 pub mod advice;
 pub mod caller;
+pub mod cameras;
 pub mod cells;
 pub mod cpu;
 pub mod error;

@@ -154,12 +154,11 @@ pub struct NewSession {
 /// Creates a session for the caller's cell; the session as stored.
 pub async fn create(app: &App, caller: &Caller, new: NewSession) -> Result<SessionView> {
     let robot = robots::resolve(app, caller, new.robot, "robot").await?;
-    let camera = match &new.camera {
-        Some(c) => Some(
-            c.camera()
-                .map_err(|e| session::Error::Core(e).within("camera"))?,
-        ),
-        None => None,
+    let cameras = match &new.camera {
+        Some(c) => vec![c
+            .camera()
+            .map_err(|e| session::Error::Core(e).within("camera"))?],
+        None => Vec::new(),
     };
     let spec = SessionSpec {
         method: new.method,
@@ -168,7 +167,7 @@ pub async fn create(app: &App, caller: &Caller, new: NewSession) -> Result<Sessi
             .grid
             .as_ref()
             .map(|g| g.iter().copied().map(Vector3::from).collect()),
-        camera,
+        cameras,
     };
     new.method.module().check_session(&spec)?;
     let record = SessionRecord {

@@ -118,9 +118,9 @@ impl SessionRecord {
                 ),
                 None => None,
             },
-            camera: match &self.camera {
-                Some(c) => Some(c.get("camera")?.camera().map_err(stored("camera"))?),
-                None => None,
+            cameras: match &self.camera {
+                Some(c) => vec![c.get("camera")?.camera().map_err(stored("camera"))?],
+                None => Vec::new(),
             },
         })
     }

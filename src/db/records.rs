@@ -18,9 +18,11 @@ use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 
 use super::Result;
-use crate::core::calib::camera::Camera;
 use crate::core::chain::{Chain, Convention, Joint, JointKind};
 use crate::core::pose::{Pose, PoseParts};
+use crate::session::cameras::{
+    Camera, FisheyeLens, FlatPort, Lens, PinholeLens, RefractiveIndex, SessionCamera, ThesisLens,
+};
 
 /// The JSON text of a `T` as it stands in a column: made from a `T`, read
 /// back as one, or passed on as text without parsing it.
@@ -156,24 +158,242 @@ impl StoredRobot {
     }
 }
 
-/// A pinhole camera fixed in the workspace, its pose in E_b as given.
+/// A camera fixed in the workspace as given: the thesis' model (`model`
+/// absent or `thesis`: `focal_length`, `scale`, `principal_point`), or
+/// OpenCV's pinhole or fisheye model (`matrix`, `distortion`) with an
+/// optional flat `port`; its pose in E_b (absent only where a calibration
+/// starts it from the samples) and the size of its images. Members are
+/// written in this order and only when given, except a thesis camera's
+/// `principal_point` (always written, as before v1.2).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct StoredCamera {
-    pub focal_length: f64,
-    pub scale: [f64; 2],
-    #[serde(default)]
-    pub principal_point: [f64; 2],
-    pub pose: StoredPose,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub model: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub focal_length: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub scale: Option<[f64; 2]>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub principal_point: Option<[f64; 2]>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub matrix: Option<[[f64; 3]; 3]>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub distortion: Option<Vec<f64>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pose: Option<StoredPose>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub port: Option<StoredPort>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub image_size: Option<[f64; 2]>,
+}
+
+/// A flat port as given (camera coordinates, mm).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StoredPort {
+    /// `flat`.
+    #[serde(rename = "type")]
+    pub kind: String,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub normal: Option<[f64; 3]>,
+    pub distance: f64,
+    pub thickness: f64,
+    pub refractive_index: StoredIndices,
+}
+
+/// Refractive indices as given.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct StoredIndices {
+    pub inside: f64,
+    pub glass: f64,
+    pub outside: f64,
+}
+
+fn camera_invalid(member: &str, reason: impl Into<String>) -> crate::core::Error {
+    crate::core::Error::invalid(member, reason)
 }
 
 impl StoredCamera {
-    /// The camera.
-    pub fn camera(&self) -> crate::core::Result<Camera> {
-        Camera::new(
-            self.focal_length,
-            self.scale,
-            self.principal_point,
-            self.pose.0.to_pose("pose")?,
+    /// The model's wire name (`thesis` when absent).
+    pub fn model_name(&self) -> &str {
+        self.model.as_deref().unwrap_or("thesis")
+    }
+
+    /// The camera at its pose (which must be given), checked against its
+    /// model: a member the model does not take is refused by name. Errors
+    /// name the member (`matrix[0][1]`, `port.normal`, `pose`).
+    pub fn camera(&self) -> crate::core::Result<SessionCamera> {
+        let pose = match &self.pose {
+            Some(p) => p.0.to_pose("pose")?,
+            None => return Err(camera_invalid("pose", "is required")),
+        };
+        self.camera_at(pose)
+    }
+
+    /// [`StoredCamera::camera`] at `pose` (its own `pose` is not read).
+    pub fn camera_at(&self, pose: Pose) -> crate::core::Result<SessionCamera> {
+        let refuse = |model: &str, members: &[(&str, bool)]| -> crate::core::Result<()> {
+            match members.iter().find(|(_, given)| *given) {
+                Some((name, _)) => Err(camera_invalid(
+                    name,
+                    format!("is not a member of the {model} camera model"),
+                )),
+                None => Ok(()),
+            }
+        };
+        let (lens, port): (Lens, Option<FlatPort>) = match self.model_name() {
+            "thesis" => {
+                refuse(
+                    "thesis",
+                    &[
+                        ("matrix", self.matrix.is_some()),
+                        ("distortion", self.distortion.is_some()),
+                        ("port", self.port.is_some()),
+                    ],
+                )?;
+                let focal_length = self
+                    .focal_length
+                    .ok_or_else(|| camera_invalid("focal_length", "is required"))?;
+                let scale = self
+                    .scale
+                    .ok_or_else(|| camera_invalid("scale", "is required"))?;
+                let lens = ThesisLens {
+                    focal_length,
+                    scale,
+                    principal_point: self.principal_point.unwrap_or([0.0, 0.0]),
+                };
+                (lens.into(), None)
+            }
+            model @ ("pinhole" | "fisheye") => {
+                refuse(
+                    model,
+                    &[
+                        ("focal_length", self.focal_length.is_some()),
+                        ("scale", self.scale.is_some()),
+                        ("principal_point", self.principal_point.is_some()),
+                    ],
+                )?;
+                let m = self
+                    .matrix
+                    .as_ref()
+                    .ok_or_else(|| camera_invalid("matrix", "is required"))?;
+                if m[0][1] != 0.0 {
+                    return Err(camera_invalid(
+                        "matrix[0][1]",
+                        "the skew must be 0 (OpenCV's projection has none)",
+                    ));
+                }
+                if m[1][0] != 0.0 || m[2] != [0.0, 0.0, 1.0] {
+                    return Err(camera_invalid(
+                        "matrix",
+                        "must be [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]",
+                    ));
+                }
+                let (fx, fy, cx, cy) = (m[0][0], m[1][1], m[0][2], m[1][2]);
+                let d = self.distortion.clone().unwrap_or_default();
+                let lens: Lens = if model == "pinhole" {
+                    PinholeLens::new(fx, fy, cx, cy, &d)?.into()
+                } else {
+                    if self.distortion.is_none() {
+                        return Err(camera_invalid("distortion", "is required (k1 k2 k3 k4)"));
+                    }
+                    FisheyeLens::new(fx, fy, cx, cy, &d)?.into()
+                };
+                let port = match &self.port {
+                    Some(p) => Some(p.port()?),
+                    None => None,
+                };
+                (lens, port)
+            }
+            other => {
+                return Err(camera_invalid(
+                    "model",
+                    format!("{other:?} is not one of `thesis`, `pinhole`, `fisheye`"),
+                ))
+            }
+        };
+        if let Some([w, h]) = self.image_size {
+            if !(w.is_finite() && h.is_finite() && w > 0.0 && h > 0.0) {
+                return Err(camera_invalid("image_size", "must be two numbers > 0 (px)"));
+            }
+        }
+        Ok(SessionCamera {
+            camera: Camera::with_lens(lens, port, pose)?,
+            image_size: self.image_size,
+        })
+    }
+
+    /// The record of a camera (every member of its model written; the pose
+    /// as position and quaternion), for answers and sessions that keep a
+    /// camera an estimate made.
+    pub fn of(c: &SessionCamera) -> StoredCamera {
+        let p = &c.camera.base_from_camera;
+        let mut out = StoredCamera {
+            model: None,
+            focal_length: None,
+            scale: None,
+            principal_point: None,
+            matrix: None,
+            distortion: None,
+            pose: Some(StoredPose(PoseParts {
+                position: Some(p.position()),
+                quaternion: Some(p.quaternion()),
+                euler_zyz: None,
+                matrix: None,
+            })),
+            port: c.camera.port.as_ref().map(StoredPort::of),
+            image_size: c.image_size,
+        };
+        match &c.camera.lens {
+            Lens::Thesis(t) => {
+                out.focal_length = Some(t.focal_length);
+                out.scale = Some(t.scale);
+                out.principal_point = Some(t.principal_point);
+            }
+            Lens::Pinhole(l) => {
+                out.model = Some("pinhole".into());
+                out.matrix = Some([[l.fx, 0.0, l.cx], [0.0, l.fy, l.cy], [0.0, 0.0, 1.0]]);
+                out.distortion = Some(l.distortion().to_vec());
+            }
+            Lens::Fisheye(f) => {
+                out.model = Some("fisheye".into());
+                out.matrix = Some([[f.fx, 0.0, f.cx], [0.0, f.fy, f.cy], [0.0, 0.0, 1.0]]);
+                out.distortion = Some(f.k.to_vec());
+            }
+        }
+        out
+    }
+}
+
+impl StoredPort {
+    /// The core's port; errors name `port.…`.
+    pub fn port(&self) -> crate::core::Result<FlatPort> {
+        if self.kind != "flat" {
+            return Err(camera_invalid("port.type", "must be `flat`"));
+        }
+        let r = self.refractive_index;
+        FlatPort::new(
+            nalgebra::Vector3::from(self.normal.unwrap_or([0.0, 0.0, 1.0])),
+            self.distance,
+            self.thickness,
+            RefractiveIndex {
+                inside: r.inside,
+                glass: r.glass,
+                outside: r.outside,
+            },
         )
+    }
+
+    fn of(p: &FlatPort) -> StoredPort {
+        StoredPort {
+            kind: "flat".into(),
+            normal: Some(p.normal.into()),
+            distance: p.distance,
+            thickness: p.thickness,
+            refractive_index: StoredIndices {
+                inside: p.refractive_index.inside,
+                glass: p.refractive_index.glass,
+                outside: p.refractive_index.outside,
+            },
+        }
     }
 }

@@ -572,7 +572,7 @@ fn spec_of(method: Method, grid: usize) -> SessionSpec {
         method,
         chain: crate::core::chain::zebra_zero(),
         grid: (grid > 0).then(|| vec![nalgebra::Vector3::zeros(); grid]),
-        camera: None,
+        cameras: Vec::new(),
     }
 }
 

@@ -11,6 +11,7 @@ use crate::core::{self as numcore};
 
 pub mod acceptance;
 pub mod advice;
+pub mod cameras;
 pub mod estimate;
 pub mod export;
 pub mod methods;
@@ -176,7 +177,10 @@ pub struct SessionSpec {
     /// Grid points in E_b (mm); index k stands as point k's original
     /// measurement.
     pub grid: Option<Vec<Vector3<f64>>>,
-    pub camera: Option<crate::core::calib::camera::Camera>,
+    /// The session's cameras (one for a `camera` session created with
+    /// `camera`, every one of `cameras` otherwise), each with its image
+    /// size when given.
+    pub cameras: Vec<cameras::SessionCamera>,
 }
 
 impl SessionSpec {
@@ -347,7 +351,7 @@ mod tests {
             method: Method::Internal,
             chain: crate::core::chain::zebra_zero(),
             grid: None,
-            camera: None,
+            cameras: Vec::new(),
         }
     }
 

@@ -43,7 +43,10 @@ fn camera_session(seed: u64, joints_sigma: f64, image_sigma: f64) -> (SessionSpe
         method: Method::Camera,
         chain: s.chain.clone(),
         grid: None,
-        camera: Some(cam),
+        cameras: vec![crate::session::cameras::SessionCamera {
+            camera: cam,
+            image_size: None,
+        }],
     };
     (spec, samples)
 }
@@ -136,7 +139,7 @@ fn mean_nees(trials: u64, estimate_of: impl Fn(u64) -> EstimateResult) -> f64 {
 fn the_camera_covariance_carries_the_joint_noise_of_the_touched_points() {
     let (js, is) = (0.002, 0.5);
     let (spec, samples) = camera_session(1, js, is);
-    let cam = spec.camera.unwrap();
+    let cam = spec.cameras[0].camera;
     let dof = spec.chain.dof();
     let e = estimate(&spec, &samples, &weighted(Some(js), is, dof)).unwrap();
     assert_eq!(e.estimator_name(), "weighted");
@@ -301,7 +304,7 @@ fn a_robust_camera_estimate_judges_each_point_by_its_own_noise() {
 fn depth_session(seed: u64, joints_sigma: f64, image_sigma: f64) -> (SessionSpec, Vec<Sample>) {
     let (spec, mut samples) = camera_session(seed, joints_sigma, image_sigma);
     let s = Scenario::thesis().unwrap();
-    let cam = spec.camera.unwrap();
+    let cam = spec.cameras[0].camera;
     for (x, p) in samples.iter_mut().zip(&s.original_points) {
         x.depth = Some(cam.depth(p));
     }
@@ -326,7 +329,7 @@ fn weighted_depth(joints_sigma: Option<f64>, image_sigma: f64, dof: usize) -> Es
 fn the_weighted_depth_variant_carries_both_noises() {
     let (js, is) = (0.002, 0.5);
     let (spec, samples) = depth_session(3, js, is);
-    let cam = spec.camera.unwrap();
+    let cam = spec.cameras[0].camera;
     let dof = spec.chain.dof();
     let e = estimate(&spec, &samples, &weighted_depth(Some(js), is, dof)).unwrap();
     assert_eq!(e.estimator_name(), "weighted");

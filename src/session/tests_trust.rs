@@ -63,7 +63,7 @@ fn pairs_session(grid: Vec<Vector3<f64>>, current: &[Vector3<f64>]) -> (SessionS
         method: Method::Internal,
         chain: zebra_zero(),
         grid: Some(grid),
-        camera: None,
+        cameras: Vec::new(),
     };
     let samples = current
         .iter()
@@ -334,7 +334,7 @@ fn with_a_joint_noise_model_each_pair_is_judged_by_its_own_covariance() {
             method: Method::Internal,
             chain: scenario.chain.clone(),
             grid: Some(grid),
-            camera: None,
+            cameras: Vec::new(),
         };
         let robust = estimate(&spec, &samples, &opts).unwrap();
         let r = robust.robust.as_ref().unwrap();

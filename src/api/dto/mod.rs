@@ -14,6 +14,7 @@ use crate::core::chain::{Chain, Convention, Joint, JointKind};
 use crate::core::pose::{Pose, PoseParts};
 use crate::session::{self, Method};
 
+pub mod camera;
 pub mod cells;
 pub mod exports;
 pub mod motion;
@@ -495,23 +496,7 @@ impl From<MethodDto> for Method {
     }
 }
 
-/// A pinhole camera fixed in the workspace (SPEC §5).
-#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
-#[schema(example = json!({"focal_length": 6.0, "scale": [100.0, 100.0], "principal_point": [0.0, 0.0],
-    "pose": {"position": [1200.0, 0.0, 280.0], "quaternion": [0.5, -0.5, -0.5, 0.5]}}))]
-#[serde(deny_unknown_fields)]
-pub struct CameraDto {
-    /// Focal length f (mm), > 0.
-    pub focal_length: f64,
-    /// Scale factors α1, α2 (px/mm), > 0.
-    pub scale: [f64; 2],
-    /// Principal point (px); `[0, 0]` by default.
-    #[serde(default)]
-    pub principal_point: [f64; 2],
-    /// The camera's pose in E_b (z along the optical axis, x and y along
-    /// the image axes).
-    pub pose: PoseIn,
-}
+pub use camera::CameraDto;
 
 /// `POST /v1/sessions`.
 #[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
@@ -1148,17 +1133,6 @@ impl From<&EstimateRequest> for session::EstimateParams {
     }
 }
 
-impl CameraDto {
-    /// The camera as stored, checked (errors name `field`).
-    pub fn to_stored(&self, field: &str) -> Result<crate::db::StoredCamera, ApiError> {
-        let stored = crate::db::StoredCamera::from(self);
-        stored
-            .camera()
-            .map_err(|e| ApiError::from(e).within(field))?;
-        Ok(stored)
-    }
-}
-
 impl CreateSession {
     /// The session to create, each part checked (errors name the field);
     /// the robot is resolved and the method's own needs checked by
@@ -1186,7 +1160,7 @@ impl CreateSession {
         let camera = self
             .camera
             .as_ref()
-            .map(|c| c.to_stored("camera"))
+            .map(|c| c.to_stored("camera").map(|(stored, _)| stored))
             .transpose()?;
         let acceptance = self
             .acceptance
@@ -1520,28 +1494,6 @@ impl From<&crate::db::StoredRobot> for RobotModel {
     }
 }
 
-impl From<&CameraDto> for crate::db::StoredCamera {
-    fn from(c: &CameraDto) -> Self {
-        crate::db::StoredCamera {
-            focal_length: c.focal_length,
-            scale: c.scale,
-            principal_point: c.principal_point,
-            pose: crate::db::records::StoredPose(c.pose.parts()),
-        }
-    }
-}
-
-impl From<&crate::db::StoredCamera> for CameraDto {
-    fn from(c: &crate::db::StoredCamera) -> Self {
-        CameraDto {
-            focal_length: c.focal_length,
-            scale: c.scale,
-            principal_point: c.principal_point,
-            pose: c.pose.0.into(),
-        }
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use serde_json::json;
@@ -1575,22 +1527,44 @@ mod tests {
             );
             assert_eq!(back.chain().unwrap(), model.to_chain("").unwrap());
         }
-        let camera: CameraDto = serde_json::from_value(json!({
-            "focal_length": 6.0, "scale": [100.0, 100.5],
-            "pose": {"position": [1200.0, 0.0, 280.0], "quaternion": [0.5, -0.5, -0.5, 0.5]}
-        }))
-        .unwrap();
-        let wire = serde_json::to_string(&camera).unwrap();
-        let stored = Stored::new(&StoredCamera::from(&camera)).unwrap();
-        assert_eq!(stored.json(), wire);
-        let back = stored.get("camera").unwrap();
-        assert_eq!(
-            serde_json::to_string(&CameraDto::from(&back)).unwrap(),
-            wire
-        );
-        assert_eq!(
-            back.camera().unwrap(),
-            camera.to_stored("camera").unwrap().camera().unwrap()
-        );
+        // A thesis camera's principal point is written even when not given
+        // (`[0, 0]`, as every release has stored it); other models' members
+        // only when given.
+        for (given, written) in [
+            (
+                json!({"focal_length": 6.0, "scale": [100.0, 100.5],
+                       "pose": {"position": [1200.0, 0.0, 280.0], "quaternion": [0.5, -0.5, -0.5, 0.5]}}),
+                json!({"focal_length": 6.0, "scale": [100.0, 100.5], "principal_point": [0.0, 0.0],
+                       "pose": {"position": [1200.0, 0.0, 280.0], "quaternion": [0.5, -0.5, -0.5, 0.5]}}),
+            ),
+            (
+                json!({"model": "pinhole", "matrix": [[800.0, 0.0, 640.0], [0.0, 790.0, 480.0], [0.0, 0.0, 1.0]],
+                       "distortion": [-0.2, 0.05, 0.001, -0.002, 0.01],
+                       "pose": {"position": [1200.0, 0.0, 280.0], "quaternion": [0.5, -0.5, -0.5, 0.5]},
+                       "port": {"type": "flat", "distance": 20.0, "thickness": 8.0,
+                                "refractive_index": {"inside": 1.0, "glass": 1.49, "outside": 1.333}},
+                       "image_size": [1280.0, 960.0]}),
+                json!({"model": "pinhole", "matrix": [[800.0, 0.0, 640.0], [0.0, 790.0, 480.0], [0.0, 0.0, 1.0]],
+                       "distortion": [-0.2, 0.05, 0.001, -0.002, 0.01],
+                       "pose": {"position": [1200.0, 0.0, 280.0], "quaternion": [0.5, -0.5, -0.5, 0.5]},
+                       "port": {"type": "flat", "distance": 20.0, "thickness": 8.0,
+                                "refractive_index": {"inside": 1.0, "glass": 1.49, "outside": 1.333}},
+                       "image_size": [1280.0, 960.0]}),
+            ),
+        ] {
+            let camera: CameraDto = serde_json::from_value(given).unwrap();
+            // the wire form, in the order of the wire type's members
+            let wire =
+                serde_json::to_string(&serde_json::from_value::<CameraDto>(written).unwrap())
+                    .unwrap();
+            let stored = Stored::new(&StoredCamera::from(&camera)).unwrap();
+            assert_eq!(stored.json(), wire);
+            let back = stored.get("camera").unwrap();
+            assert_eq!(
+                serde_json::to_string(&CameraDto::from(&back)).unwrap(),
+                wire
+            );
+            assert_eq!(back.camera().unwrap(), camera.to_camera("camera").unwrap());
+        }
     }
 }

@@ -35,12 +35,15 @@ impl MethodModule for Camera {
         "A fixed camera (SPEC §5): image points of the points touched from E_b1"
     }
 
-    fn needs(&self) -> &'static [&'static str] {
-        &["camera"]
+    fn needs(&self) -> &'static [(&'static str, &'static str)] {
+        &[(
+            "camera",
+            r#"{"type": "object", "required": ["pose"], "properties": {"pose": {"type": "object"}}}"#,
+        )]
     }
 
     fn check_session(&self, spec: &SessionSpec) -> Result<()> {
-        if spec.camera.is_none() {
+        if spec.cameras.is_empty() {
             return Err(Error::invalid(
                 "camera",
                 "is required for sessions of method `camera`",
@@ -119,7 +122,9 @@ impl<'o> ImageObservations<'o> {
         opts: &'o EstimateOptions,
     ) -> Result<ImageObservations<'o>> {
         let cam: FixedCamera = spec
-            .camera
+            .cameras
+            .first()
+            .map(|c| c.camera)
             .ok_or_else(|| Error::invalid("camera", "a camera session needs a camera"))?;
         let latest = spec.latest(samples);
         let mut labels = Vec::new();

@@ -49,10 +49,11 @@ pub trait MethodModule: Send + Sync + 'static {
     /// One line for people (the OpenAPI description of the method).
     fn summary(&self) -> &'static str;
 
-    /// The members of the session-creation request this method needs
-    /// (`camera`), for the OpenAPI document; [`MethodModule::check_session`]
-    /// refuses a session without them.
-    fn needs(&self) -> &'static [&'static str] {
+    /// The members of the session-creation request this method needs, each
+    /// with the JSON Schema it must meet (`camera` with its `pose`), for
+    /// the OpenAPI document; [`MethodModule::check_session`] refuses a
+    /// session without them.
+    fn needs(&self) -> &'static [(&'static str, &'static str)] {
         &[]
     }
 
