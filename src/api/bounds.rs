@@ -42,6 +42,8 @@ pub enum Rule {
     ExclusiveMin(f64),
     /// `maximum`.
     Max(f64),
+    /// `exclusiveMaximum`.
+    ExclusiveMax(f64),
     /// `uniqueItems`.
     Unique,
     /// `pattern`.
@@ -545,6 +547,7 @@ fn set(s: &mut Schema, rule: Rule) -> bool {
         (Schema::Object(o), Min(v)) => o.minimum = number(v),
         (Schema::Object(o), ExclusiveMin(v)) => o.exclusive_minimum = number(v),
         (Schema::Object(o), Max(v)) => o.maximum = number(v),
+        (Schema::Object(o), ExclusiveMax(v)) => o.exclusive_maximum = number(v),
         (Schema::Object(o), Pattern(p)) => o.pattern = Some(p.to_string()),
         (s, AlsoMade(make)) => return also(s, &make()),
         (s, Also(json)) => return also(s, json),

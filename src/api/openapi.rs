@@ -59,7 +59,7 @@ use super::{
         CartesianRequest, CartesianResponse, PlannedTrajectory, ReplanRequest, ReplanResponse,
         EstimateSummary, EstimateList,
         TransformFormatDto, ExportFrameDto, TrajectoryFormatDto, TransformExport,
-        OutlierDto, ValidationDto, WeakestDto, WeakPositionDto, WeakRotationDto, RejectionDto, AcceptanceDto,
+        OutlierDto, ModelCheckDto, ModelPatternDto, ValidationDto, WeakestDto, WeakPositionDto, WeakRotationDto, RejectionDto, AcceptanceDto,
         AdviceRequest, AdviceResponse, SuggestionDto, PredictedStdDto,
         SessionPoints, PointPair, OriginalSource,
         CreateCell, CellOut, CellList, CreateToken, TokenCreated, TokenScopeDto,

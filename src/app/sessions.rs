@@ -259,8 +259,9 @@ pub async fn estimate(
     render: impl FnOnce(&str, i64, &EstimateResult, &[Rejection]) -> Result<String>,
 ) -> Result<String> {
     let fixed = fixed_of(app, id).await?;
-    let opts = params.resolve(&fixed.spec)?;
     let acceptance = fixed.acceptance.unwrap_or_default();
+    let mut opts = params.resolve(&fixed.spec)?;
+    opts.model_significance = acceptance.model_significance();
     // The estimators use the latest sample of each point and frame
     // (`SessionSpec::latest`): read only those, in one query.
     let samples = app.db.latest_samples(id).await?;

@@ -171,6 +171,8 @@ struct AcceptanceRow {
     max_condition_number: Option<f64>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     min_points: Option<usize>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    min_model_p: Option<f64>,
 }
 
 impl From<AcceptanceRow> for Acceptance {
@@ -181,6 +183,7 @@ impl From<AcceptanceRow> for Acceptance {
             max_rotation_std: a.max_rotation_std,
             max_condition_number: a.max_condition_number,
             min_points: a.min_points,
+            min_model_p: a.min_model_p,
         }
     }
 }
@@ -192,6 +195,7 @@ fn acceptance_json(a: &Acceptance) -> String {
         max_rotation_std: a.max_rotation_std,
         max_condition_number: a.max_condition_number,
         min_points: a.min_points,
+        min_model_p: a.min_model_p,
     })
     .unwrap_or_default()
 }

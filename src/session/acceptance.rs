@@ -17,7 +17,14 @@ pub struct Acceptance {
     pub max_condition_number: Option<f64>,
     /// Fewest points used.
     pub min_points: Option<usize>,
+    /// Smallest p-value of the model check (API "Model check"); when not
+    /// set, [`DEFAULT_MIN_MODEL_P`] for every estimate made with a noise
+    /// model, none otherwise.
+    pub min_model_p: Option<f64>,
 }
+
+/// The significance of the model check when the criteria do not set one.
+pub const DEFAULT_MIN_MODEL_P: f64 = crate::core::calib::model_check::DEFAULT_SIGNIFICANCE;
 
 /// A criterion an estimate failed.
 #[derive(Debug, Clone, PartialEq)]
@@ -33,12 +40,13 @@ pub struct Rejection {
 
 /// Wire names of the criteria, in the order [`Acceptance::judge`] checks
 /// them.
-pub const CRITERIA: [&str; 5] = [
+pub const CRITERIA: [&str; 6] = [
     "max_residual_rms",
     "max_position_std",
     "max_rotation_std",
     "max_condition_number",
     "min_points",
+    "min_model_p",
 ];
 
 /// The criterion of a wire name (for reading stored rejections back).
@@ -50,6 +58,12 @@ impl Acceptance {
     /// Whether no criterion is set.
     pub fn is_empty(&self) -> bool {
         *self == Acceptance::default()
+    }
+
+    /// The significance the model check runs at: the criterion, or the
+    /// default.
+    pub fn model_significance(&self) -> f64 {
+        self.min_model_p.unwrap_or(DEFAULT_MIN_MODEL_P)
     }
 
     /// The criteria `r` fails, in the order of the fields; empty when it is
@@ -102,6 +116,27 @@ impl Acceptance {
                     value: Some(r.points_used() as f64),
                 });
             }
+        }
+        // the model check: at the criterion's level, or the default's when
+        // a noise model made one; an explicit criterion without a model
+        // check (no noise model) fails, as a maximum without a value does
+        match (&r.model_check, self.min_model_p) {
+            (Some(mc), limit) => {
+                let limit = limit.unwrap_or(DEFAULT_MIN_MODEL_P);
+                if !(mc.p_value >= limit) {
+                    out.push(Rejection {
+                        criterion: "min_model_p",
+                        limit,
+                        value: Some(mc.p_value),
+                    });
+                }
+            }
+            (None, Some(limit)) => out.push(Rejection {
+                criterion: "min_model_p",
+                limit,
+                value: None,
+            }),
+            (None, None) => {}
         }
         out
     }

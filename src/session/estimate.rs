@@ -9,6 +9,7 @@
 
 use nalgebra::Matrix3;
 
+pub use crate::core::calib::model_check::{ModelCheck, Pattern as ModelPattern};
 use crate::core::calib::points::{self, Parameterization, Quality, Solver};
 use crate::core::calib::robust;
 use crate::core::calib::validation;
@@ -95,7 +96,7 @@ pub struct NoiseModel {
 }
 
 /// Options of an estimate.
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone)]
 pub struct EstimateOptions {
     pub points: points::Options,
     pub estimator: Estimator,
@@ -107,6 +108,24 @@ pub struct EstimateOptions {
     pub robust: Option<RobustSettings>,
     /// Point labels left out of any estimator.
     pub exclude: Vec<i64>,
+    /// The significance of the model check (the session's `min_model_p`,
+    /// or the default).
+    pub model_significance: f64,
+}
+
+impl Default for EstimateOptions {
+    fn default() -> Self {
+        EstimateOptions {
+            points: Default::default(),
+            estimator: Default::default(),
+            noise: None,
+            camera_variant: Default::default(),
+            velocity: Default::default(),
+            robust: None,
+            exclude: Vec::new(),
+            model_significance: crate::session::acceptance::DEFAULT_MIN_MODEL_P,
+        }
+    }
 }
 
 /// Method 1 run alongside a camera estimate, and how far the two disagree.
@@ -213,6 +232,9 @@ pub struct EstimateResult {
     pub weakest: Option<Weakest>,
     pub camera: Option<CameraReport>,
     pub velocity: Option<VelocityReport>,
+    /// The model check of a fit made with a noise model (API "Model
+    /// check"); `None` without one.
+    pub model_check: Option<ModelCheck>,
 }
 
 impl EstimateResult {
@@ -353,6 +375,20 @@ pub(crate) trait Observations {
     /// method-1 cross-check).
     fn finish(&self, spec: &SessionSpec, samples: &[Sample], fit: &mut Fit) {
         let _ = (spec, samples, fit);
+    }
+
+    /// The model check of the fit `pose` on the points `fitted` against the
+    /// declared noise, at `significance`; `None` when the fit was made
+    /// without a noise model.
+    fn model_check(
+        &self,
+        spec: &SessionSpec,
+        pose: &Pose,
+        fitted: &[usize],
+        significance: f64,
+    ) -> Option<crate::core::Result<ModelCheck>> {
+        let _ = (spec, pose, fitted, significance);
+        None
     }
 }
 
@@ -559,6 +595,9 @@ pub(crate) fn run(
         .as_ref()
         .and_then(|q| weakest::weakest(&q.covariance));
     let (solver, parameterization) = obs.solver();
+    let model_check = obs
+        .model_check(spec, &fit.pose, &fitted, opts.model_significance)
+        .transpose()?;
     obs.finish(spec, samples, &mut fit);
     Ok(EstimateResult {
         method,
@@ -575,6 +614,7 @@ pub(crate) fn run(
         weakest,
         camera: fit.camera,
         velocity: fit.velocity,
+        model_check,
     })
 }
 

@@ -229,6 +229,7 @@ impl EstimateParams {
             velocity,
             robust,
             exclude,
+            model_significance: crate::session::acceptance::DEFAULT_MIN_MODEL_P,
         };
         spec.method.module().check_options(&opts)?;
         Ok(opts)

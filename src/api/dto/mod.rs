@@ -1009,8 +1009,12 @@ pub struct EstimateResponse {
     /// without a covariance.
     #[serde(default)]
     pub weakest: Option<trust::WeakestDto>,
+    /// With a noise model: the model check of the fit against it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub model_check: Option<trust::ModelCheckDto>,
     /// Whether the estimate meets the session's acceptance criteria (true
-    /// without criteria).
+    /// without criteria; with a noise model, the model check's
+    /// `min_model_p`, 0.001 by default, is one).
     #[serde(default = "accepted_default")]
     pub accepted: bool,
     /// The criteria it fails.
@@ -1294,8 +1298,12 @@ pub fn estimate_out(
                 std: w.rotation.std,
             },
         }),
+        model_check: r.model_check.as_ref().map(ModelCheckDto::from),
         accepted: rejections.is_empty(),
-        rejections: rejections_out(rejections),
+        rejections: rejections_out(
+            rejections,
+            r.model_check.as_ref().map(|m| m.reason.as_str()),
+        ),
     }
 }
 

@@ -65,11 +65,67 @@ pub struct WeakestDto {
 #[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
 pub struct RejectionDto {
     /// `max_residual_rms`, `max_position_std`, `max_rotation_std`,
-    /// `max_condition_number` or `min_points`.
+    /// `max_condition_number`, `min_points` or `min_model_p`.
     pub criterion: String,
     pub limit: f64,
     /// The estimate's value (null when it has none, e.g. no std).
     pub value: Option<f64>,
+    /// `min_model_p`: why the residuals are inconsistent with the declared
+    /// noise, naming the likely cause (the model check's reason).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reason: Option<String>,
+}
+
+/// The model check of an estimate made with a noise model (API "Model
+/// check"): χ² of the whitened residuals (each divided by its predicted
+/// std, as the weighted fit uses them) on dof = scalar residuals −
+/// estimated parameters, its upper-tail p-value, and the structure the
+/// residuals show when it fails.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct ModelCheckDto {
+    pub chi2: f64,
+    pub dof: usize,
+    /// Upper-tail probability of χ² on `dof` (0 where it underflows; see
+    /// `ln_p_value`).
+    pub p_value: f64,
+    /// Natural logarithm of `p_value`, finite where `p_value` underflows.
+    pub ln_p_value: f64,
+    /// `none`, `radial` (growing with the image radius: unmodelled
+    /// distortion), `port` (with the angle to a port's normal: an
+    /// unmodelled port) or `pose-dependent` (with the robot's
+    /// configuration: kinematic error).
+    pub pattern: ModelPatternDto,
+    /// The verdict in words, with the likely cause when it fails.
+    pub reason: String,
+}
+
+/// The structure of a failing fit's residuals.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "kebab-case")]
+pub enum ModelPatternDto {
+    None,
+    Radial,
+    Port,
+    PoseDependent,
+}
+
+impl From<&session::estimate::ModelCheck> for ModelCheckDto {
+    fn from(m: &session::estimate::ModelCheck) -> Self {
+        use session::estimate::ModelPattern as P;
+        ModelCheckDto {
+            chi2: m.chi2,
+            dof: m.dof,
+            p_value: m.p_value,
+            ln_p_value: m.ln_p_value,
+            pattern: match m.pattern {
+                P::None => ModelPatternDto::None,
+                P::Radial => ModelPatternDto::Radial,
+                P::Port => ModelPatternDto::Port,
+                P::PoseDependent => ModelPatternDto::PoseDependent,
+            },
+            reason: m.reason.clone(),
+        }
+    }
 }
 
 /// Largest `min_points` criterion accepted (far beyond any grid).
@@ -99,6 +155,10 @@ pub struct AcceptanceDto {
         deserialize_with = "super::whole::opt"
     )]
     pub min_points: Option<u64>,
+    /// Smallest p-value of the model check, in (0, 1); 0.001 by default
+    /// for every estimate made with a noise model (API "Model check").
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub min_model_p: Option<f64>,
 }
 
 impl AcceptanceDto {
@@ -132,17 +192,36 @@ impl AcceptanceDto {
             max_rotation_std: positive("max_rotation_std", self.max_rotation_std, 0.0)?,
             max_condition_number: positive("max_condition_number", self.max_condition_number, 1.0)?,
             min_points,
+            min_model_p: match self.min_model_p {
+                None => None,
+                Some(p) if p > 0.0 && p < 1.0 => Some(p),
+                Some(_) => {
+                    return Err(ApiError::invalid(
+                        format!("{field}.min_model_p"),
+                        "must be a probability in (0, 1)",
+                    ))
+                }
+            },
         })
     }
 }
 
-/// The rejections of the wire.
-pub fn rejections_out(r: &[session::Rejection]) -> Vec<RejectionDto> {
+/// The rejections of the wire; a `min_model_p` rejection carries the model
+/// check's reason (`model_reason`).
+pub fn rejections_out(r: &[session::Rejection], model_reason: Option<&str>) -> Vec<RejectionDto> {
     r.iter()
         .map(|x| RejectionDto {
             criterion: x.criterion.to_string(),
             limit: x.limit,
             value: x.value,
+            reason: match x.criterion {
+                "min_model_p" => Some(
+                    model_reason
+                        .unwrap_or("no model check: give the estimate a noise model")
+                        .to_string(),
+                ),
+                _ => None,
+            },
         })
         .collect()
 }
@@ -198,6 +277,7 @@ impl From<&Acceptance> for AcceptanceDto {
             max_rotation_std: a.max_rotation_std,
             max_condition_number: a.max_condition_number,
             min_points: a.min_points.map(|n| n as u64),
+            min_model_p: a.min_model_p,
         }
     }
 }

@@ -263,6 +263,7 @@ async fn acceptance_criteria_are_read_back_as_set() {
         max_rotation_std: Some(1e-4),
         max_condition_number: None,
         min_points: Some(4),
+        min_model_p: None,
     };
     for (id, a) in [
         ("ses_none", None),

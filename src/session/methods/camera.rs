@@ -17,7 +17,7 @@ use crate::core::pose::Pose;
 use crate::session::estimate::{
     classify_pairs, kept, pick, points_solver, run, sample_covariance, CameraReport, CameraVariant,
     Classification, Cut, EstimateOptions, EstimateResult, Estimator, Fit, InternalCheck,
-    Observations, RobustSettings,
+    ModelCheck, Observations, RobustSettings,
 };
 use crate::session::{Error, Frame, Method, Result, Sample, SessionSpec};
 
@@ -424,6 +424,42 @@ impl Observations for ImageObservations<'_> {
         }
     }
 
+    fn model_check(
+        &self,
+        spec: &SessionSpec,
+        pose: &Pose,
+        fitted: &[usize],
+        significance: f64,
+    ) -> Option<crate::core::Result<ModelCheck>> {
+        if let Some(wp) = &self.lifted_pairs {
+            // the depth variant's weighted pairs: χ² of the lifted pairs
+            let joints = vec![(None, None); wp.len()];
+            return Some(super::internal::pairs_model_check(
+                spec,
+                wp,
+                &joints,
+                pose,
+                fitted,
+                significance,
+            ));
+        }
+        let sigma = self.image_sigma?;
+        let current = pick(&self.current, fitted);
+        let image = pick(&self.image, fitted);
+        Some(match &self.weighted {
+            // the image noise alone: the check of the PnP estimate, with its
+            // radial and port candidates
+            None => {
+                camera::pnp_model_check(&self.camera, &current, &image, pose, sigma, significance)
+            }
+            // the points' own noise carried into the image too: each
+            // residual whitened by its own covariance
+            Some(pts) => {
+                image_model_check(&self.camera, &pick(pts, fitted), pose, sigma, significance)
+            }
+        })
+    }
+
     fn estimator(&self, named: Estimator) -> Estimator {
         match (&self.lifted, &self.lifted_pairs) {
             (Some(_), None) => Estimator::LeastSquares,
@@ -457,4 +493,72 @@ impl Observations for ImageObservations<'_> {
         }
         fit.camera = Some(c);
     }
+}
+
+/// The model check of a weighted PnP fit whose points carry their own
+/// noise: each image residual whitened by `C_i = σ² I + H_i R Σ_i Rᵀ H_iᵀ`
+/// (as the weighted fit uses it), the pose Jacobian alike, dof `2n − 6`,
+/// and the radial and port candidates whitened the same way.
+fn image_model_check(
+    camera: &FixedCamera,
+    pts: &[weighted::ImagePoint],
+    pose: &Pose,
+    sigma: f64,
+    significance: f64,
+) -> crate::core::Result<ModelCheck> {
+    use crate::core::calib::camera::check::{camera_candidates, Fitted, Row};
+    use crate::core::calib::model_check::{self, Evidence};
+    use crate::core::rotation::skew;
+    use nalgebra::{DMatrix, DVector, Matrix2};
+    let n = pts.len();
+    let mut res = DVector::zeros(2 * n);
+    let mut jac = DMatrix::zeros(2 * n, 6);
+    let mut whiten = Vec::with_capacity(n);
+    let mut rows = Vec::with_capacity(n);
+    let cb = camera.camera_from_base();
+    for (i, p) in pts.iter().enumerate() {
+        let (r, c) = weighted::image_residual(camera, p, pose, sigma)?;
+        let l = c.cholesky().ok_or_else(|| {
+            crate::core::Error::singular_at(
+                format!("image point {i}: its covariance is not positive definite"),
+                i,
+            )
+        })?;
+        let w: Matrix2<f64> = l
+            .l()
+            .solve_lower_triangular(&Matrix2::identity())
+            .ok_or_else(|| {
+                crate::core::Error::singular_at(format!("image point {i}: no whitening"), i)
+            })?;
+        let pb = pose.transform_point(&p.current);
+        let (_, h) = camera.project_with_jacobian(&pb)?;
+        let rc = pose.rotation * p.current;
+        let jp = w * h;
+        let jr = -(w * h * skew(&rc));
+        let rw = w * r;
+        for k in 0..2 {
+            res[2 * i + k] = rw[k];
+            for c in 0..3 {
+                jac[(2 * i + k, c)] = jp[(k, c)];
+                jac[(2 * i + k, 3 + c)] = jr[(k, c)];
+            }
+        }
+        whiten.push(w);
+        rows.push(Row {
+            camera: 0,
+            pc: cb.transform_point(&pb),
+        });
+    }
+    // the candidates' columns in pixels (σ = 1), whitened per point
+    let mut candidates =
+        camera_candidates(std::slice::from_ref(camera), &rows, 1.0, Fitted::default())?;
+    for c in &mut candidates {
+        if let Evidence::Columns { columns, .. } = &mut c.evidence {
+            for (i, w) in whiten.iter().enumerate() {
+                let block = w * columns.rows(2 * i, 2);
+                columns.rows_mut(2 * i, 2).copy_from(&block);
+            }
+        }
+    }
+    model_check::check(&res, &jac, &candidates, significance)
 }

@@ -14,7 +14,7 @@ use crate::core::pose::Pose;
 use crate::session::advice::{self, Advice, AdviceRequest};
 use crate::session::estimate::{
     classify_pairs, kept, pairs_for, pick, points_solver, run, weighted_pairs, Classification,
-    EstimateOptions, EstimateResult, Estimator, Fit, Observations, RobustSettings,
+    EstimateOptions, EstimateResult, Estimator, Fit, ModelCheck, Observations, RobustSettings,
 };
 use crate::session::{Error, Method, Pairs, Result, Sample, SessionSpec};
 
@@ -73,6 +73,9 @@ struct PairObservations<'o> {
     /// for the robust classification
     /// ([`crate::core::calib::robust::shape`]).
     shapes: Option<Vec<WeightedPair>>,
+    /// The joint readings of each pair's original and current sample, if
+    /// read by joints (for the model check's kinematic candidate).
+    joints: Vec<(Option<Vec<f64>>, Option<Vec<f64>>)>,
     opts: &'o EstimateOptions,
 }
 
@@ -104,7 +107,18 @@ impl<'o> PairObservations<'o> {
                 "every point is excluded",
             )));
         }
+        let joints: Vec<_> = (0..pairs.labels.len())
+            .map(|i| {
+                (
+                    pairs.original_sample[i]
+                        .as_ref()
+                        .and_then(|s| s.joints.clone()),
+                    pairs.current_sample[i].joints.clone(),
+                )
+            })
+            .collect();
         Ok(PairObservations {
+            joints: pick(&joints, &keep),
             labels: pick(&pairs.labels, &keep),
             original: pick(&pairs.original, &keep),
             current: pick(&pairs.current, &keep),
@@ -163,6 +177,101 @@ impl Observations for PairObservations<'_> {
     fn own_sigmas(&self, pose: &Pose) -> Option<Vec<f64>> {
         weighted::mahalanobis(self.weighted.as_deref()?, pose).ok()
     }
+
+    fn model_check(
+        &self,
+        spec: &SessionSpec,
+        pose: &Pose,
+        fitted: &[usize],
+        significance: f64,
+    ) -> Option<crate::core::Result<ModelCheck>> {
+        let wp = self.weighted.as_ref()?;
+        Some(pairs_model_check(
+            spec,
+            wp,
+            &self.joints,
+            pose,
+            fitted,
+            significance,
+        ))
+    }
+}
+
+/// The model check of a fit of weighted pairs: each pair's residual
+/// `λ − P − R c` whitened by its covariance (`Σ_λ + R Σ_c Rᵀ`), the
+/// Jacobian of the six pose parameters whitened alike, dof `3n − 6`; and,
+/// where the pairs were read by joints, the candidate of a kinematic error
+/// (the columns of the robot's identification Jacobian, `∂λ/∂φ − R ∂c/∂φ`
+/// over its DH parameters and tool point): residuals that follow the
+/// robot's configuration.
+pub(crate) fn pairs_model_check(
+    spec: &SessionSpec,
+    pairs: &[WeightedPair],
+    joints: &[(Option<Vec<f64>>, Option<Vec<f64>>)],
+    pose: &Pose,
+    fitted: &[usize],
+    significance: f64,
+) -> crate::core::Result<ModelCheck> {
+    use crate::core::calib::model_check::{self, Candidate, Evidence, Pattern};
+    use crate::core::rotation::skew;
+    use nalgebra::{DMatrix, DVector, Matrix3xX};
+    let r = pose.rotation;
+    let n = fitted.len();
+    let params = spec.chain.identification_parameters().len();
+    let mut res = DVector::zeros(3 * n);
+    let mut jac = DMatrix::zeros(3 * n, 6);
+    let mut kin = DMatrix::zeros(3 * n, params);
+    let mut any_joints = false;
+    let mut ident = Matrix3xX::zeros(params);
+    for (row, &i) in fitted.iter().enumerate() {
+        let p = &pairs[i];
+        let w = weighted::whitening(i, p, &r)?;
+        let f = p.original - pose.transform_point(&p.current);
+        let rc = r * p.current;
+        let rw = w * f;
+        let jw = [w * -Matrix3::identity(), w * skew(&rc)];
+        for k in 0..3 {
+            res[3 * row + k] = rw[k];
+            for c in 0..3 {
+                jac[(3 * row + k, c)] = jw[0][(k, c)];
+                jac[(3 * row + k, 3 + c)] = jw[1][(k, c)];
+            }
+        }
+        // ∂f/∂φ = ∂λ/∂φ − R ∂c/∂φ, for the samples read by joints
+        let mut d = nalgebra::Matrix3xX::zeros(params);
+        if let Some(q) = &joints[i].0 {
+            spec.chain
+                .tool_position_and_identification_jacobian(q, &mut ident);
+            d += &ident;
+            any_joints = true;
+        }
+        if let Some(q) = &joints[i].1 {
+            spec.chain
+                .tool_position_and_identification_jacobian(q, &mut ident);
+            d -= r * &ident;
+            any_joints = true;
+        }
+        let dw = w * d;
+        for k in 0..3 {
+            for c in 0..params {
+                kin[(3 * row + k, c)] = dw[(k, c)];
+            }
+        }
+    }
+    let candidates = if any_joints {
+        vec![Candidate {
+            pattern: Pattern::PoseDependent,
+            evidence: Evidence::Columns {
+                columns: kin,
+                nonnegative: false,
+            },
+            what: "errors of the robot's kinematic parameters (a, α, d, offset of each joint, its tool point)".into(),
+            cause: "The residuals follow the robot's configuration: its kinematic model is off (calibrate it with a `kinematic` session and use the model that returns)".into(),
+        }]
+    } else {
+        Vec::new()
+    };
+    model_check::check(&res, &jac, &candidates, significance)
 }
 
 /// Each pair's noise shape for the robust classification without a noise
