@@ -63,6 +63,7 @@
 
 pub mod advice;
 pub mod analysis;
+pub mod check;
 #[cfg(test)]
 mod tests;
 
