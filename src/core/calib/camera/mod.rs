@@ -67,14 +67,44 @@
 //! - [`search`]: the start strategy, the best pick, [`estimate_pnp`] and
 //!   [`estimate_lifted`].
 
+pub mod calibrate;
+pub mod check;
+pub mod fisheye;
+pub mod lens;
+pub(crate) mod lm;
 pub mod model;
+pub mod multi;
+pub mod pinhole;
+pub mod port;
 pub mod refine;
+#[cfg(test)]
+mod scenes;
 pub mod search;
 pub mod starts;
 #[cfg(test)]
 mod tests;
+#[cfg(test)]
+mod tests_calibrate;
+#[cfg(test)]
+mod tests_check;
+#[cfg(test)]
+mod tests_models;
+#[cfg(test)]
+mod tests_pnp;
+pub mod thesis;
 
-pub use model::{Camera, MIN_DEPTH_MM};
+pub use calibrate::{
+    calibrate_cameras, CalibrationCamera, CalibrationOptions, CalibrationSample, CameraCalibration,
+    LeaveOneOut, Naming, Refine,
+};
+pub use check::{multi_pnp_model_check, pnp_model_check};
+pub use lens::{
+    FisheyeLens, Lens, LensModel, ParameterJacobian, PinholeLens, ThesisLens, MAX_LENS_PARAMETERS,
+    MIN_DEPTH_MM,
+};
+pub use model::{Camera, CameraDerivatives};
+pub use multi::{estimate_pnp_multi, MultiCameraEstimate, View};
+pub use port::{FlatPort, Ray, RefractiveIndex};
 pub use search::{
     estimate_lifted, estimate_pnp, Alternative, CameraEstimate, CameraOptions,
     AMBIGUITY_COST_RATIO, COPLANAR_RATIO, DEFAULT_TOLERANCE,
