@@ -217,12 +217,31 @@ async fn empty_and_missing_samples() {
 async fn non_finite_and_huge_numbers() {
     let srv = Server::start();
     let id = grid_session(&srv).await;
-    // JSON has no NaN or infinity; 1e999 overflows f64 and serde refuses it.
-    for raw in [
-        r#"{"frame": "current", "samples": [{"point": 0, "joints": [1e999, 0, 0, 0, 0, 0]}]}"#,
-        r#"{"frame": "current", "samples": [{"point": 0, "position": [0, -1e999, 0]}]}"#,
-        r#"{"frame": "current", "samples": [{"point": 0, "position": [NaN, 0, 0]}]}"#,
-        r#"{"frame": "current", "samples": [{"point": 0, "position": [Infinity, 0, 0]}]}"#,
+    // JSON has no NaN or infinity, and 1e999 overflows f64: serde refuses
+    // them. The tokens NaN and Infinity (JavaScript's and Python's `json`
+    // write them) are named at their field; other bad numbers are
+    // malformed JSON.
+    for (raw, field) in [
+        (
+            r#"{"frame": "current", "samples": [{"point": 0, "joints": [1e999, 0, 0, 0, 0, 0]}]}"#,
+            None,
+        ),
+        (
+            r#"{"frame": "current", "samples": [{"point": 0, "position": [0, -1e999, 0]}]}"#,
+            None,
+        ),
+        (
+            r#"{"frame": "current", "samples": [{"point": 0, "position": [NaN, 0, 0]}]}"#,
+            Some("samples[0].position[0]"),
+        ),
+        (
+            r#"{"frame": "current", "samples": [{"point": 0, "position": [0, 0, Infinity]}]}"#,
+            Some("samples[0].position[2]"),
+        ),
+        (
+            r#"{"frame": "current", "samples": [{"point": 0, "position": [0, 0, NaNa]}]}"#,
+            None,
+        ),
     ] {
         let r = srv
             .send(
@@ -232,7 +251,14 @@ async fn non_finite_and_huge_numbers() {
                 &[],
             )
             .await;
-        expect_problem(&r, 400, "malformed_json");
+        match field {
+            Some(f) => {
+                expect_invalid(&r, f);
+            }
+            None => {
+                expect_problem(&r, 400, "malformed_json");
+            }
+        }
     }
     let r = srv
         .post_raw(

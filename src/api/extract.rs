@@ -81,7 +81,18 @@ pub fn parse_json<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, ApiError> {
                 c => c,
             };
             match category {
-                Category::Syntax | Category::Eof | Category::Io => {
+                Category::Syntax => match non_finite_token(bytes, inner.line(), inner.column()) {
+                    // not JSON, but what a client writing NaN or infinity
+                    // meant is clear: name the field
+                    Some(token) if path != "." => Err(ApiError::invalid(
+                        path,
+                        format!(
+                            "{token} is not a number JSON can carry: every value must be a finite number"
+                        ),
+                    )),
+                    _ => Err(ApiError::MalformedJson(format!("invalid JSON: {inner}"))),
+                },
+                Category::Eof | Category::Io => {
                     Err(ApiError::MalformedJson(format!("invalid JSON: {inner}")))
                 }
                 Category::Data => {
@@ -119,6 +130,36 @@ pub fn parse_json<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, ApiError> {
             }
         }
     }
+}
+
+/// The non-finite token (`NaN`, `Infinity`, `-Infinity`, as JavaScript
+/// and Python's `json` write them) at a syntax error's position (line and
+/// column, 1-based, as serde_json reports them), if one starts there.
+fn non_finite_token(bytes: &[u8], line: usize, column: usize) -> Option<&'static str> {
+    let mut start = 0;
+    if line > 1 {
+        let mut seen = 1;
+        for (i, b) in bytes.iter().enumerate() {
+            if *b == b'\n' {
+                seen += 1;
+                if seen == line {
+                    start = i + 1;
+                    break;
+                }
+            }
+        }
+    }
+    let at = start + column.saturating_sub(1);
+    // serde_json points at the token's first byte, or just past a sign
+    (at.saturating_sub(2)..=at).find_map(|p| {
+        let rest = bytes.get(p..)?;
+        ["-Infinity", "Infinity", "NaN"].into_iter().find(|t| {
+            rest.starts_with(t.as_bytes())
+                && !rest
+                    .get(t.len())
+                    .is_some_and(|b| b.is_ascii_alphanumeric() || *b == b'_')
+        })
+    })
 }
 
 /// The member named by serde's "unknown field `x`, expected ..." message.
@@ -290,6 +331,42 @@ mod tests {
             parse_json::<Outer>(b"{\"samples\": ["),
             Err(ApiError::MalformedJson(_))
         ));
+        // NaN and infinities, as JavaScript and Python write them: named
+        for (body, want) in [
+            (
+                &br#"{"samples": [{"joints": [1, NaN]}]}"#[..],
+                "samples[0].joints[1]",
+            ),
+            (
+                &b"{\"samples\": [{\"joints\": [1]},\n {\"joints\": [Infinity]}]}"[..],
+                "samples[1].joints[0]",
+            ),
+            (
+                &br#"{"samples": [{"joints": [-Infinity, 2]}]}"#[..],
+                "samples[0].joints[0]",
+            ),
+        ] {
+            match parse_json::<Outer>(body) {
+                Err(ApiError::Invalid { field, reason }) => {
+                    assert_eq!(field, want, "{reason}");
+                    assert!(reason.contains("finite"), "{reason}");
+                }
+                other => panic!("{}: {other:?}", String::from_utf8_lossy(body)),
+            }
+        }
+        // other syntax errors stay malformed
+        for body in [
+            &br#"{"samples": [{"joints": [1, Nope]}]}"#[..],
+            br#"{"samples": [{"joints": [1,]}]}"#,
+            br#"{"samples": [{"joints": [1, NaNo]}]}"#,
+            b"NaN",
+        ] {
+            assert!(
+                matches!(parse_json::<Outer>(body), Err(ApiError::MalformedJson(_))),
+                "{}",
+                String::from_utf8_lossy(body)
+            );
+        }
     }
 
     #[test]
