@@ -173,6 +173,12 @@ pub const BOUNDS: &[Bound] = &[
         Max(session::MAX_COORDINATE_MM),
     ),
     b("CreateSession", "", AlsoMade(members_each_method_needs)),
+    b("CreateSession", "refine", Items(1, super::dto::MAX_REFINE)),
+    b(
+        "CreateSession",
+        "refine/[]",
+        Length(1, super::dto::MAX_REFINE_NAME),
+    ),
     b("CameraDto", "focal_length", ExclusiveMin(0.0)),
     b("CameraDto", "scale", Items(2, 2)),
     b("CameraDto", "scale/[]", ExclusiveMin(0.0)),
@@ -187,17 +193,21 @@ pub const BOUNDS: &[Bound] = &[
         "min_points",
         Max(super::dto::trust::MAX_MIN_POINTS as f64),
     ),
+    b("AcceptanceDto", "min_model_p", ExclusiveMin(0.0)),
+    b("AcceptanceDto", "min_model_p", Max(1.0)),
     // measurements
     b(
         "MeasurementBatch",
         "samples",
         Items(1, app::sessions::MAX_BATCH_SAMPLES),
     ),
+    // `joints`, `position` or both (both: kinematic sessions; which a
+    // session takes is its method's, a data-dependent refusal)
     b(
         "SampleDto",
         "",
         Also(
-            r#"{"oneOf": [{"type": "object", "required": ["joints"], "properties": {"joints": {"type": "array"}}}, {"type": "object", "required": ["position"], "properties": {"position": {"type": "array"}}}]}"#,
+            r#"{"anyOf": [{"type": "object", "required": ["joints"], "properties": {"joints": {"type": "array"}}}, {"type": "object", "required": ["position"], "properties": {"position": {"type": "array"}}}]}"#,
         ),
     ),
     b(
@@ -225,6 +235,7 @@ pub const BOUNDS: &[Bound] = &[
     b("EstimateRequest", "tolerance", ExclusiveMin(0.0)),
     b("EstimateRequest", "outlier_threshold", ExclusiveMin(0.0)),
     b("EstimateRequest", "exclude", Unique),
+    b("EstimateRequest", "validation", Unique),
     b(
         "EstimateRequest",
         "",
@@ -284,22 +295,39 @@ pub const BOUNDS: &[Bound] = &[
     b("ReplanRequest", "seed", Items(1, MAX_JOINTS)),
     // advice
     b(
-        "AdviceRequest",
+        "PointAdviceRequest",
         "candidates",
         Items(1, app::advice::MAX_CANDIDATES),
     ),
-    b("AdviceRequest", "candidates/[]", Items(3, 3)),
+    b("PointAdviceRequest", "candidates/[]", Items(3, 3)),
     b(
-        "AdviceRequest",
+        "PointAdviceRequest",
         "candidates/[]/[]",
         Min(-session::MAX_COORDINATE_MM),
     ),
     b(
-        "AdviceRequest",
+        "PointAdviceRequest",
         "candidates/[]/[]",
         Max(session::MAX_COORDINATE_MM),
     ),
-    b("AdviceRequest", "count", Min(1.0)),
+    b("PointAdviceRequest", "count", Min(1.0)),
+    b(
+        "JointAdviceRequest",
+        "candidates",
+        Items(1, app::advice::MAX_CANDIDATES),
+    ),
+    b("JointAdviceRequest", "candidates/[]", Items(1, MAX_JOINTS)),
+    b(
+        "JointAdviceRequest",
+        "candidates/[]/[]",
+        Min(-session::MAX_COORDINATE_MM),
+    ),
+    b(
+        "JointAdviceRequest",
+        "candidates/[]/[]",
+        Max(session::MAX_COORDINATE_MM),
+    ),
+    b("JointAdviceRequest", "count", Min(1.0)),
     // parameters
     b("param:sessions_list:limit", "", Min(1.0)),
     b(
@@ -320,9 +348,19 @@ pub const BOUNDS: &[Bound] = &[
 ];
 
 /// `CreateSession`: the members each method needs at creation
-/// ([`crate::session::MethodModule::needs`]), `anyOf` one object per
-/// method.
+/// ([`crate::session::MethodModule::needs`]) and those only some methods
+/// take ([`crate::session::MethodModule::takes`]: absent or null for the
+/// others), `anyOf` one object per method.
 fn members_each_method_needs() -> String {
+    let optional: Vec<&str> = {
+        let mut all: Vec<&str> = session::Method::ALL
+            .iter()
+            .flat_map(|m| m.module().takes().iter().copied())
+            .collect();
+        all.sort_unstable();
+        all.dedup();
+        all
+    };
     let each: Vec<serde_json::Value> = session::Method::ALL
         .iter()
         .map(|m| {
@@ -334,6 +372,11 @@ fn members_each_method_needs() -> String {
             );
             for n in needs {
                 properties.insert((*n).into(), serde_json::json!({"type": "object"}));
+            }
+            for o in &optional {
+                if !m.module().takes().contains(o) {
+                    properties.insert((*o).into(), serde_json::json!({"type": "null"}));
+                }
             }
             serde_json::json!({"type": "object", "required": needs, "properties": properties})
         })

@@ -98,6 +98,7 @@ error_table! {
     "not_visible", 422, "Not visible", false, "a point has no image: behind the camera, or not beyond its port's outer surface (the `field` member names it)";
     "idempotency_conflict", 422, "Idempotency key conflict", false, "the same `Idempotency-Key` with another body";
     "estimate_not_accepted", 422, "Estimate not accepted", false, "the estimate asked for may not drive motion";
+    "not_a_transform", 422, "Not a transform", false, "the estimate asked for calibrates the robot or its tool (methods `kinematic`, `tcp`): it has no T_bb1 to replan, export or advise with";
     "internal", 500, "Internal server error", true, "a bug: the detail stays in the log";
     "service_unavailable", 503, "Service unavailable", true, "the database does not answer";
     "overloaded", 503, "Overloaded", false, "the server sheds load: retry later";
@@ -173,6 +174,8 @@ pub enum ApiError {
     NoEstimate(String),
     #[error("estimate {0} was not accepted by the session's acceptance criteria (see its `rejections`); give \"force\": true to use it anyway")]
     EstimateNotAccepted(String),
+    #[error("{0}")]
+    NotATransform(String),
     #[error("the database is not available")]
     Unavailable,
     /// No valid token; `invalid_token` when one was given but is not known
@@ -231,6 +234,7 @@ impl ApiError {
             IdempotencyConflict(_) => "idempotency_conflict",
             NoEstimate(_) => "no_estimate",
             EstimateNotAccepted(_) => "estimate_not_accepted",
+            NotATransform(_) => "not_a_transform",
             Unauthorized { .. } => "unauthorized",
             Forbidden(_) => "forbidden",
             Overloaded { .. } => "overloaded",
@@ -332,6 +336,7 @@ impl From<session::Error> for ApiError {
             session::Error::Core(c) => c.into(),
             session::Error::Invalid { field, reason } => ApiError::Invalid { field, reason },
             session::Error::NotAccepted { id } => ApiError::EstimateNotAccepted(id),
+            e @ session::Error::NotATransform { .. } => ApiError::NotATransform(e.to_string()),
         }
     }
 }
@@ -451,6 +456,7 @@ mod tests {
             },
             ApiError::IdempotencyConflict("k".into()),
             ApiError::NoEstimate("s".into()),
+            ApiError::NotATransform("n".into()),
             ApiError::Unavailable,
             ApiError::Internal("bug".into()),
         ];

@@ -38,7 +38,10 @@ pub async fn list(
 ) -> Result<Json<EstimateList>, ApiError> {
     let Query(q) = query.map_err(|e| ApiError::invalid("limit", e.body_text()))?;
     let records = app::estimates::list(&state.app, &id, q.limit.unwrap_or(100)).await?;
-    let estimates = records.iter().map(EstimateSummary::from).collect();
+    let estimates = records
+        .iter()
+        .map(EstimateSummary::of)
+        .collect::<Result<Vec<_>, ApiError>>()?;
     Ok(Json(EstimateList { estimates }))
 }
 

@@ -24,7 +24,7 @@ use super::{
 #[openapi(
     info(
         title = "recal",
-        description = "Remote calibration of robot cells: estimates T_bb1, the pose of the installed base E_b1 in the planned base E_b (p_b = position + R p_b1), from measurements of a calibration grid, and replans trajectories for it.\n\nUnits: lengths in mm, angles in rad, time in s, image points in px. Quaternions are [w, x, y, z]. Errors are RFC 9457 application/problem+json with a stable `code`."
+        description = "Remote calibration of robot cells: estimates T_bb1, the pose of the installed base E_b1 in the planned base E_b (p_b = position + R p_b1), from measurements of a calibration grid, and replans trajectories for it; calibrates the robot itself (its DH parameters, base and tool point from an external instrument's positions, method kinematic) and its tool point from touches (method tcp).\n\nUnits: lengths in mm, angles in rad, time in s, image points in px. Quaternions are [w, x, y, z]. Errors are RFC 9457 application/problem+json with a stable `code`."
     ),
     paths(
         ops::health,
@@ -44,15 +44,18 @@ use super::{
         CreateSession, CameraDto, MethodDto, SessionOut, SessionList, SessionListItem, MeasurementCounts, ReplanSummary,
         MeasurementBatch, SampleDto, FrameDto, BatchResponse,
         EstimateRequest, SolverDto, ParameterizationDto, EstimatorDto, NoiseDto, Sigmas, CameraEstimatorDto, VelocityParamsDto,
-        EstimateResponse, StdDto, CameraReportDto, InternalCheckDto, DisagreementDto, AlternativeDto, VelocityDto,
+        EstimateResponse, TransformEstimate, RobotCalibrationEstimate, ToolCalibrationEstimate,
+        FitDto, ParameterDto, UnidentifiableDto, WarningDto, ModelCheckDto, PatternDto, ToolPointDto, ToolStdDto,
+        StdDto, CameraReportDto, InternalCheckDto, DisagreementDto, AlternativeDto, VelocityDto,
         InverseRequest, InverseResponse, TrajectoryRequest, TrajectoryResponse,
         CubicTrajectory, QuinticTrajectory, TrapezoidalTrajectory, SplineTrajectory, LinePath, ArcPath,
         CubicKind, QuinticKind, TrapezoidalKind, SplineKind, LineKind, ArcKind,
         CartesianRequest, CartesianResponse, PlannedTrajectory, ReplanRequest, ReplanResponse,
-        EstimateSummary, EstimateList,
+        EstimateSummary, TransformSummary, RobotCalibrationSummary, ToolCalibrationSummary, EstimateList,
         TransformFormatDto, ExportFrameDto, TrajectoryFormatDto, TransformExport,
         OutlierDto, ValidationDto, WeakestDto, WeakPositionDto, WeakRotationDto, RejectionDto, AcceptanceDto,
-        AdviceRequest, AdviceResponse, SuggestionDto, PredictedStdDto,
+        AdviceRequest, PointAdviceRequest, JointAdviceRequest, AdviceResponse, PointAdvice, JointAdvice,
+        SuggestionDto, JointSuggestionDto, PredictedStdDto,
         SessionPoints, PointPair, OriginalSource,
         CreateCell, CellOut, CellList, CreateToken, TokenCreated, TokenScopeDto,
     )),

@@ -167,11 +167,13 @@ fn hex(bytes: &[u8]) -> String {
     s
 }
 
-/// Estimate T_bb1 from the session's measurements; the estimate is stored.
+/// Estimate from the session's measurements: T_bb1 (methods internal,
+/// camera, velocity), the robot's geometry (kinematic) or its tool point
+/// (tcp); the estimate is stored.
 #[utoipa::path(post, path = "/v1/sessions/{id}/estimate", tag = "sessions", request_body(content = EstimateRequest, description = "Options; the body may be empty"),
     params(("id" = String, Path, description = "Session id")),
     responses((status = 200, description = "The estimate (stored with the session)", body = EstimateResponse), UnknownSession,
-              (status = 422, description = "Invalid options, degenerate points (`degenerate_points`), not converged", body = Problem, content_type = "application/problem+json")))]
+              (status = 422, description = "Invalid options, degenerate points or too few samples for what is refined (`degenerate_points`), not converged", body = Problem, content_type = "application/problem+json")))]
 pub async fn estimate(
     State(state): State<AppState>,
     caller: Caller,
@@ -184,14 +186,7 @@ pub async fn estimate(
         &id,
         (&req).into(),
         to_json(&req)?,
-        |est_id, created_at, result, rejections| {
-            app::sessions::json(&estimate_out(
-                est_id.to_string(),
-                created_at,
-                result,
-                rejections,
-            ))
-        },
+        estimate_json,
     )
     .await?;
     Ok((

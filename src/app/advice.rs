@@ -10,11 +10,13 @@ use super::{App, Error, Result};
 /// Most candidates of one advice request.
 pub const MAX_CANDIDATES: usize = 10_000;
 
-/// Advice for `count` (default 1) of `candidates` (E_b, mm).
+/// Advice for `count` (default 1) of `candidates`: grid points in E_b
+/// (mm) for internal sessions, joint configurations for kinematic ones
+/// (the method reads them).
 pub async fn advise(
     app: &App,
     id: &str,
-    candidates: &[[f64; 3]],
+    candidates: Vec<Vec<f64>>,
     count: Option<u64>,
 ) -> Result<Advice> {
     let loaded = load(app, id).await?;
@@ -43,7 +45,6 @@ pub async fn advise(
             format!("give 1 to {MAX_CANDIDATES} points"),
         ));
     }
-    let candidates = session::grid_points("candidates", candidates)?;
     let count = match count {
         None => 1,
         Some(n) if n >= 1 && n as usize <= candidates.len() => n as usize,
@@ -63,8 +64,7 @@ pub async fn advise(
         .await?
         .ok_or_else(|| Error::NoEstimate(id.to_string()))?;
     let request = AdviceRequest {
-        base_from_current: stored.estimate.base_from_current,
-        labels: stored.estimate.points,
+        latest: stored.estimate.latest(&stored.id)?,
         candidates,
         count,
     };

@@ -34,7 +34,7 @@ pub async fn transform(
 ) -> Result<TransformExport> {
     load(app, id).await?;
     let e = estimates::stored(app, id, estimate_id).await?;
-    let pose = frame.pose(&e.estimate.base_from_current);
+    let pose = frame.pose(&e.estimate.transform(&e.id, "an export")?);
     Ok(match format {
         None => TransformExport::Pose {
             estimate: e.id,

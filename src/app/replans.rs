@@ -33,7 +33,7 @@ pub async fn replan(
             .await?
             .ok_or_else(|| Error::NoEstimate(id.to_string()))?,
     };
-    let chosen = stored.estimate.chosen(&stored.id);
+    let chosen = stored.estimate.chosen(&stored.id)?;
     let force = params.force.unwrap_or(false);
     // refuse before any work: the estimate may not drive the robot
     session::replan::transform_for(&chosen, force)?;

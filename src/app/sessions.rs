@@ -10,10 +10,11 @@ use nalgebra::Vector3;
 use crate::db::writer::Lane;
 use crate::db::{
     self, BatchOutcome, Counts, EstimateRecord, SessionRecord, SessionView, Stored, StoredCamera,
-    StoredEstimate, StoredGrid,
+    StoredEstimate, StoredGrid, StoredSetup,
 };
 use crate::session::{
-    self, Acceptance, EstimateParams, EstimateResult, Frame, Method, Rejection, Sample, SessionSpec,
+    self, Acceptance, EstimateParams, Estimated, Frame, Method, Rejection, Sample, SessionSpec,
+    Setup,
 };
 
 use super::caller::Caller;
@@ -38,10 +39,13 @@ pub struct Loaded {
 pub const FIXED_CACHE: usize = 4096;
 
 /// What of a session never changes once it is created: its parsed spec
-/// (method, robot, grid, camera), its acceptance criteria and its cell.
+/// (method, robot, grid, camera, the method's own members), its robot's
+/// name, its acceptance criteria and its cell.
 #[derive(Debug)]
 pub struct Fixed {
     pub spec: SessionSpec,
+    /// The name of the session's robot model.
+    pub robot_name: String,
     pub acceptance: Option<Acceptance>,
     /// The owning cell (`None`: the admin's).
     pub cell: Option<String>,
@@ -104,6 +108,7 @@ pub async fn fixed_of(app: &App, id: &str) -> Result<Arc<Fixed>> {
     let loaded = load(app, id).await?;
     let fixed = Arc::new(Fixed {
         spec: loaded.spec,
+        robot_name: loaded.record.robot.get("robot")?.name,
         acceptance: loaded.record.acceptance,
         cell: loaded.record.cell_id,
     });
@@ -149,6 +154,9 @@ pub struct NewSession {
     /// The camera, checked.
     pub camera: Option<StoredCamera>,
     pub acceptance: Option<Acceptance>,
+    /// The members only some methods take (`refine`), read by the
+    /// method's own check.
+    pub setup: Setup,
 }
 
 /// Creates a session for the caller's cell; the session as stored.
@@ -169,8 +177,23 @@ pub async fn create(app: &App, caller: &Caller, new: NewSession) -> Result<Sessi
             .as_ref()
             .map(|g| g.iter().copied().map(Vector3::from).collect()),
         camera,
+        setup: new.setup.clone(),
     };
-    new.method.module().check_session(&spec)?;
+    let module = new.method.module();
+    for (member, given) in [("refine", new.setup.refine.is_some())] {
+        if given && !module.takes().contains(&member) {
+            let takers: Vec<&str> = Method::ALL
+                .iter()
+                .filter(|m| m.module().takes().contains(&member))
+                .map(|m| m.as_str())
+                .collect();
+            return Err(Error::invalid(
+                member,
+                format!("only {} sessions take it", takers.join(" and ")),
+            ));
+        }
+    }
+    module.check_session(&spec)?;
     let record = SessionRecord {
         id: db::new_id("ses"),
         method: new.method.as_str().to_string(),
@@ -183,6 +206,9 @@ pub async fn create(app: &App, caller: &Caller, new: NewSession) -> Result<Sessi
         cell_id: caller.cell.clone(),
         created_by: caller.created_by(),
         acceptance: new.acceptance,
+        setup: (!new.setup.is_empty())
+            .then(|| stored(&StoredSetup::from(&new.setup)))
+            .transpose()?,
     };
     app.db.insert_session(&record).await?;
     view(app, &record.id).await
@@ -247,34 +273,60 @@ pub async fn upload(
     Ok(outcome)
 }
 
+/// What an answer is rendered with besides the estimate: the new
+/// estimate's id and time, and the session's robot name (a calibrated
+/// robot is named after it).
+#[derive(Debug, Clone)]
+pub struct Rendering<'a> {
+    pub id: &'a str,
+    pub created_at: i64,
+    pub robot_name: &'a str,
+}
+
 /// Estimates from the session's measurements with the options `params`
 /// and stores the estimate (with `request`, the options as given, for the
-/// record). `render` makes the answer from the new estimate's id, time,
-/// result and rejections; it is stored as it is and returned.
+/// record). `render` makes the answer from the new estimate's id and time,
+/// the result and the rejections; it is stored as it is and returned.
 pub async fn estimate(
     app: &App,
     caller: &Caller,
     id: &str,
     params: EstimateParams,
     request: String,
-    render: impl FnOnce(&str, i64, &EstimateResult, &[Rejection]) -> Result<String>,
+    render: impl FnOnce(&Rendering<'_>, &Estimated, &[Rejection]) -> Result<String>,
 ) -> Result<String> {
     let fixed = fixed_of(app, id).await?;
-    let opts = params.resolve(&fixed.spec)?;
+    let mut opts = params.resolve(&fixed.spec)?;
     let acceptance = fixed.acceptance.unwrap_or_default();
+    opts.model_level = acceptance.model_level();
     // The estimators use the latest sample of each point and frame
-    // (`SessionSpec::latest`): read only those, in one query.
-    let samples = app.db.latest_samples(id).await?;
+    // (`SessionSpec::latest`): read only those, in one query; a method
+    // whose samples share labels (tcp's touches) reads them all.
+    let samples = if fixed.spec.method.module().every_sample() {
+        app.db.samples(id).await?
+    } else {
+        app.db.latest_samples(id).await?
+    };
+    let spec = fixed.clone();
     let (result, rejections) = app
         .compute(move || {
-            let r = session::estimate(&fixed.spec, &samples, &opts)?;
+            let r = session::estimate_any(&spec.spec, &samples, &opts)?;
             let rejections = acceptance.judge(&r);
             Ok((r, rejections))
         })
         .await?;
     let est_id = db::new_id("est");
     let now = db::now_ms();
-    let answer = render(&est_id, now, &result, &rejections)?;
+    let robot_name = calibrated_name(&fixed.robot_name);
+    let answer = render(
+        &Rendering {
+            id: &est_id,
+            created_at: now,
+            robot_name: &robot_name,
+        },
+        &result,
+        &rejections,
+    )?;
     app.db
         .insert_estimate(&EstimateRecord {
             id: est_id,
@@ -283,10 +335,19 @@ pub async fn estimate(
             created_by: caller.created_by(),
             request,
             answer: answer.clone(),
-            estimate: StoredEstimate::of(&result, &rejections),
+            estimate: StoredEstimate::of(&result, &rejections, &robot_name),
         })
         .await?;
     Ok(answer)
+}
+
+/// The name of a robot calibrated from the model `nominal`: `"<nominal>
+/// (calibrated)"`, cut to the longest name a robot may have.
+pub fn calibrated_name(nominal: &str) -> String {
+    const SUFFIX: &str = " (calibrated)";
+    let keep = session::MAX_NAME - SUFFIX.chars().count();
+    let base: String = nominal.chars().take(keep).collect();
+    format!("{}{SUFFIX}", base.trim_end())
 }
 
 /// JSON of a value, for answers rendered by the API.

@@ -1,11 +1,14 @@
-//! Advice on where to measure next (internal sessions): greedy D-optimal
-//! choice among candidate grid points at the latest estimate, skipping the
-//! ones the robot at the estimated E_b1 cannot reach
-//! ([`crate::core::calib::advice`]).
+//! Advice on where to measure next: for internal sessions, greedy
+//! D-optimal choice among candidate grid points at the latest estimate,
+//! skipping the ones the robot at the estimated E_b1 cannot reach
+//! ([`crate::core::calib::advice`]); for kinematic sessions, among
+//! candidate joint configurations at the latest calibrated robot
+//! ([`crate::core::calib::kinematic::advice`]).
 
 use nalgebra::Vector3;
 
 use crate::core::calib::advice as core_advice;
+use crate::core::chain::Chain;
 use crate::core::pose::Pose;
 
 use super::{Error, Frame, Result, Sample, SessionSpec};
@@ -21,23 +24,74 @@ pub struct Suggestion {
     pub std_rotation: [f64; 3],
 }
 
-/// The advice.
+/// The advice of an internal session.
 #[derive(Debug, Clone, PartialEq)]
-pub struct Advice {
+pub struct PointAdvice {
     pub suggestions: Vec<Suggestion>,
     /// Candidates out of the robot's reach from the estimated E_b1.
     pub unreachable: Vec<usize>,
 }
 
+/// One suggested joint configuration (kinematic sessions).
+#[derive(Debug, Clone, PartialEq)]
+pub struct JointSuggestion {
+    pub candidate: usize,
+    pub joints: Vec<f64>,
+    /// Predicted std per parameter of [`KinematicAdvice::parameters`]
+    /// after adding it (and the suggestions before it), once the
+    /// information is nonsingular (mm or rad).
+    pub predicted_std: Option<Vec<f64>>,
+}
+
+/// The advice of a kinematic session.
+#[derive(Debug, Clone, PartialEq)]
+pub struct KinematicAdvice {
+    /// Names of the parameters the information is over (those the model's
+    /// structure identifies among the refined ones).
+    pub parameters: Vec<String>,
+    /// Their predicted std from the samples measured, at the latest
+    /// estimate's σ, when those determine them.
+    pub current_std: Option<Vec<f64>>,
+    /// Borm & Menq's observability index O1 of the samples measured, and
+    /// with every suggestion.
+    pub observability_before: f64,
+    pub observability_after: f64,
+    pub suggestions: Vec<JointSuggestion>,
+    /// Candidates outside the robot's joint limits (not considered).
+    pub outside_limits: Vec<usize>,
+}
+
+/// The advice, by the session's method.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Advice {
+    Points(PointAdvice),
+    Kinematic(KinematicAdvice),
+}
+
+/// What the advice stands on: the session's latest estimate.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Latest {
+    /// A T_bb1 fitted on the points `labels`.
+    Transform {
+        base_from_current: Pose,
+        labels: Vec<i64>,
+    },
+    /// A calibrated robot (base in the instrument's frame) fitted on the
+    /// samples `labels`, with the instrument noise σ (mm) it used.
+    Robot {
+        robot: Chain,
+        sigma: f64,
+        labels: Vec<i64>,
+    },
+}
+
 /// What an advice request asks, at the session's latest estimate.
 #[derive(Debug, Clone, PartialEq)]
 pub struct AdviceRequest {
-    /// The latest estimate's T_bb1.
-    pub base_from_current: Pose,
-    /// The point labels it was fitted on.
-    pub labels: Vec<i64>,
-    /// Candidate grid points in E_b (mm).
-    pub candidates: Vec<Vector3<f64>>,
+    pub latest: Latest,
+    /// Candidates as given: grid points in E_b (mm) for internal sessions,
+    /// joint configurations (rad, mm) for kinematic ones.
+    pub candidates: Vec<Vec<f64>>,
     /// How many to suggest.
     pub count: usize,
 }
@@ -54,13 +108,31 @@ pub fn advise_points(
     samples: &[Sample],
     request: &AdviceRequest,
 ) -> Result<Advice> {
-    let AdviceRequest {
+    let Latest::Transform {
         base_from_current,
         labels,
-        candidates,
-        count,
-    } = request;
-    let (count, base_from_current) = (*count, base_from_current);
+    } = &request.latest
+    else {
+        return Err(Error::invalid(
+            "candidates",
+            "the latest estimate is not a T_bb1",
+        ));
+    };
+    let mut points = Vec::with_capacity(request.candidates.len());
+    for (i, c) in request.candidates.iter().enumerate() {
+        let Ok(p) = <[f64; 3]>::try_from(c.as_slice()) else {
+            return Err(Error::invalid(
+                format!("candidates[{i}]"),
+                format!(
+                    "has {} values: a candidate of an internal session is a grid point [x, y, z] in E_b (mm)",
+                    c.len()
+                ),
+            ));
+        };
+        points.push(p);
+    }
+    let candidates = &super::grid_points("candidates", &points)?;
+    let count = request.count;
     let pairs = spec.pairs(samples)?;
     let mut lever = Vec::new();
     let mut ss = 0.0;
@@ -96,7 +168,7 @@ pub fn advise_points(
         .map(|l| l - base_from_current.translation)
         .collect();
     let picks = core_advice::greedy_d_optimal(&lever, &arms, &usable, count, sigma2)?;
-    Ok(Advice {
+    Ok(Advice::Points(PointAdvice {
         suggestions: picks
             .into_iter()
             .map(|s| Suggestion {
@@ -107,5 +179,5 @@ pub fn advise_points(
             })
             .collect(),
         unreachable: (0..candidates.len()).filter(|&i| !usable[i]).collect(),
-    })
+    }))
 }

@@ -95,7 +95,7 @@ pub struct NoiseModel {
 }
 
 /// Options of an estimate.
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone)]
 pub struct EstimateOptions {
     pub points: points::Options,
     pub estimator: Estimator,
@@ -107,6 +107,36 @@ pub struct EstimateOptions {
     pub robust: Option<RobustSettings>,
     /// Point labels left out of any estimator.
     pub exclude: Vec<i64>,
+    /// Point labels held out of the fit as validation samples (method
+    /// `kinematic`): the estimate predicts them.
+    pub validation: Vec<i64>,
+    /// The p-value below which the model check of an estimate made with
+    /// a noise model fails (the session's `min_model_p`, else
+    /// [`crate::session::acceptance::DEFAULT_MIN_MODEL_P`]).
+    pub model_level: f64,
+}
+
+impl EstimateOptions {
+    /// The level of the model check when none is set.
+    pub fn default_model_level() -> f64 {
+        super::acceptance::DEFAULT_MIN_MODEL_P
+    }
+}
+
+impl Default for EstimateOptions {
+    fn default() -> Self {
+        EstimateOptions {
+            points: Default::default(),
+            estimator: Default::default(),
+            noise: None,
+            camera_variant: Default::default(),
+            velocity: Default::default(),
+            robust: None,
+            exclude: Vec::new(),
+            validation: Vec::new(),
+            model_level: super::acceptance::DEFAULT_MIN_MODEL_P,
+        }
+    }
 }
 
 /// Method 1 run alongside a camera estimate, and how far the two disagree.
@@ -527,7 +557,7 @@ pub(crate) fn run(
     samples: &[Sample],
     opts: &EstimateOptions,
     obs: &dyn Observations,
-) -> Result<EstimateResult> {
+) -> Result<super::Estimated> {
     let labels = obs.labels();
     let n = labels.len();
     let all: Vec<usize> = (0..n).collect();
@@ -560,7 +590,7 @@ pub(crate) fn run(
         .and_then(|q| weakest::weakest(&q.covariance));
     let (solver, parameterization) = obs.solver();
     obs.finish(spec, samples, &mut fit);
-    Ok(EstimateResult {
+    Ok(super::Estimated::Transform(EstimateResult {
         method,
         estimator: obs.estimator(opts.estimator),
         robust,
@@ -575,7 +605,7 @@ pub(crate) fn run(
         weakest,
         camera: fit.camera,
         velocity: fit.velocity,
-    })
+    }))
 }
 
 /// The robust report of a classification against the final fit `pose` on
@@ -699,15 +729,32 @@ fn robust_report_of(
 
 /// Runs the session's estimator on its samples (its method's
 /// [`MethodModule::estimate`](super::methods::MethodModule::estimate)),
-/// after checking that the options fit the method.
+/// after checking that the options fit the method: a T_bb1, or a
+/// calibration of the robot or its tool.
+pub fn estimate_any(
+    spec: &SessionSpec,
+    samples: &[Sample],
+    opts: &EstimateOptions,
+) -> Result<super::Estimated> {
+    let m = spec.method.module();
+    m.check_options(opts)?;
+    m.estimate(spec, samples, opts)
+}
+
+/// [`estimate_any`] for the methods that estimate T_bb1 (`internal`,
+/// `camera`, `velocity`); another method's session is bad input.
 pub fn estimate(
     spec: &SessionSpec,
     samples: &[Sample],
     opts: &EstimateOptions,
 ) -> Result<EstimateResult> {
-    let m = spec.method.module();
-    m.check_options(opts)?;
-    m.estimate(spec, samples, opts)
+    match estimate_any(spec, samples, opts)? {
+        super::Estimated::Transform(r) => Ok(r),
+        _ => Err(Error::invalid(
+            "method",
+            format!("sessions of method `{}` do not estimate T_bb1", spec.method),
+        )),
+    }
 }
 
 /// Whether the options fit the session's method; errors name the option.

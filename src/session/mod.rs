@@ -11,19 +11,21 @@ use crate::core::{self as numcore};
 
 pub mod acceptance;
 pub mod advice;
+pub mod calibration;
 pub mod estimate;
 pub mod export;
 pub mod methods;
 pub mod motion;
 pub mod options;
 pub mod replan;
-pub use acceptance::{Acceptance, Rejection};
+pub use acceptance::{Acceptance, Judged, Rejection};
+pub use calibration::{Estimated, KinematicResult, TcpResult};
 pub use estimate::{
-    check_options, estimate, CameraReport, CameraVariant, EstimateOptions, EstimateResult,
-    Estimator, InternalCheck, NamedEstimator, NoiseModel, OutlierReport, RobustReport,
-    RobustSettings, ValidationReport, VelocityReport,
+    check_options, estimate, estimate_any, CameraReport, CameraVariant, EstimateOptions,
+    EstimateResult, Estimator, InternalCheck, NamedEstimator, NoiseModel, OutlierReport,
+    RobustReport, RobustSettings, ValidationReport, VelocityReport,
 };
-pub use methods::{Method, MethodModule, Pairing};
+pub use methods::{Method, MethodModule, Originals, Pairing};
 pub use options::{
     EstimateParams, JointSigmas, NoiseParams, Parameterization, Solver, VelocityParams,
 };
@@ -39,6 +41,13 @@ pub enum Error {
     /// The estimate failed the session's acceptance criteria.
     #[error("estimate {id} was not accepted by the session's acceptance criteria; give \"force\": true to replan with it anyway")]
     NotAccepted { id: String },
+    /// The estimate is a robot or tool calibration, not a T_bb1.
+    #[error("estimate {id} is a calibration of the robot (method `{method}`), not a T_bb1: {what} needs an estimate of a session of method internal, camera or velocity")]
+    NotATransform {
+        id: String,
+        method: &'static str,
+        what: &'static str,
+    },
 }
 
 impl Error {
@@ -168,7 +177,24 @@ pub fn grid_points(field: &str, grid: &[[f64; 3]]) -> Result<Vec<Vector3<f64>>> 
         .collect()
 }
 
-/// What a session is: its method, robot, optional grid and camera.
+/// The members of a session's creation that only some methods take
+/// (stored with the session, `db::records::StoredSetup`).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Setup {
+    /// What to refine, as given (method `kinematic`: parameter names or
+    /// the groups `joints`, `base`, `tool`); `None`: the method's default.
+    pub refine: Option<Vec<String>>,
+}
+
+impl Setup {
+    /// Whether nothing is set.
+    pub fn is_empty(&self) -> bool {
+        *self == Setup::default()
+    }
+}
+
+/// What a session is: its method, robot, optional grid and camera, and the
+/// method's own members.
 #[derive(Debug, Clone)]
 pub struct SessionSpec {
     pub method: Method,
@@ -177,6 +203,7 @@ pub struct SessionSpec {
     /// measurement.
     pub grid: Option<Vec<Vector3<f64>>>,
     pub camera: Option<crate::core::calib::camera::Camera>,
+    pub setup: Setup,
 }
 
 impl SessionSpec {
@@ -184,21 +211,20 @@ impl SessionSpec {
     /// the sample's JSON path (e.g. `samples[3]`).
     pub fn check_sample(&self, field: &str, s: &Sample) -> Result<()> {
         let f = |name: &str| format!("{field}.{name}");
-        match (&s.joints, &s.position) {
-            (None, None) => {
-                return Err(Error::invalid(
-                    field,
-                    "a sample needs `joints` (encoder readings) or `position`",
-                ))
+        let module = self.method.module();
+        module.check_members(self, field, s)?;
+        let reach = |which: &str, p: &Vector3<f64>| -> Result<()> {
+            if within_reach(p.as_slice()) {
+                return Ok(());
             }
-            (Some(_), Some(_)) => {
-                return Err(Error::invalid(
-                    field,
-                    "give either `joints` or `position`, not both",
-                ))
-            }
-            _ => {}
-        }
+            Err(Error::invalid(
+                f(which),
+                format!(
+                    "puts the point {:.3e} mm from the origin; coordinates are limited to {MAX_COORDINATE_MM:.0e} mm",
+                    p.amax()
+                ),
+            ))
+        };
         if let Some(q) = &s.joints {
             self.chain
                 .check_joints(&f("joints"), q)
@@ -208,26 +234,13 @@ impl SessionSpec {
                     }
                     other => Error::Core(other),
                 })?;
+            reach("joints", &self.chain.forward(q)?.translation)?;
         }
         if let Some(p) = &s.position {
             finite(&f("position"), p)?;
+            reach("position", &Vector3::from(*p))?;
         }
-        let p = self.point_of(s)?;
-        if !within_reach(p.as_slice()) {
-            let which = if s.joints.is_some() {
-                "joints"
-            } else {
-                "position"
-            };
-            return Err(Error::invalid(
-                f(which),
-                format!(
-                    "puts the point {:.3e} mm from the origin; coordinates are limited to {MAX_COORDINATE_MM:.0e} mm",
-                    p.amax()
-                ),
-            ));
-        }
-        self.method.module().check_sample(self, field, s)?;
+        module.check_sample(self, field, s)?;
         if let Some(im) = &s.image {
             finite(&f("image"), im)?;
         }
@@ -281,9 +294,7 @@ impl SessionSpec {
     /// grid point) and a current sample for `internal` and `velocity`;
     /// current samples with an image for `camera`.
     pub fn count_pairs(&self, samples: &[Sample]) -> usize {
-        self.method
-            .module()
-            .count_pairs(self, &self.latest(samples))
+        self.method.module().count_usable(self, samples)
     }
 
     /// The method's rule for counting pairs, for the stored counters.
@@ -348,6 +359,7 @@ mod tests {
             chain: crate::core::chain::zebra_zero(),
             grid: None,
             camera: None,
+            setup: Setup::default(),
         }
     }
 

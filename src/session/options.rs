@@ -68,6 +68,8 @@ pub struct EstimateParams {
     pub velocity: Option<VelocityParams>,
     pub outlier_threshold: Option<f64>,
     pub exclude: Option<Vec<i64>>,
+    /// Point labels held out as validation samples (method `kinematic`).
+    pub validation: Option<Vec<i64>>,
 }
 
 fn positive(field: &str, v: f64) -> Result<f64> {
@@ -192,6 +194,24 @@ impl EstimateParams {
                 ));
             }
         }
+        let validation = self.validation.clone().unwrap_or_default();
+        if self.validation.is_some() {
+            only_for("validation", spec.method)?;
+        }
+        for (i, x) in validation.iter().enumerate() {
+            if validation[..i].contains(x) {
+                return Err(Error::invalid(
+                    format!("validation[{i}]"),
+                    format!("point {x} is listed twice"),
+                ));
+            }
+            if exclude.contains(x) {
+                return Err(Error::invalid(
+                    format!("validation[{i}]"),
+                    format!("point {x} is also excluded; a validation sample is predicted, an excluded one is left out"),
+                ));
+            }
+        }
         let estimator = Estimator::for_request(self.estimator, noise.is_some())
             .ok_or_else(|| Error::invalid("noise", "the weighted estimator needs a noise model"))?;
         let camera_variant = self.camera_estimator.unwrap_or_default();
@@ -229,6 +249,8 @@ impl EstimateParams {
             velocity,
             robust,
             exclude,
+            validation,
+            model_level: EstimateOptions::default_model_level(),
         };
         spec.method.module().check_options(&opts)?;
         Ok(opts)

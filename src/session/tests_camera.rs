@@ -44,6 +44,7 @@ fn camera_session(seed: u64, joints_sigma: f64, image_sigma: f64) -> (SessionSpe
         chain: s.chain.clone(),
         grid: None,
         camera: Some(cam),
+        setup: Default::default(),
     };
     (spec, samples)
 }

@@ -64,6 +64,7 @@ fn pairs_session(grid: Vec<Vector3<f64>>, current: &[Vector3<f64>]) -> (SessionS
         chain: zebra_zero(),
         grid: Some(grid),
         camera: None,
+        setup: Default::default(),
     };
     let samples = current
         .iter()
@@ -335,6 +336,7 @@ fn with_a_joint_noise_model_each_pair_is_judged_by_its_own_covariance() {
             chain: scenario.chain.clone(),
             grid: Some(grid),
             camera: None,
+            setup: Default::default(),
         };
         let robust = estimate(&spec, &samples, &opts).unwrap();
         let r = robust.robust.as_ref().unwrap();

@@ -14,6 +14,7 @@ use crate::core::chain::{Chain, Convention, Joint, JointKind};
 use crate::core::pose::{Pose, PoseParts};
 use crate::session::{self, Method};
 
+pub mod calibration;
 pub mod cells;
 pub mod exports;
 pub mod motion;
@@ -21,6 +22,7 @@ pub mod points;
 pub mod trust;
 pub mod whole;
 
+pub use calibration::*;
 pub use trust::*;
 
 /// Tolerance to which several orientations of one pose, or a matrix's
@@ -157,6 +159,14 @@ pub struct JointDto {
     /// Added to the joint reading q (rad or mm). Default 0.
     #[serde(default)]
     pub offset: f64,
+    /// Hayati's β (rad): a rotation about y closing the link (standard
+    /// `A = Rz(θ) Tz(d) Tx(a) Rx(α) Ry(β)`, modified `A = Rx(α) Tx(a)
+    /// Ry(β) Rz(θ) Tz(d)`), for near-parallel consecutive axes, where
+    /// standard DH cannot express a small tilt. Absent: the joint has no β
+    /// (and a kinematic calibration fits none); given (0 allowed): it is
+    /// one of the joint's parameters.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub beta: Option<f64>,
     /// `[lower, upper]` limits on q (rad or mm); none by default.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub limits: Option<[f64; 2]>,
@@ -192,8 +202,7 @@ impl From<&JointDto> for Joint {
             d: j.d,
             theta: j.theta,
             offset: j.offset,
-            // the wire field `beta` is the integrator's (issue 32)
-            beta: None,
+            beta: j.beta,
             limits: j.limits,
         }
     }
@@ -211,6 +220,7 @@ impl From<&Joint> for JointDto {
             d: j.d,
             theta: j.theta,
             offset: j.offset,
+            beta: j.beta,
             limits: j.limits,
         }
     }
@@ -538,7 +548,21 @@ pub struct CreateSession {
         deserialize_with = "super::extract::object_only"
     )]
     pub acceptance: Option<trust::AcceptanceDto>,
+    /// Kinematic sessions: the parameters to fit, each `joints` (every
+    /// joint parameter: a, α, d or θ, offset, and β where the model gives
+    /// one), `base` (its position and rotation in the instrument's frame),
+    /// `tool` (the tool point) or one parameter's name (`joints[1].beta`,
+    /// `base.rotation.z`, `tool.position.x`); default `["joints", "base",
+    /// "tool"]`. What the data cannot identify is left at nominal and
+    /// reported (`unidentifiable`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub refine: Option<Vec<String>>,
 }
+
+/// Most entries of `refine`.
+pub const MAX_REFINE: usize = 256;
+/// Longest entry of `refine` (characters).
+pub const MAX_REFINE_NAME: usize = 64;
 
 /// Measurement counts of a session.
 #[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
@@ -592,6 +616,10 @@ pub struct SessionOut {
     /// Acceptance criteria set at creation.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub acceptance: Option<trust::AcceptanceDto>,
+    /// Kinematic sessions: `refine` as given at creation (absent: the
+    /// default `["joints", "base", "tool"]`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub refine: Option<Vec<String>>,
     /// Stored replans, oldest first.
     pub replans: Vec<ReplanSummary>,
 }
@@ -818,6 +846,16 @@ pub struct EstimateRequest {
         deserialize_with = "whole::opt_vec"
     )]
     pub exclude: Option<Vec<i64>>,
+    /// Kinematic sessions: point labels held out of the fit as validation
+    /// samples; the estimate predicts them with the nominal and the
+    /// calibrated model (`validation_before`, `validation_after`,
+    /// `validation_residuals`). Disjoint from `exclude`.
+    #[serde(
+        default,
+        skip_serializing_if = "Option::is_none",
+        deserialize_with = "whole::opt_vec"
+    )]
+    pub validation: Option<Vec<i64>>,
 }
 
 /// Camera estimator.
@@ -952,9 +990,9 @@ pub struct StdDto {
     pub rotation: [f64; 3],
 }
 
-/// An estimate of T_bb1.
+/// An estimate of T_bb1 (methods `internal`, `camera`, `velocity`).
 #[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
-pub struct EstimateResponse {
+pub struct TransformEstimate {
     /// Id of the stored estimate.
     pub id: String,
     pub created_at: String,
@@ -1144,6 +1182,7 @@ impl From<&EstimateRequest> for session::EstimateParams {
             }),
             outlier_threshold: req.outlier_threshold,
             exclude: req.exclude.clone(),
+            validation: req.validation.clone(),
         }
     }
 }
@@ -1193,6 +1232,22 @@ impl CreateSession {
             .as_ref()
             .map(|a| a.to_acceptance("acceptance"))
             .transpose()?;
+        if let Some(refine) = &self.refine {
+            if refine.is_empty() || refine.len() > MAX_REFINE {
+                return Err(ApiError::invalid(
+                    "refine",
+                    format!("give 1 to {MAX_REFINE} names, or leave it out"),
+                ));
+            }
+            for (i, name) in refine.iter().enumerate() {
+                if name.chars().count() > MAX_REFINE_NAME {
+                    return Err(ApiError::invalid(
+                        format!("refine[{i}]"),
+                        format!("at most {MAX_REFINE_NAME} characters"),
+                    ));
+                }
+            }
+        }
         Ok(crate::app::sessions::NewSession {
             robot,
             method: self.method.into(),
@@ -1200,6 +1255,9 @@ impl CreateSession {
             grid: self.grid.clone(),
             camera,
             acceptance,
+            setup: session::Setup {
+                refine: self.refine.clone(),
+            },
         })
     }
 }
@@ -1226,15 +1284,15 @@ impl MeasurementBatch {
 
 // ------------------------------------------------- answers
 
-/// The answer of `POST .../estimate`.
+/// The answer of `POST .../estimate` for a T_bb1.
 pub fn estimate_out(
     id: String,
     created_at: i64,
     r: &session::EstimateResult,
     rejections: &[session::Rejection],
-) -> EstimateResponse {
+) -> TransformEstimate {
     let q = r.quality.as_ref();
-    EstimateResponse {
+    TransformEstimate {
         id,
         created_at: rfc3339(created_at),
         method: r.method.into(),
@@ -1325,10 +1383,11 @@ pub fn estimate_out(
     }
 }
 
-/// An estimate in the session's list: what it is and how good, without
-/// residuals and covariance (`GET .../estimates/{estimate_id}` has them).
+/// An estimate of T_bb1 in the session's list: what it is and how good,
+/// without residuals and covariance (`GET .../estimates/{estimate_id}` has
+/// them).
 #[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
-pub struct EstimateSummary {
+pub struct TransformSummary {
     /// Id of the stored estimate.
     pub id: String,
     pub created_at: String,
@@ -1357,16 +1416,17 @@ pub struct EstimateList {
     pub estimates: Vec<EstimateSummary>,
 }
 
-impl From<&crate::db::EstimateRecord> for EstimateSummary {
-    fn from(r: &crate::db::EstimateRecord) -> Self {
+impl TransformSummary {
+    /// The summary of a stored estimate of T_bb1.
+    pub fn of(r: &crate::db::EstimateRecord, transform: &Pose) -> Self {
         let e = &r.estimate;
-        EstimateSummary {
+        TransformSummary {
             id: r.id.clone(),
             created_at: rfc3339(r.created_at),
             method: e.method.into(),
             solver: e.solver.clone(),
             estimator: e.estimator.clone(),
-            transform: PoseOut::from(&e.base_from_current),
+            transform: PoseOut::from(transform),
             points_used: e.points.len(),
             converged: e.converged,
             residual_rms: e.residual_rms,
@@ -1429,6 +1489,10 @@ pub fn session_out(view: crate::db::SessionView) -> Result<SessionOut, ApiError>
         measurements: view.counts.into(),
         latest_estimate,
         acceptance: r.acceptance.as_ref().map(AcceptanceDto::from),
+        refine: match &r.setup {
+            Some(s) => s.get("setup")?.refine,
+            None => None,
+        },
         replans: view.replans.iter().map(ReplanSummary::from).collect(),
     })
 }
@@ -1486,6 +1550,11 @@ pub fn session_json(view: &crate::db::SessionView) -> Result<String, ApiError> {
             "acceptance",
             &to_json(&AcceptanceDto::from(acceptance))?,
         );
+    }
+    if let Some(setup) = &r.setup {
+        if let Some(refine) = setup.get("setup")?.refine {
+            member(&mut out, "refine", &to_json(&refine)?);
+        }
     }
     let replans: Vec<ReplanSummary> = view.replans.iter().map(ReplanSummary::from).collect();
     member(&mut out, "replans", &to_json(&replans)?);

@@ -16,8 +16,8 @@ use crate::core::calib::weighted::{self, WeightedPair};
 use crate::core::pose::Pose;
 use crate::session::estimate::{
     classify_pairs, kept, pick, points_solver, run, sample_covariance, CameraReport, CameraVariant,
-    Classification, Cut, EstimateOptions, EstimateResult, Estimator, Fit, InternalCheck,
-    Observations, RobustSettings,
+    Classification, Cut, EstimateOptions, Estimator, Fit, InternalCheck, Observations,
+    RobustSettings,
 };
 use crate::session::{Error, Frame, Method, Result, Sample, SessionSpec};
 
@@ -64,6 +64,7 @@ impl MethodModule for Camera {
         Pairing {
             current_image_only: true,
             grid_points: spec.grid.as_ref().map_or(0, |g| g.len() as i64),
+            ..Pairing::default()
         }
     }
 
@@ -88,7 +89,7 @@ impl MethodModule for Camera {
         spec: &SessionSpec,
         samples: &[Sample],
         opts: &EstimateOptions,
-    ) -> Result<EstimateResult> {
+    ) -> Result<crate::session::Estimated> {
         let obs = ImageObservations::prepare(spec, samples, opts)?;
         run(Method::Camera, spec, samples, opts, &obs)
     }

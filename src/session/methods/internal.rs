@@ -14,7 +14,7 @@ use crate::core::pose::Pose;
 use crate::session::advice::{self, Advice, AdviceRequest};
 use crate::session::estimate::{
     classify_pairs, kept, pairs_for, pick, points_solver, run, weighted_pairs, Classification,
-    EstimateOptions, EstimateResult, Estimator, Fit, Observations, RobustSettings,
+    EstimateOptions, Estimator, Fit, Observations, RobustSettings,
 };
 use crate::session::{Error, Method, Pairs, Result, Sample, SessionSpec};
 
@@ -42,7 +42,7 @@ impl MethodModule for Internal {
         spec: &SessionSpec,
         samples: &[Sample],
         opts: &EstimateOptions,
-    ) -> Result<EstimateResult> {
+    ) -> Result<crate::session::Estimated> {
         let obs = PairObservations::prepare(spec, samples, opts)?;
         run(Method::Internal, spec, samples, opts, &obs)
     }

@@ -21,16 +21,19 @@
 use std::collections::BTreeMap;
 
 use super::advice::{Advice, AdviceRequest};
-use super::estimate::{EstimateOptions, EstimateResult};
+use super::calibration::Estimated;
+use super::estimate::EstimateOptions;
 use super::{Error, Frame, Result, Sample, SessionSpec};
 
 pub mod camera;
 pub mod internal;
+pub mod kinematic;
+pub mod tcp;
 pub mod velocity;
 
 /// How a session's stored counters count its usable points (kept with the
 /// session and updated with every batch, see `db::ingest`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct Pairing {
     /// A point counts when its latest current sample has an image point
     /// (originals do not matter).
@@ -38,6 +41,23 @@ pub struct Pairing {
     /// Size of the session's grid: labels `0..grid_points` have an
     /// original without an original sample.
     pub grid_points: i64,
+    /// What counts instead of pairs, for the methods without a current
+    /// frame.
+    pub originals: Originals,
+}
+
+/// What the methods that calibrate the robot itself count (they take
+/// samples in the original frame only).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Originals {
+    /// Pairs of an original and a current sample (the T_bb1 methods).
+    #[default]
+    Paired,
+    /// Every point with an original sample (method `kinematic`).
+    Points,
+    /// Every original sample, the same label or not (method `tcp`: the
+    /// touches of one point share its label).
+    Samples,
 }
 
 /// One calibration method. Every method is a unit struct implementing
@@ -56,11 +76,35 @@ pub trait MethodModule: Send + Sync + 'static {
         &[]
     }
 
+    /// The optional members of the session-creation request that only
+    /// some methods take (`refine`): those this method takes. Others'
+    /// are refused at creation, and the OpenAPI document says so.
+    fn takes(&self) -> &'static [&'static str] {
+        &[]
+    }
+
     /// What a session of this method needs at creation (e.g. a camera);
     /// errors name the request field.
     fn check_session(&self, spec: &SessionSpec) -> Result<()> {
         let _ = spec;
         Ok(())
+    }
+
+    /// Which of `joints` and `position` a sample gives: exactly one (the
+    /// T_bb1 methods); `field` is the sample's JSON path.
+    fn check_members(&self, spec: &SessionSpec, field: &str, s: &Sample) -> Result<()> {
+        let _ = spec;
+        match (&s.joints, &s.position) {
+            (None, None) => Err(Error::invalid(
+                field,
+                "a sample needs `joints` (encoder readings) or `position`",
+            )),
+            (Some(_), Some(_)) => Err(Error::invalid(
+                field,
+                "give either `joints` or `position`, not both (both are taken by sessions of method `kinematic` only)",
+            )),
+            _ => Ok(()),
+        }
     }
 
     /// What this method adds to the common checks of one sample
@@ -89,12 +133,27 @@ pub trait MethodModule: Send + Sync + 'static {
             .count()
     }
 
+    /// Number of usable points among all of a session's samples: by
+    /// default [`MethodModule::count_pairs`] of the latest of each point
+    /// and frame.
+    fn count_usable(&self, spec: &SessionSpec, samples: &[Sample]) -> usize {
+        self.count_pairs(spec, &spec.latest(samples))
+    }
+
     /// The rule of [`MethodModule::count_pairs`] for the stored counters.
     fn pairing(&self, spec: &SessionSpec) -> Pairing {
         Pairing {
             current_image_only: false,
             grid_points: spec.grid.as_ref().map_or(0, |g| g.len() as i64),
+            originals: Originals::Paired,
         }
+    }
+
+    /// Whether the estimator takes every sample stored, not only the
+    /// latest of each point and frame (the touches of method `tcp` share
+    /// one label).
+    fn every_sample(&self) -> bool {
+        false
     }
 
     /// Whether the method takes a method-specific member of the estimate
@@ -107,13 +166,14 @@ pub trait MethodModule: Send + Sync + 'static {
     /// Whether the options fit the method; errors name the option.
     fn check_options(&self, opts: &EstimateOptions) -> Result<()>;
 
-    /// Runs the method's estimator on the session's samples.
+    /// Runs the method's estimator on the session's samples: a T_bb1, or
+    /// a calibration of the robot or its tool.
     fn estimate(
         &self,
         spec: &SessionSpec,
         samples: &[Sample],
         opts: &EstimateOptions,
-    ) -> Result<EstimateResult>;
+    ) -> Result<Estimated>;
 
     /// Whether the method gives advice on where to measure next.
     fn advises(&self) -> bool {
@@ -130,7 +190,7 @@ pub trait MethodModule: Send + Sync + 'static {
         let _ = (spec, samples, request);
         Err(Error::invalid(
             "candidates",
-            "advice is for sessions of method `internal`",
+            "advice is for sessions of method `internal` or `kinematic`",
         ))
     }
 }
@@ -166,6 +226,8 @@ methods! {
     Internal => internal::Internal,
     Camera => camera::Camera,
     Velocity => velocity::Velocity,
+    Kinematic => kinematic::Kinematic,
+    Tcp => tcp::Tcp,
 }
 
 impl Method {

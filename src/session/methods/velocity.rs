@@ -8,8 +8,7 @@ use nalgebra::Vector3;
 use crate::core::calib::velocity;
 use crate::core::pose::Pose;
 use crate::session::estimate::{
-    kept, pairs_for, pick, run, EstimateOptions, EstimateResult, Estimator, Fit, Observations,
-    VelocityReport,
+    kept, pairs_for, pick, run, EstimateOptions, Estimator, Fit, Observations, VelocityReport,
 };
 use crate::session::{Error, Method, Result, Sample, SessionSpec};
 
@@ -52,7 +51,7 @@ impl MethodModule for Velocity {
         spec: &SessionSpec,
         samples: &[Sample],
         opts: &EstimateOptions,
-    ) -> Result<EstimateResult> {
+    ) -> Result<crate::session::Estimated> {
         let pairs = pairs_for(spec, samples)?;
         let keep = kept(&pairs.labels, &opts.exclude)?;
         if keep.is_empty() {
