@@ -107,7 +107,7 @@ async fn migrated_estimates_hold_their_numbers_and_drive_new_replans() {
         let answer: Value = serde_json::from_str(w["body"].as_str().unwrap()).unwrap();
         let r = app.db.get_estimate(session, id).await.unwrap().unwrap();
         let e = &r.estimate;
-        let m = e.base_from_current.matrix_rows();
+        let m = e.base_from_current.expect("a T_bb1").matrix_rows();
         let rows: Vec<Vec<f64>> = m.iter().map(|r| r.to_vec()).collect();
         assert!(json_diff(&json!(rows), &answer["transform"]["matrix"], 0.0, id).is_none());
         assert_eq!(e.method.as_str(), answer["method"], "{id}");

@@ -13,17 +13,20 @@ use nalgebra::{Matrix3, Matrix6, Vector3};
 use sqlx::Row;
 
 use super::readers::{bad, json, required, Columns, ReadError};
+use super::records::{StoredCalibration, StoredRobot};
 use super::writer::{insert_row, Lane};
 use super::{Db, Result};
 use crate::core::calib::velocity::VelocityProfile;
 use crate::core::pose::Pose;
+use crate::session::advice::Latest;
 use crate::session::replan::ChosenEstimate;
-use crate::session::{self, EstimateResult, Method, Rejection};
+use crate::session::{self, Estimated, Method, Rejection};
 
-/// What an estimate found, as stored: what ran, T_bb1 and its quality, and
-/// the session's verdict. `None` members are values the estimate does not
-/// have (an underdetermined fit has no covariance; a non-finite value is
-/// stored as none).
+/// What an estimate found, as stored: what ran, T_bb1 (or, for a
+/// calibration of the robot or its tool, what it found instead) and its
+/// quality, and the session's verdict. `None` members are values the
+/// estimate does not have (an underdetermined fit has no covariance; a
+/// non-finite value is stored as none).
 #[derive(Debug, Clone, PartialEq)]
 pub struct StoredEstimate {
     pub method: Method,
@@ -31,8 +34,9 @@ pub struct StoredEstimate {
     pub solver: String,
     pub parameterization: String,
     pub estimator: String,
-    /// T_bb1 (`p_b = base_from_current * p_b1`, mm).
-    pub base_from_current: Pose,
+    /// T_bb1 (`p_b = base_from_current * p_b1`, mm); `None` for a
+    /// calibration of the robot or its tool.
+    pub base_from_current: Option<Pose>,
     /// Labels of the points fitted, in the order of `residuals`.
     pub points: Vec<i64>,
     pub iterations: usize,
@@ -56,6 +60,8 @@ pub struct StoredEstimate {
     pub velocity: Option<VelocityProfile>,
     /// Velocity estimates: the points did not determine the pose.
     pub underdetermined: bool,
+    /// A calibration of the robot or its tool: what it found.
+    pub calibration: Option<StoredCalibration>,
 }
 
 fn finite(v: f64) -> Option<f64> {
@@ -67,33 +73,108 @@ fn finite3(v: [f64; 3]) -> Option<[f64; 3]> {
 }
 
 impl StoredEstimate {
-    /// The record of an estimate judged by the session's criteria.
-    pub fn of(r: &EstimateResult, rejections: &[Rejection]) -> StoredEstimate {
-        let q = r.quality.as_ref();
-        // Both std vectors, or neither (as the answer shows them).
-        let std =
-            q.filter(|q| finite3(q.std_position).is_some() && finite3(q.std_rotation).is_some());
-        StoredEstimate {
-            method: r.method,
-            solver: r.solver.to_string(),
-            parameterization: r.parameterization.to_string(),
-            estimator: r.estimator_name().to_string(),
-            base_from_current: r.base_from_current,
-            points: r.labels.clone(),
-            iterations: r.iterations,
-            converged: r.converged,
-            residual_rms: q.and_then(|q| finite(q.residual_rms)),
-            residuals: q.map(|q| q.residuals.clone()).unwrap_or_default(),
-            covariance: q
-                .map(|q| q.covariance)
-                .filter(|c| c.iter().all(|v| v.is_finite())),
-            std_position: std.map(|q| q.std_position),
-            std_rotation: std.map(|q| q.std_rotation),
-            condition_number: q.and_then(|q| finite(q.condition_number)),
-            accepted: Some(rejections.is_empty()),
-            rejections: rejections.to_vec(),
-            velocity: r.velocity.as_ref().map(|v| v.profile.clone()),
-            underdetermined: r.velocity.as_ref().is_some_and(|v| v.underdetermined),
+    /// The record of an estimate judged by the session's criteria;
+    /// `robot_name` names a calibrated robot.
+    pub fn of(r: &Estimated, rejections: &[Rejection], robot_name: &str) -> StoredEstimate {
+        let verdict = |mut e: StoredEstimate| {
+            e.accepted = Some(rejections.is_empty());
+            e.rejections = rejections.to_vec();
+            e
+        };
+        let fit = |v: &session::calibration::Fit| [v.rms, v.max];
+        match r {
+            Estimated::Transform(r) => {
+                let q = r.quality.as_ref();
+                // Both std vectors, or neither (as the answer shows them).
+                let std = q.filter(|q| {
+                    finite3(q.std_position).is_some() && finite3(q.std_rotation).is_some()
+                });
+                verdict(StoredEstimate {
+                    method: r.method,
+                    solver: r.solver.to_string(),
+                    parameterization: r.parameterization.to_string(),
+                    estimator: r.estimator_name().to_string(),
+                    base_from_current: Some(r.base_from_current),
+                    points: r.labels.clone(),
+                    iterations: r.iterations,
+                    converged: r.converged,
+                    residual_rms: q.and_then(|q| finite(q.residual_rms)),
+                    residuals: q.map(|q| q.residuals.clone()).unwrap_or_default(),
+                    covariance: q
+                        .map(|q| q.covariance)
+                        .filter(|c| c.iter().all(|v| v.is_finite())),
+                    std_position: std.map(|q| q.std_position),
+                    std_rotation: std.map(|q| q.std_rotation),
+                    condition_number: q.and_then(|q| finite(q.condition_number)),
+                    accepted: None,
+                    rejections: Vec::new(),
+                    velocity: r.velocity.as_ref().map(|v| v.profile.clone()),
+                    underdetermined: r.velocity.as_ref().is_some_and(|v| v.underdetermined),
+                    calibration: None,
+                })
+            }
+            Estimated::Kinematic(k) => {
+                let f = &k.fit;
+                verdict(StoredEstimate {
+                    method: Method::Kinematic,
+                    solver: KINEMATIC_SOLVER.to_string(),
+                    parameterization: "none".to_string(),
+                    estimator: k.estimator.as_str().to_string(),
+                    base_from_current: None,
+                    points: k.labels.clone(),
+                    iterations: f.iterations,
+                    converged: true,
+                    residual_rms: finite(f.after.rms),
+                    residuals: f.residuals.clone(),
+                    covariance: None,
+                    std_position: None,
+                    std_rotation: None,
+                    condition_number: finite(f.condition_number),
+                    accepted: None,
+                    rejections: Vec::new(),
+                    velocity: None,
+                    underdetermined: false,
+                    calibration: Some(StoredCalibration::Kinematic {
+                        robot: StoredRobot::of_chain(robot_name, &f.robot),
+                        sigma: f.sigma,
+                        sigma_given: f.sigma_given,
+                        identified: f.parameters.len(),
+                        unidentifiable: f.unidentifiable.len(),
+                        before: fit(&f.before),
+                        after: fit(&f.after),
+                        validation_after: f.validation_after.as_ref().map(fit),
+                    }),
+                })
+            }
+            Estimated::Tcp(t) => {
+                let f = &t.fit;
+                verdict(StoredEstimate {
+                    method: Method::Tcp,
+                    solver: TCP_SOLVER.to_string(),
+                    parameterization: "none".to_string(),
+                    estimator: t.estimator.as_str().to_string(),
+                    base_from_current: None,
+                    points: vec![0; f.residuals.len()],
+                    iterations: 1,
+                    converged: true,
+                    residual_rms: finite(f.residual_rms),
+                    residuals: f.residuals.clone(),
+                    covariance: None,
+                    std_position: None,
+                    std_rotation: None,
+                    condition_number: finite(f.condition_number),
+                    accepted: None,
+                    rejections: Vec::new(),
+                    velocity: None,
+                    underdetermined: false,
+                    calibration: Some(StoredCalibration::Tcp {
+                        tool_position: f.tool_position.into(),
+                        point: f.point.into(),
+                        sigma: f.sigma,
+                        sigma_given: f.sigma_given,
+                    }),
+                })
+            }
         }
     }
 
@@ -102,18 +183,58 @@ impl StoredEstimate {
         self.accepted.unwrap_or(true)
     }
 
-    /// What replanning needs of this estimate.
-    pub fn chosen(&self, id: &str) -> ChosenEstimate {
-        ChosenEstimate {
+    /// T_bb1, or the refusal of `what` (`replanning`, `an export`) for
+    /// a calibration of the robot or its tool.
+    pub fn transform(&self, id: &str, what: &'static str) -> session::Result<Pose> {
+        self.base_from_current
+            .ok_or_else(|| session::Error::NotATransform {
+                id: id.to_string(),
+                method: self.method.as_str(),
+                what,
+            })
+    }
+
+    /// What replanning needs of this estimate; refused for a calibration
+    /// of the robot or its tool.
+    pub fn chosen(&self, id: &str) -> session::Result<ChosenEstimate> {
+        Ok(ChosenEstimate {
             id: id.to_string(),
             accepted: self.is_accepted(),
-            base_from_current: self.base_from_current,
+            base_from_current: self.transform(id, "replanning")?,
             velocity: self.velocity.clone(),
             underdetermined: self.underdetermined,
             covariance: self.covariance,
+        })
+    }
+
+    /// What advice stands on: T_bb1 with the points it was fitted on, or
+    /// the calibrated robot with its σ and samples.
+    pub fn latest(&self, id: &str) -> session::Result<Latest> {
+        if let Some(pose) = self.base_from_current {
+            return Ok(Latest::Transform {
+                base_from_current: pose,
+                labels: self.points.clone(),
+            });
+        }
+        match &self.calibration {
+            Some(StoredCalibration::Kinematic { robot, sigma, .. }) => Ok(Latest::Robot {
+                robot: robot.chain().map_err(session::Error::Core)?,
+                sigma: *sigma,
+                labels: self.points.clone(),
+            }),
+            _ => Err(session::Error::NotATransform {
+                id: id.to_string(),
+                method: self.method.as_str(),
+                what: "advice",
+            }),
         }
     }
 }
+
+/// The solver a kinematic estimate records.
+pub const KINEMATIC_SOLVER: &str = "levenberg-marquardt";
+/// The solver a tcp estimate records (linear least squares).
+pub const TCP_SOLVER: &str = "linear-least-squares";
 
 /// A stored estimate.
 #[derive(Debug, Clone, PartialEq)]
@@ -181,6 +302,10 @@ struct RejectionRow {
     criterion: String,
     limit: f64,
     value: Option<f64>,
+    /// Added with the model check (migration 0008's release); absent in
+    /// older rows and for the criteria that are only a number.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    reason: Option<String>,
 }
 
 /// The columns [`estimate_row`] reads, in its order.
@@ -190,7 +315,7 @@ macro_rules! estimate_columns {
     method, solver, parameterization, estimator, base_from_current, points, iterations,
     converged, residual_rms, residuals, covariance, std_position, std_rotation,
     condition_number, accepted, rejections, velocity_dt, velocity_linear, velocity_angular,
-    underdetermined"
+    underdetermined, calibration"
     };
 }
 const ESTIMATE_COLUMNS: &str = estimate_columns!();
@@ -213,10 +338,13 @@ static INSERT_ESTIMATE: std::sync::LazyLock<String> = std::sync::LazyLock::new(|
 
 fn estimate_row(r: &impl Columns) -> Result<EstimateRecord> {
     let method: String = r.text(6, "method")?;
-    let m: [[f64; 4]; 4] = required(
-        "base_from_current",
-        json("base_from_current", r.opt_text(10)?)?,
-    )?;
+    let calibration: Option<StoredCalibration> = json("calibration", r.opt_text(26)?)?;
+    // every estimate has a T_bb1 but a calibration of the robot or its tool
+    let m: Option<[[f64; 4]; 4]> = json("base_from_current", r.opt_text(10)?)?;
+    let m = match (m, &calibration) {
+        (None, None) => return Err(bad("base_from_current", "missing")),
+        (m, _) => m,
+    };
     let rejections: Vec<RejectionRow> = json("rejections", r.opt_text(21)?)?.unwrap_or_default();
     let rejections = rejections
         .into_iter()
@@ -226,6 +354,7 @@ fn estimate_row(r: &impl Columns) -> Result<EstimateRecord> {
                     .ok_or_else(|| bad("rejections", format!("criterion {:?}", x.criterion)))?,
                 limit: x.limit,
                 value: x.value,
+                reason: x.reason,
             })
         })
         .collect::<Result<Vec<_>>>()?;
@@ -256,10 +385,12 @@ fn estimate_row(r: &impl Columns) -> Result<EstimateRecord> {
         solver: r.text(7, "solver")?,
         parameterization: r.text(8, "parameterization")?,
         estimator: r.text(9, "estimator")?,
-        base_from_current: Pose::new(
-            Matrix3::from_fn(|i, j| m[i][j]),
-            Vector3::new(m[0][3], m[1][3], m[2][3]),
-        ),
+        base_from_current: m.map(|m| {
+            Pose::new(
+                Matrix3::from_fn(|i, j| m[i][j]),
+                Vector3::new(m[0][3], m[1][3], m[2][3]),
+            )
+        }),
         points: json("points", r.opt_text(11)?)?.unwrap_or_default(),
         iterations: r.int(12, "iterations")? as usize,
         converged: r.int(13, "converged")? != 0,
@@ -273,6 +404,7 @@ fn estimate_row(r: &impl Columns) -> Result<EstimateRecord> {
         rejections,
         velocity,
         underdetermined: r.opt_int(25)?.is_some_and(|v| v != 0),
+        calibration,
     };
     Ok(EstimateRecord {
         id: r.text(0, "id")?,
@@ -343,6 +475,7 @@ impl Db {
                         criterion: x.criterion.to_string(),
                         limit: x.limit,
                         value: x.value,
+                        reason: x.reason.clone(),
                     })
                     .collect();
                 let covariance = s.covariance.as_ref().map(|c| {
@@ -366,7 +499,9 @@ impl Db {
                         s.solver,
                         s.parameterization,
                         s.estimator,
-                        to_json(&s.base_from_current.matrix_rows()),
+                        s.base_from_current
+                            .as_ref()
+                            .map(|p| to_json(&p.matrix_rows())),
                         to_json(&s.points),
                         s.iterations as i64,
                         s.converged as i64,
@@ -382,6 +517,7 @@ impl Db {
                         s.velocity.as_ref().map(|v| to_json(&rows3(&v.linear))),
                         s.velocity.as_ref().map(|v| to_json(&rows3(&v.angular))),
                         s.underdetermined as i64,
+                        s.calibration.as_ref().map(to_json),
                     ],
                 )
             })

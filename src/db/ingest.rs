@@ -14,6 +14,7 @@ use std::collections::BTreeMap;
 use super::{new_id, now_ms, BatchOutcome, Counts, Db, Result};
 use crate::session::{Frame, Sample};
 
+use crate::session::Originals;
 /// The session's rule for counting usable points (its method's).
 pub use crate::session::Pairing;
 
@@ -28,12 +29,19 @@ struct PointState {
 
 impl Pairing {
     fn paired(&self, point: i64, s: PointState) -> bool {
-        s.current
-            && if self.current_image_only {
-                s.current_image
-            } else {
-                s.original || (0..self.grid_points).contains(&point)
+        match self.originals {
+            Originals::Points => s.original,
+            // counted per sample in the batch's job, not per point
+            Originals::Samples => false,
+            Originals::Paired => {
+                s.current
+                    && if self.current_image_only {
+                        s.current_image
+                    } else {
+                        s.original || (0..self.grid_points).contains(&point)
+                    }
             }
+        }
     }
 }
 
@@ -219,6 +227,9 @@ impl BatchJob {
             after_batch.push((point, after, *bp));
         }
         let (n_original, n_current) = (self.n_original, self.n_current);
+        if self.pairing.originals == Originals::Samples {
+            pairs_delta = n_original;
+        }
         let counts = Counts {
             batches: before.batches + 1,
             original: before.original + n_original,

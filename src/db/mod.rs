@@ -48,7 +48,7 @@ pub mod writer;
 pub use estimates::{EstimateRecord, ReplanRecord, ReplanSummaryRecord, StoredEstimate};
 pub use ingest::Pairing;
 use readers::{Columns, InlineReaders, ReadError};
-pub use records::{Stored, StoredCamera, StoredGrid, StoredRobot};
+pub use records::{Stored, StoredCalibration, StoredCamera, StoredGrid, StoredRobot, StoredSetup};
 use writer::Writer;
 
 /// Result of the storage layer.
@@ -89,6 +89,9 @@ pub struct SessionRecord {
     /// Acceptance criteria set at creation, if any (stored as the JSON
     /// object of migration 0004).
     pub acceptance: Option<Acceptance>,
+    /// The members only some methods take (`refine`), if any given
+    /// (migration 0008).
+    pub setup: Option<Stored<StoredSetup>>,
 }
 
 fn stored_error(what: &str, e: impl std::fmt::Display) -> sqlx::Error {
@@ -121,6 +124,10 @@ impl SessionRecord {
             camera: match &self.camera {
                 Some(c) => Some(c.get("camera")?.camera().map_err(stored("camera"))?),
                 None => None,
+            },
+            setup: match &self.setup {
+                Some(s) => s.get("setup")?.into(),
+                None => Default::default(),
             },
         })
     }
@@ -171,6 +178,9 @@ struct AcceptanceRow {
     max_condition_number: Option<f64>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     min_points: Option<usize>,
+    /// Added with the model check (API v1.2); absent in older rows.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    min_model_p: Option<f64>,
 }
 
 impl From<AcceptanceRow> for Acceptance {
@@ -181,6 +191,7 @@ impl From<AcceptanceRow> for Acceptance {
             max_rotation_std: a.max_rotation_std,
             max_condition_number: a.max_condition_number,
             min_points: a.min_points,
+            min_model_p: a.min_model_p,
         }
     }
 }
@@ -192,6 +203,7 @@ fn acceptance_json(a: &Acceptance) -> String {
         max_rotation_std: a.max_rotation_std,
         max_condition_number: a.max_condition_number,
         min_points: a.min_points,
+        min_model_p: a.min_model_p,
     })
     .unwrap_or_default()
 }
@@ -219,7 +231,7 @@ pub struct Db {
 
 /// The session, its counters and its latest estimate's answer, by id.
 const SESSION_VIEW: &str = "SELECT s.id, s.method, s.label, s.robot_id, s.robot, s.grid, s.camera,
-            s.created_at, s.cell_id, s.created_by, s.acceptance,
+            s.created_at, s.cell_id, s.created_by, s.acceptance, s.setup,
             c.batches, c.original, c.current, c.pairs,
             (SELECT e.answer FROM estimates e WHERE e.session_id = s.id
              ORDER BY e.seq DESC LIMIT 1)
@@ -239,12 +251,12 @@ const LATEST_BATCHES: &str = "SELECT samples FROM batches
 fn session_view_row(r: &impl Columns) -> Result<SessionView> {
     Ok(SessionView {
         counts: Counts {
-            batches: r.opt_int(11)?.unwrap_or(0),
-            original: r.opt_int(12)?.unwrap_or(0),
-            current: r.opt_int(13)?.unwrap_or(0),
-            pairs: r.opt_int(14)?.unwrap_or(0),
+            batches: r.opt_int(12)?.unwrap_or(0),
+            original: r.opt_int(13)?.unwrap_or(0),
+            current: r.opt_int(14)?.unwrap_or(0),
+            pairs: r.opt_int(15)?.unwrap_or(0),
         },
-        latest_estimate: r.opt_text(15)?,
+        latest_estimate: r.opt_text(16)?,
         replans: Vec::new(),
         record: Db::session_row(r)?,
     })
@@ -448,8 +460,8 @@ impl Db {
                 writer::insert_row(
                     c,
                     "INSERT INTO sessions (id, method, label, robot_id, robot, grid, camera, created_at,
-                                           cell_id, created_by, acceptance)
-                     VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                                           cell_id, created_by, acceptance, setup)
+                     VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
                     rusqlite::params![
                         &s.id,
                         &s.method,
@@ -462,6 +474,7 @@ impl Db {
                         &s.cell_id,
                         &s.created_by,
                         acceptance,
+                        s.setup.as_ref().map(Stored::json),
                     ],
                 )?;
                 writer::insert_row(
@@ -487,13 +500,14 @@ impl Db {
             created_by: r.opt_text(9)?,
             acceptance: readers::json::<AcceptanceRow>("acceptance", r.opt_text(10)?)?
                 .map(Acceptance::from),
+            setup: r.opt_text(11)?.map(Stored::from_column),
         })
     }
 
     pub async fn get_session(&self, id: &str) -> Result<Option<SessionRecord>> {
         let row = sqlx::query(
             "SELECT id, method, label, robot_id, robot, grid, camera, created_at, cell_id, created_by,
-                    acceptance
+                    acceptance, setup
              FROM sessions WHERE id = ?",
         )
         .bind(id)
@@ -534,7 +548,7 @@ impl Db {
     ) -> Result<Vec<SessionRecord>> {
         let rows = sqlx::query(
             "SELECT id, method, label, robot_id, robot, grid, camera, created_at, cell_id, created_by,
-                    acceptance
+                    acceptance, setup
              FROM sessions WHERE ?2 IS NULL OR cell_id = ?2
              ORDER BY created_at DESC, rowid DESC LIMIT ?1",
         )

@@ -177,3 +177,88 @@ impl StoredCamera {
         )
     }
 }
+
+impl StoredPose {
+    /// A pose as its position and quaternion `[w, x, y, z]`.
+    pub fn of_pose(p: &Pose) -> StoredPose {
+        StoredPose(PoseParts {
+            position: Some(p.position()),
+            quaternion: Some(p.quaternion()),
+            euler_zyz: None,
+            matrix: None,
+        })
+    }
+}
+
+impl StoredRobot {
+    /// The model of a chain under `name`, its base and tool as position
+    /// and quaternion (a calibrated robot).
+    pub fn of_chain(name: &str, chain: &Chain) -> StoredRobot {
+        StoredRobot {
+            name: name.to_string(),
+            convention: chain.convention,
+            joints: chain.joints.iter().cloned().map(StoredJoint).collect(),
+            base: Some(StoredPose::of_pose(&chain.base_from_link0)),
+            tool: Some(StoredPose::of_pose(&chain.flange_from_tool)),
+        }
+    }
+}
+
+/// The members of a session's creation that only some methods take
+/// (`sessions.setup`, migration 0008): `refine` as given.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct StoredSetup {
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub refine: Option<Vec<String>>,
+}
+
+impl From<&crate::session::Setup> for StoredSetup {
+    fn from(s: &crate::session::Setup) -> Self {
+        StoredSetup {
+            refine: s.refine.clone(),
+        }
+    }
+}
+
+impl From<StoredSetup> for crate::session::Setup {
+    fn from(s: StoredSetup) -> Self {
+        crate::session::Setup { refine: s.refine }
+    }
+}
+
+/// What a calibration of the robot or its tool found, as stored
+/// (`estimates.calibration`, migration 0008): what the service computes
+/// with later (advice at the calibrated robot, the estimate list), not
+/// the whole answer (which `estimates.answer` keeps as answered).
+/// Lengths in mm.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "lowercase")]
+pub enum StoredCalibration {
+    /// Method `kinematic`.
+    Kinematic {
+        /// The calibrated robot (base in the instrument's frame).
+        robot: StoredRobot,
+        /// σ the covariance used (mm), and whether it was given.
+        sigma: f64,
+        sigma_given: bool,
+        /// Parameters identified, and left at nominal.
+        identified: usize,
+        unidentifiable: usize,
+        /// RMS and largest residual on the samples before (nominal joints)
+        /// and after (mm).
+        before: [f64; 2],
+        after: [f64; 2],
+        /// The same on the validation samples, when there were some.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        validation_after: Option<[f64; 2]>,
+    },
+    /// Method `tcp`.
+    Tcp {
+        /// The tool point in the flange frame.
+        tool_position: [f64; 3],
+        /// The touched point in E_b.
+        point: [f64; 3],
+        sigma: f64,
+        sigma_given: bool,
+    },
+}

@@ -29,6 +29,7 @@ fn session(id: &str, method: &str, grid: Option<usize>) -> SessionRecord {
         cell_id: None,
         created_by: None,
         acceptance: None,
+        setup: None,
     }
 }
 
@@ -46,6 +47,7 @@ fn sample(frame: Frame, point: i64, image: bool) -> Sample {
 const INTERNAL: Pairing = Pairing {
     current_image_only: false,
     grid_points: 0,
+    originals: crate::session::Originals::Paired,
 };
 
 async fn store_paired(
@@ -573,6 +575,7 @@ fn spec_of(method: Method, grid: usize) -> SessionSpec {
         chain: crate::core::chain::zebra_zero(),
         grid: (grid > 0).then(|| vec![nalgebra::Vector3::zeros(); grid]),
         camera: None,
+        setup: Default::default(),
     }
 }
 
@@ -625,6 +628,7 @@ async fn counters_agree_with_a_recount_of_all_samples() {
         let pairing = Pairing {
             current_image_only: method == Method::Camera,
             grid_points: grid as i64,
+            ..Pairing::default()
         };
         let sid = format!("s{case}");
         db.insert_session(&session(&sid, method.as_str(), (grid > 0).then_some(grid)))
@@ -1031,6 +1035,7 @@ async fn a_batch_s_samples_are_read_back_exactly() {
         let pairing = Pairing {
             current_image_only: true,
             grid_points: 0,
+            ..Pairing::default()
         };
         store_paired(&db, "s", None, "fp", batch.clone(), pairing)
             .await

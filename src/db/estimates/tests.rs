@@ -26,6 +26,7 @@ fn session_record(id: &str, acceptance: Option<Acceptance>) -> SessionRecord {
         cell_id: None,
         created_by: None,
         acceptance,
+        setup: None,
     }
 }
 
@@ -42,7 +43,10 @@ fn stored(seed: f64) -> StoredEstimate {
         solver: "gauss-newton".into(),
         parameterization: "euler-zyz".into(),
         estimator: "weighted".into(),
-        base_from_current: Pose::new(rotation, Vector3::new(seed / 3.0, -1e-300, 123.456789e7)),
+        base_from_current: Some(Pose::new(
+            rotation,
+            Vector3::new(seed / 3.0, -1e-300, 123.456789e7),
+        )),
         points: vec![3, 1, 4, 1, 5],
         iterations: 17,
         converged: false,
@@ -58,11 +62,13 @@ fn stored(seed: f64) -> StoredEstimate {
                 criterion: "max_position_std",
                 limit: 0.1,
                 value: Some(3.0 / 7.0),
+                reason: None,
             },
             Rejection {
                 criterion: "max_rotation_std",
                 limit: 1e-3,
                 value: None,
+                reason: Some("why, in words \"quoted\"".into()),
             },
         ],
         velocity: Some(VelocityProfile {
@@ -71,6 +77,7 @@ fn stored(seed: f64) -> StoredEstimate {
             angular: vec![Vector3::new(-1e-7 / 3.0, 0.0, 1.0); 4],
         }),
         underdetermined: true,
+        calibration: None,
     }
 }
 
@@ -134,12 +141,12 @@ async fn an_estimate_is_read_back_equal_bit_for_bit() {
         "{\"id\": \"est_1\",  \"spacing\":\"kept\"}"
     );
     // What replanning gets of it.
-    let c = full.estimate.chosen("est_1");
+    let c = full.estimate.chosen("est_1").unwrap();
     assert!(!c.accepted && c.underdetermined);
-    assert_eq!(c.base_from_current, full.estimate.base_from_current);
+    assert_eq!(Some(c.base_from_current), full.estimate.base_from_current);
     assert_eq!(c.covariance, full.estimate.covariance);
     assert!(
-        bare.estimate.chosen("est_2").accepted,
+        bare.estimate.chosen("est_2").unwrap().accepted,
         "no verdict stored: accepted"
     );
 }
@@ -263,6 +270,7 @@ async fn acceptance_criteria_are_read_back_as_set() {
         max_rotation_std: Some(1e-4),
         max_condition_number: None,
         min_points: Some(4),
+        min_model_p: Some(0.05),
     };
     for (id, a) in [
         ("ses_none", None),
