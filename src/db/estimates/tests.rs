@@ -325,3 +325,111 @@ async fn a_damaged_record_is_an_error_not_a_panic() {
     c.close().await.unwrap();
     db.close().await;
 }
+
+/// A calibration of the robot and one of its tool (no T_bb1) are read
+/// back as stored, the calibrated robot's chain exactly; what replans,
+/// exports and advice get of them; a session's `setup`; an estimate with
+/// neither a T_bb1 nor a calibration is an error.
+#[tokio::test]
+async fn calibrations_and_setups_are_read_back_as_stored() {
+    use crate::db::records::{StoredCalibration, StoredRobot, StoredSetup};
+    use crate::db::Stored;
+    use crate::session::advice::Latest;
+    let (_dir, db) = db().await;
+    let mut s = session_record("ses_k", None);
+    s.method = "kinematic".into();
+    s.setup = Some(
+        Stored::new(&StoredSetup {
+            refine: Some(vec!["joints[1].beta".into(), "base".into()]),
+        })
+        .unwrap(),
+    );
+    db.insert_session(&s).await.unwrap();
+    let back = db.get_session("ses_k").await.unwrap().unwrap();
+    assert_eq!(back.setup, s.setup);
+    let mut chain = crate::core::chain::zebra_zero();
+    chain.joints[1].beta = Some(1.0 / 3.0 * 1e-3);
+    let chain = chain
+        .with(
+            chain.joints.clone(),
+            Pose::new(
+                *Rotation3::from_euler_angles(0.1, -0.7, 2.9).matrix(),
+                Vector3::new(2400.0 / 7.0, -900.0, 350.0),
+            ),
+            Pose::new(
+                nalgebra::Matrix3::identity(),
+                Vector3::new(60.7, -0.4, 1.0 / 3.0),
+            ),
+        )
+        .unwrap();
+    let mut k = stored(3.0);
+    k.method = Method::Kinematic;
+    k.base_from_current = None;
+    k.covariance = None;
+    k.std_position = None;
+    k.std_rotation = None;
+    k.velocity = None;
+    k.calibration = Some(StoredCalibration::Kinematic {
+        robot: StoredRobot::of_chain("arm (calibrated)", &chain),
+        sigma: 0.02 / 3.0,
+        sigma_given: false,
+        identified: 27,
+        unidentifiable: 7,
+        before: [2.0 / 3.0, 1.5],
+        after: [1e-12 / 3.0, 2e-12],
+        validation_after: Some([1.0 / 7.0, 0.5]),
+    });
+    let rk = record("ses_k", "est_k", k);
+    db.insert_estimate(&rk).await.unwrap();
+    let got = db.get_estimate("ses_k", "est_k").await.unwrap().unwrap();
+    assert_eq!(got, rk);
+    match got.estimate.latest("est_k").unwrap() {
+        Latest::Robot {
+            robot,
+            sigma,
+            labels,
+        } => {
+            // the quaternion round trip leaves the chain within rounding
+            let q = [0.3, -0.5, 0.9, 1.1, -0.4, 2.0];
+            let d = (robot.forward(&q).unwrap().translation
+                - chain.forward(&q).unwrap().translation)
+                .norm();
+            assert!(d < 1e-9, "{d:e}");
+            assert_eq!(robot.joints[1].beta, chain.joints[1].beta);
+            assert_eq!(sigma, 0.02 / 3.0);
+            assert_eq!(labels, got.estimate.points);
+        }
+        other => panic!("{other:?}"),
+    }
+    assert!(matches!(
+        got.estimate.chosen("est_k"),
+        Err(crate::session::Error::NotATransform { .. })
+    ));
+    assert!(got.estimate.transform("est_k", "an export").is_err());
+    let mut t = stored(4.0);
+    t.method = Method::Tcp;
+    t.base_from_current = None;
+    t.calibration = Some(StoredCalibration::Tcp {
+        tool_position: [10.0 / 3.0, -5.0, 80.0],
+        point: [300.0, 60.0 / 7.0, 150.0],
+        sigma: 0.02,
+        sigma_given: true,
+    });
+    let rt = record("ses_k", "est_t", t);
+    db.insert_estimate(&rt).await.unwrap();
+    assert_eq!(
+        db.get_estimate("ses_k", "est_t").await.unwrap().unwrap(),
+        rt
+    );
+    assert!(
+        rt.estimate.latest("est_t").is_err(),
+        "no advice at a tool point"
+    );
+    // neither a T_bb1 nor a calibration
+    let mut neither = stored(5.0);
+    neither.base_from_current = None;
+    db.insert_estimate(&record("ses_k", "est_n", neither))
+        .await
+        .unwrap();
+    assert!(db.get_estimate("ses_k", "est_n").await.is_err());
+}
