@@ -47,6 +47,7 @@ fn camera_session(seed: u64, joints_sigma: f64, image_sigma: f64) -> (SessionSpe
             camera: cam,
             image_size: None,
         }],
+        setup: Default::default(),
     };
     (spec, samples)
 }
