@@ -13,7 +13,7 @@ use recal::db::cells::{CellRecord, TokenRecord};
 use recal::db::{
     new_id, now_ms, BatchOutcome, Db, Lane, Location, Options, Pairing, SessionRecord, Stored,
 };
-use recal::session::{Frame, Sample};
+use recal::session::{Frame, Originals, Sample};
 
 /// `n` instances on one fresh database, and what keeps it.
 async fn instances(n: usize) -> (Vec<Db>, Keep) {
@@ -61,6 +61,7 @@ fn session(id: &str, grid: usize) -> SessionRecord {
         cell_id: None,
         created_by: None,
         acceptance: None,
+        setup: None,
     }
 }
 
@@ -78,8 +79,9 @@ fn samples(seed: usize, points: i64) -> Vec<Sample> {
 }
 
 const PAIRING: Pairing = Pairing {
-    camera: false,
+    current_image_only: false,
     grid_points: 18,
+    originals: Originals::Paired,
 };
 
 async fn put(db: &Db, sid: &str, key: Option<&str>, fp: &str, s: &[Sample]) -> BatchOutcome {
@@ -271,9 +273,10 @@ async fn a_revocation_through_one_instance_is_read_by_every_other() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 4)]
 async fn many_batches_at_once_into_many_sessions_with_repeated_keys_are_each_stored_once() {
-    // One instance, more batches at once than it stores at once: they
-    // are stored in groups (SQLite's writer; PostgreSQL's groups), some
-    // sessions several times in a group, some keys twice.
+    // One instance, more batches at once than it stores at once (SQLite:
+    // in the writer's groups, some sessions several times in a group;
+    // PostgreSQL: on every connection of the pool at once, several into
+    // one session), some keys twice.
     let (dbs, _keep) = instances(1).await;
     let db = dbs[0].clone();
     let sessions: Vec<String> = (0..16).map(|i| format!("ses_g{i}")).collect();
@@ -357,8 +360,9 @@ async fn the_latest_samples_of_a_long_session_reach_back_to_its_first_batch() {
             frame,
             &s,
             Pairing {
-                camera: false,
+                current_image_only: false,
                 grid_points: 0,
+                originals: Originals::Paired,
             },
             None,
             |id, c| format!("{id} {}", c.pairs),
@@ -379,4 +383,220 @@ async fn the_latest_samples_of_a_long_session_reach_back_to_its_first_batch() {
     want.extend(frame_batch(Frame::Current, 300, 0..5));
     assert_eq!(latest, want);
     assert_eq!(db.counts("ses_long").await.unwrap().pairs, 5);
+}
+
+/// An estimate record of `method` with no T_bb1 and what a calibration
+/// found, rejected by the model check.
+fn calibration_estimate(
+    sid: &str,
+    id: &str,
+    method: recal::session::Method,
+    calibration: recal::db::StoredCalibration,
+) -> recal::db::EstimateRecord {
+    recal::db::EstimateRecord {
+        id: id.into(),
+        session_id: sid.into(),
+        created_at: now_ms(),
+        created_by: None,
+        request: "{}".into(),
+        answer: format!("{{\"id\":\"{id}\"}}"),
+        estimate: recal::db::StoredEstimate {
+            method,
+            solver: "levenberg-marquardt".into(),
+            parameterization: "none".into(),
+            estimator: "least-squares".into(),
+            base_from_current: None,
+            points: vec![0, 1, 2],
+            iterations: 7,
+            converged: true,
+            residual_rms: Some(0.02 / 3.0),
+            residuals: vec![0.01, -0.02 / 7.0, 1e-9],
+            covariance: None,
+            std_position: None,
+            std_rotation: None,
+            condition_number: Some(1234.5),
+            accepted: Some(false),
+            rejections: vec![recal::session::Rejection {
+                criterion: "min_model_p",
+                limit: 1e-3,
+                value: Some(1e-7 / 3.0),
+                reason: Some("radial: the residuals grow with the distance".into()),
+            }],
+            velocity: None,
+            underdetermined: false,
+            calibration: Some(calibration),
+        },
+    }
+}
+
+#[tokio::test]
+async fn calibrations_setups_and_their_counters_are_stored_and_read_back_through_every_instance() {
+    use recal::db::{StoredCalibration, StoredRobot, StoredSetup};
+    use recal::session::{Acceptance, Method};
+    let (dbs, _keep) = instances(2).await;
+    // A kinematic session (a method the first schemas did not list) with
+    // its setup and criteria, one tcp session.
+    let mut k = session("ses_kin", 0);
+    k.method = "kinematic".into();
+    k.grid = None;
+    k.setup = Some(
+        Stored::new(&StoredSetup {
+            refine: Some(vec!["joints[1].beta".into(), "base".into()]),
+        })
+        .unwrap(),
+    );
+    k.acceptance = Some(Acceptance {
+        max_residual_rms: Some(0.05),
+        max_position_std: None,
+        max_rotation_std: Some(1e-4 / 3.0),
+        max_condition_number: None,
+        min_points: Some(12),
+        min_model_p: Some(1e-3 / 7.0),
+    });
+    dbs[0].insert_session(&k).await.unwrap();
+    let mut t = session("ses_tcp", 0);
+    t.method = "tcp".into();
+    t.grid = None;
+    dbs[0].insert_session(&t).await.unwrap();
+    for db in &dbs {
+        let back = db.get_session("ses_kin").await.unwrap().unwrap();
+        assert_eq!(back.method, "kinematic");
+        assert_eq!(back.setup, k.setup);
+        assert_eq!(back.acceptance, k.acceptance);
+        assert_eq!(back.method().unwrap(), Method::Kinematic);
+        let view = db.session_view("ses_kin").await.unwrap().unwrap();
+        assert_eq!(view.record.setup, k.setup);
+        assert_eq!(view.record.acceptance, k.acceptance);
+        let listed = db.list_sessions(10, None).await.unwrap();
+        assert!(listed
+            .iter()
+            .any(|s| s.id == "ses_kin" && s.setup == k.setup));
+        let tcp = db.get_session("ses_tcp").await.unwrap().unwrap();
+        assert_eq!((tcp.method.as_str(), tcp.setup.as_ref()), ("tcp", None));
+    }
+
+    // Counters: kinematic counts points with an original sample, tcp
+    // every original sample (touches of one point share its label).
+    let original = |points: &[i64]| -> Vec<Sample> {
+        points
+            .iter()
+            .map(|&p| Sample {
+                frame: Frame::Original,
+                point: p,
+                joints: Some(vec![0.1 * p as f64; 6]),
+                position: Some([p as f64, 1.0 / 3.0, 2.0]),
+                image: None,
+                depth: None,
+            })
+            .collect()
+    };
+    let store = |db: &Db, sid: &'static str, originals: Originals, s: Vec<Sample>, k: usize| {
+        let db = db.clone();
+        async move {
+            db.store_batch(
+                Lane::Bulk,
+                sid,
+                Some(&format!("\"c{k}\"")),
+                &format!("fp{k}"),
+                Frame::Original,
+                &s,
+                Pairing {
+                    current_image_only: false,
+                    grid_points: 0,
+                    originals,
+                },
+                None,
+                |id, c| {
+                    format!(
+                        "{id} {} {} {} {}",
+                        c.batches, c.original, c.current, c.pairs
+                    )
+                },
+            )
+            .await
+            .unwrap()
+        }
+    };
+    store(
+        &dbs[0],
+        "ses_kin",
+        Originals::Points,
+        original(&[0, 1, 2]),
+        0,
+    )
+    .await;
+    store(&dbs[1], "ses_kin", Originals::Points, original(&[2, 3]), 1).await;
+    store(
+        &dbs[1],
+        "ses_tcp",
+        Originals::Samples,
+        original(&[0, 0, 0]),
+        2,
+    )
+    .await;
+    store(&dbs[0], "ses_tcp", Originals::Samples, original(&[0, 0]), 3).await;
+    for db in &dbs {
+        let c = db.counts("ses_kin").await.unwrap();
+        assert_eq!((c.batches, c.original, c.current, c.pairs), (2, 5, 0, 4));
+        let c = db.counts("ses_tcp").await.unwrap();
+        assert_eq!((c.batches, c.original, c.current, c.pairs), (2, 5, 0, 5));
+        assert_eq!(db.samples("ses_tcp").await.unwrap().len(), 5);
+    }
+
+    // Estimates without a T_bb1: what the calibration found, the model
+    // check's rejection with its reason.
+    let chain = recal::core::chain::zebra_zero();
+    let ek = calibration_estimate(
+        "ses_kin",
+        "est_kin",
+        Method::Kinematic,
+        StoredCalibration::Kinematic {
+            robot: StoredRobot::of_chain("arm (calibrated)", &chain),
+            sigma: 0.02 / 3.0,
+            sigma_given: false,
+            identified: 27,
+            unidentifiable: 7,
+            before: [2.0 / 3.0, 1.5],
+            after: [1e-12 / 3.0, 2e-12],
+            validation_after: Some([1.0 / 7.0, 0.5]),
+        },
+    );
+    let et = calibration_estimate(
+        "ses_tcp",
+        "est_tcp",
+        Method::Tcp,
+        StoredCalibration::Tcp {
+            tool_position: [10.0 / 3.0, -5.0, 80.0],
+            point: [300.0, 60.0 / 7.0, 150.0],
+            sigma: 0.02,
+            sigma_given: true,
+        },
+    );
+    dbs[0].insert_estimate(&ek).await.unwrap();
+    dbs[1].insert_estimate(&et).await.unwrap();
+    for db in &dbs {
+        assert_eq!(
+            db.get_estimate("ses_kin", "est_kin")
+                .await
+                .unwrap()
+                .as_ref(),
+            Some(&ek)
+        );
+        assert_eq!(
+            db.latest_estimate("ses_tcp").await.unwrap().as_ref(),
+            Some(&et)
+        );
+        assert_eq!(
+            db.list_estimates("ses_kin", 5).await.unwrap(),
+            vec![ek.clone()]
+        );
+        let view = db.session_view("ses_tcp").await.unwrap().unwrap();
+        assert_eq!(view.latest_estimate.as_deref(), Some(et.answer.as_str()));
+    }
+    // Neither a T_bb1 nor a calibration: stored, but an error to read.
+    let mut neither = et.clone();
+    neither.id = "est_neither".into();
+    neither.estimate.calibration = None;
+    dbs[0].insert_estimate(&neither).await.unwrap();
+    assert!(dbs[1].get_estimate("ses_tcp", "est_neither").await.is_err());
 }

@@ -11,6 +11,7 @@ use axum::response::{IntoResponse, Response};
 use serde::Serialize;
 use utoipa::ToSchema;
 
+use crate::app;
 use crate::core;
 use crate::session;
 
@@ -94,8 +95,10 @@ error_table! {
     "singular", 422, "Singular problem", false, "a linear system is singular for this data";
     "not_converged", 422, "Not converged", false, "an iteration stopped before its tolerance";
     "unreachable", 422, "Unreachable", false, "a pose is out of the robot's reach or limits";
+    "not_visible", 422, "Not visible", false, "a point has no image: behind the camera, or not beyond its port's outer surface (the `field` member names it)";
     "idempotency_conflict", 422, "Idempotency key conflict", false, "the same `Idempotency-Key` with another body";
     "estimate_not_accepted", 422, "Estimate not accepted", false, "the estimate asked for may not drive motion";
+    "not_a_transform", 422, "Not a transform", false, "the estimate asked for calibrates the robot or its tool (methods `kinematic`, `tcp`): it has no T_bb1 to replan, export or advise with";
     "internal", 500, "Internal server error", true, "a bug: the detail stays in the log";
     "service_unavailable", 503, "Service unavailable", true, "a layer below the handlers answered 503";
     "database_unavailable", 503, "Database unavailable", false, "the database cannot be reached within `--database-timeout`: retry after `Retry-After` s";
@@ -167,12 +170,16 @@ pub enum ApiError {
         /// The trajectory sample at fault, as a JSON path.
         field: Option<String>,
     },
+    #[error("{field}: {reason}")]
+    NotVisible { field: String, reason: String },
     #[error("Idempotency-Key {0:?} was already used with a different body")]
     IdempotencyConflict(String),
     #[error("the session has no estimate yet: POST /v1/sessions/{0}/estimate first")]
     NoEstimate(String),
     #[error("estimate {0} was not accepted by the session's acceptance criteria (see its `rejections`); give \"force\": true to use it anyway")]
     EstimateNotAccepted(String),
+    #[error("{0}")]
+    NotATransform(String),
     #[error("the database cannot be reached now; retry after `Retry-After` seconds")]
     Unavailable,
     /// No valid token; `invalid_token` when one was given but is not known
@@ -196,11 +203,15 @@ impl ApiError {
         }
     }
 
-    /// Prefixes the field of an `Invalid` error with `prefix` (e.g. the
+    /// Prefixes the field of an `Invalid` (or `NotVisible`) error with `prefix` (e.g. the
     /// request member it came from).
     pub fn within(self, prefix: &str) -> Self {
         match self {
             ApiError::Invalid { field, reason } => ApiError::Invalid {
+                field: join_field(prefix, &field),
+                reason,
+            },
+            ApiError::NotVisible { field, reason } => ApiError::NotVisible {
                 field: join_field(prefix, &field),
                 reason,
             },
@@ -223,9 +234,11 @@ impl ApiError {
             Singular(_) => "singular",
             NotConverged(_) => "not_converged",
             Unreachable { .. } => "unreachable",
+            NotVisible { .. } => "not_visible",
             IdempotencyConflict(_) => "idempotency_conflict",
             NoEstimate(_) => "no_estimate",
             EstimateNotAccepted(_) => "estimate_not_accepted",
+            NotATransform(_) => "not_a_transform",
             Unauthorized { .. } => "unauthorized",
             Forbidden(_) => "forbidden",
             Overloaded { .. } => "overloaded",
@@ -251,6 +264,7 @@ impl ApiError {
             ApiError::Invalid { field, .. } => Some(field.clone()),
             ApiError::InvalidHeader { header, .. } => Some(header.clone()),
             ApiError::Unreachable { field, .. } => field.clone(),
+            ApiError::NotVisible { field, .. } => Some(field.clone()),
             _ => None,
         };
         Problem {
@@ -265,17 +279,7 @@ impl ApiError {
 }
 
 /// `a.b`, `a[0]` style joining of JSON paths.
-pub fn join_field(prefix: &str, field: &str) -> String {
-    if prefix.is_empty() {
-        field.to_string()
-    } else if field.is_empty() {
-        prefix.to_string()
-    } else if field.starts_with('[') {
-        format!("{prefix}{field}")
-    } else {
-        format!("{prefix}.{field}")
-    }
-}
+pub use crate::session::join_field;
 
 impl IntoResponse for ApiError {
     fn into_response(self) -> Response {
@@ -325,6 +329,7 @@ impl From<core::Error> for ApiError {
             E::Singular { .. } => ApiError::Singular(e.to_string()),
             E::NotConverged { .. } => ApiError::NotConverged(e.to_string()),
             E::InvalidInput { field, reason } => ApiError::Invalid { field, reason },
+            E::NotVisible { field, reason } => ApiError::NotVisible { field, reason },
             E::Unreachable { sample, .. } => ApiError::Unreachable {
                 detail: e.to_string(),
                 field: sample.map(|k| format!("trajectory[{k}]")),
@@ -339,6 +344,31 @@ impl From<session::Error> for ApiError {
             session::Error::Core(c) => c.into(),
             session::Error::Invalid { field, reason } => ApiError::Invalid { field, reason },
             session::Error::NotAccepted { id } => ApiError::EstimateNotAccepted(id),
+            e @ session::Error::NotATransform { .. } => ApiError::NotATransform(e.to_string()),
+        }
+    }
+}
+
+impl From<app::Error> for ApiError {
+    fn from(e: app::Error) -> Self {
+        use app::Error as E;
+        match e {
+            E::Session(s) => s.into(),
+            E::NotFound { what, id } => ApiError::NotFound { what, id },
+            E::NoEstimate(id) => ApiError::NoEstimate(id),
+            E::IdempotencyConflict(key) => ApiError::IdempotencyConflict(key),
+            E::Unreachable { detail, field } => ApiError::Unreachable { detail, field },
+            E::Forbidden(why) => ApiError::Forbidden(why),
+            E::Unauthorized {
+                reason,
+                invalid_token,
+            } => ApiError::Unauthorized {
+                reason,
+                invalid_token,
+            },
+            E::Overloaded { retry_after } => ApiError::Overloaded { retry_after },
+            E::Storage(e) => e.into(),
+            E::Internal(detail) => ApiError::Internal(detail),
         }
     }
 }
@@ -428,8 +458,13 @@ mod tests {
                 detail: "u".into(),
                 field: None,
             },
+            ApiError::NotVisible {
+                field: "points[0]".into(),
+                reason: "r".into(),
+            },
             ApiError::IdempotencyConflict("k".into()),
             ApiError::NoEstimate("s".into()),
+            ApiError::NotATransform("n".into()),
             ApiError::Unavailable,
             ApiError::Internal("bug".into()),
         ];

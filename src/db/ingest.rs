@@ -14,19 +14,10 @@
 use std::collections::BTreeMap;
 
 use super::{Counts, Lane, Result};
-use crate::session::{Frame, Sample};
+use crate::session::{Frame, Originals, Sample};
 
-/// What makes a point of a session count as a pair; the rule of
-/// [`crate::session::SessionSpec::count_pairs`], fixed for a session.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct Pairing {
-    /// Camera sessions: a point counts when its latest current sample has
-    /// an image point (originals do not matter).
-    pub camera: bool,
-    /// Size of the session's grid: labels `0..grid_points` have an
-    /// original without an original sample.
-    pub grid_points: i64,
-}
+/// The session's rule for counting usable points (its method's).
+pub use crate::session::Pairing;
 
 /// What is known of one point of a session.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -39,12 +30,19 @@ pub(crate) struct PointState {
 
 impl Pairing {
     fn paired(&self, point: i64, s: PointState) -> bool {
-        s.current
-            && if self.camera {
-                s.current_image
-            } else {
-                s.original || (0..self.grid_points).contains(&point)
+        match self.originals {
+            Originals::Points => s.original,
+            // counted per sample in the batch, not per point
+            Originals::Samples => false,
+            Originals::Paired => {
+                s.current
+                    && if self.current_image_only {
+                        s.current_image
+                    } else {
+                        s.original || (0..self.grid_points).contains(&point)
+                    }
             }
+        }
     }
 }
 
@@ -265,6 +263,9 @@ impl NewBatch {
             pairs_delta += i64::from(self.pairing.paired(point, after))
                 - i64::from(self.pairing.paired(point, was));
             after_batch.push((point, after, *bp));
+        }
+        if self.pairing.originals == Originals::Samples {
+            pairs_delta = self.n_original;
         }
         let counts = Counts {
             batches: before.batches + 1,

@@ -45,7 +45,7 @@ pub use estimates::{EstimateRecord, ReplanRecord, ReplanSummaryRecord, StoredEst
 pub use ingest::{NewBatch, Pairing, Respond};
 pub use location::{Location, DEFAULT as DEFAULT_LOCATION};
 pub use port::Storage;
-pub use records::{Stored, StoredCamera, StoredGrid, StoredRobot};
+pub use records::{Stored, StoredCalibration, StoredCamera, StoredGrid, StoredRobot, StoredSetup};
 /// The SQLite adapter's single writer (its lanes, [`Lane`], are also how
 /// an upload says how urgent it is, whichever the engine).
 pub use sqlite::writer;
@@ -102,6 +102,9 @@ pub struct SessionRecord {
     /// Acceptance criteria set at creation, if any (stored as the JSON
     /// object of migration 0004).
     pub acceptance: Option<Acceptance>,
+    /// The members only some methods take (`refine`), if any given
+    /// (migration 0008).
+    pub setup: Option<Stored<StoredSetup>>,
 }
 
 fn stored_error(what: &str, e: impl std::fmt::Display) -> sqlx::Error {
@@ -131,9 +134,13 @@ impl SessionRecord {
                 ),
                 None => None,
             },
-            camera: match &self.camera {
-                Some(c) => Some(c.get("camera")?.camera().map_err(stored("camera"))?),
-                None => None,
+            cameras: match &self.camera {
+                Some(c) => vec![c.get("camera")?.camera().map_err(stored("camera"))?],
+                None => Vec::new(),
+            },
+            setup: match &self.setup {
+                Some(s) => s.get("setup")?.into(),
+                None => Default::default(),
             },
         })
     }
@@ -184,6 +191,9 @@ struct AcceptanceRow {
     max_condition_number: Option<f64>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     min_points: Option<usize>,
+    /// Added with the model check (API v1.2); absent in older rows.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    min_model_p: Option<f64>,
 }
 
 impl From<AcceptanceRow> for Acceptance {
@@ -194,6 +204,7 @@ impl From<AcceptanceRow> for Acceptance {
             max_rotation_std: a.max_rotation_std,
             max_condition_number: a.max_condition_number,
             min_points: a.min_points,
+            min_model_p: a.min_model_p,
         }
     }
 }
@@ -205,6 +216,7 @@ fn acceptance_json(a: &Acceptance) -> String {
         max_rotation_std: a.max_rotation_std,
         max_condition_number: a.max_condition_number,
         min_points: a.min_points,
+        min_model_p: a.min_model_p,
     })
     .unwrap_or_default()
 }

@@ -122,7 +122,8 @@ pub(crate) fn robot_row(r: &impl Columns) -> Result<RobotRecord> {
 
 /// The columns [`session_row`] reads, in its order.
 pub(crate) const SESSION_COLUMNS: &str =
-    "id, method, label, robot_id, robot, grid, camera, created_at, cell_id, created_by, acceptance";
+    "id, method, label, robot_id, robot, grid, camera, created_at, cell_id, created_by, acceptance,
+     setup";
 
 pub(crate) fn session_row(r: &impl Columns) -> Result<SessionRecord> {
     Ok(SessionRecord {
@@ -137,6 +138,7 @@ pub(crate) fn session_row(r: &impl Columns) -> Result<SessionRecord> {
         cell_id: r.opt_text(8)?,
         created_by: r.opt_text(9)?,
         acceptance: json::<AcceptanceRow>("acceptance", r.opt_text(10)?)?.map(Acceptance::from),
+        setup: r.opt_text(11)?.map(Stored::from_column),
     })
 }
 

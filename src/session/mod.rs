@@ -11,11 +11,25 @@ use crate::core::{self as numcore};
 
 pub mod acceptance;
 pub mod advice;
-mod estimate;
+pub mod calibration;
+pub mod cameras;
+pub mod estimate;
 pub mod export;
+pub mod methods;
+pub mod motion;
+pub mod options;
 pub mod replan;
-pub use acceptance::{Acceptance, Rejection};
-pub use estimate::*;
+pub use acceptance::{Acceptance, Judged, Rejection};
+pub use calibration::{Estimated, KinematicResult, TcpResult};
+pub use estimate::{
+    check_options, estimate, estimate_any, CameraReport, CameraVariant, EstimateOptions,
+    EstimateResult, Estimator, InternalCheck, NamedEstimator, NoiseModel, OutlierReport,
+    RobustReport, RobustSettings, ValidationReport, VelocityReport,
+};
+pub use methods::{Method, MethodModule, Originals, Pairing};
+pub use options::{
+    EstimateParams, JointSigmas, NoiseParams, Parameterization, Solver, VelocityParams,
+};
 
 /// Errors of the session layer: numerical ones, and input that only the
 /// session can judge (a sample that does not fit the session's robot).
@@ -28,6 +42,13 @@ pub enum Error {
     /// The estimate failed the session's acceptance criteria.
     #[error("estimate {id} was not accepted by the session's acceptance criteria; give \"force\": true to replan with it anyway")]
     NotAccepted { id: String },
+    /// The estimate is a robot or tool calibration, not a T_bb1.
+    #[error("estimate {id} is a calibration of the robot (method `{method}`), not a T_bb1: {what} needs an estimate of a session of method internal, camera or velocity")]
+    NotATransform {
+        id: String,
+        method: &'static str,
+        what: &'static str,
+    },
 }
 
 impl Error {
@@ -38,42 +59,42 @@ impl Error {
             reason: reason.into(),
         }
     }
+
+    /// Prefixes the field of bad input with `prefix` (the request member
+    /// it came from): `a.b`, `a[0]`.
+    pub fn within(self, prefix: &str) -> Self {
+        match self {
+            Error::Invalid { field, reason }
+            | Error::Core(numcore::Error::InvalidInput { field, reason }) => Error::Invalid {
+                field: join_field(prefix, &field),
+                reason,
+            },
+            Error::Core(numcore::Error::NotVisible { field, reason }) => {
+                Error::Core(numcore::Error::NotVisible {
+                    field: join_field(prefix, &field),
+                    reason,
+                })
+            }
+            other => other,
+        }
+    }
+}
+
+/// `a.b`, `a[0]` style joining of JSON paths.
+pub fn join_field(prefix: &str, field: &str) -> String {
+    if prefix.is_empty() {
+        field.to_string()
+    } else if field.is_empty() {
+        prefix.to_string()
+    } else if field.starts_with('[') {
+        format!("{prefix}{field}")
+    } else {
+        format!("{prefix}.{field}")
+    }
 }
 
 /// Result of the session layer.
 pub type Result<T> = std::result::Result<T, Error>;
-
-/// Estimation method of a session (SPEC §4–6).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Method {
-    /// Internal sensors: point pairs from joint readings (method 1).
-    Internal,
-    /// A fixed camera sees the touched points (method 2).
-    Camera,
-    /// Velocity space (method 3).
-    Velocity,
-}
-
-impl Method {
-    /// The wire name.
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Method::Internal => "internal",
-            Method::Camera => "camera",
-            Method::Velocity => "velocity",
-        }
-    }
-
-    /// From the wire name.
-    pub fn parse(s: &str) -> Option<Self> {
-        match s {
-            "internal" => Some(Method::Internal),
-            "camera" => Some(Method::Camera),
-            "velocity" => Some(Method::Velocity),
-            _ => None,
-        }
-    }
-}
 
 /// Which base a measurement was taken in.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
@@ -120,6 +141,15 @@ pub struct Sample {
     pub depth: Option<f64>,
 }
 
+/// The thesis scenario (`data/zebra_zero.json`): the grid, the Zebra
+/// Zero's noise-free joint readings touching it before and after the
+/// displacement, and the true T_bb1.
+pub const THESIS_JSON: &str = include_str!("../../data/zebra_zero.json");
+
+/// Longest robot name, session label, cell name and token label
+/// (characters).
+pub const MAX_NAME: usize = 200;
+
 /// Largest coordinate (mm) a measured or grid point may have: 10⁹ mm
 /// (1000 km) is beyond any robot cell and keeps the sums of squares of the
 /// estimators finite.
@@ -130,7 +160,42 @@ pub fn within_reach(p: &[f64]) -> bool {
     p.iter().all(|v| v.abs() <= MAX_COORDINATE_MM)
 }
 
-/// What a session is: its method, robot, optional grid and camera.
+/// Checks and converts grid points (E_b, mm): finite and within reach;
+/// errors name `field[i]`.
+pub fn grid_points(field: &str, grid: &[[f64; 3]]) -> Result<Vec<Vector3<f64>>> {
+    grid.iter()
+        .enumerate()
+        .map(|(i, p)| {
+            finite(&format!("{field}[{i}]"), p)?;
+            if !within_reach(p) {
+                return Err(Error::invalid(
+                    format!("{field}[{i}]"),
+                    format!("coordinates are limited to {MAX_COORDINATE_MM:.0e} mm"),
+                ));
+            }
+            Ok(Vector3::from(*p))
+        })
+        .collect()
+}
+
+/// The members of a session's creation that only some methods take
+/// (stored with the session, `db::records::StoredSetup`).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Setup {
+    /// What to refine, as given (method `kinematic`: parameter names or
+    /// the groups `joints`, `base`, `tool`); `None`: the method's default.
+    pub refine: Option<Vec<String>>,
+}
+
+impl Setup {
+    /// Whether nothing is set.
+    pub fn is_empty(&self) -> bool {
+        *self == Setup::default()
+    }
+}
+
+/// What a session is: its method, robot, optional grid and camera, and the
+/// method's own members.
 #[derive(Debug, Clone)]
 pub struct SessionSpec {
     pub method: Method,
@@ -138,7 +203,11 @@ pub struct SessionSpec {
     /// Grid points in E_b (mm); index k stands as point k's original
     /// measurement.
     pub grid: Option<Vec<Vector3<f64>>>,
-    pub camera: Option<crate::core::calib::camera::Camera>,
+    /// The session's cameras (one for a `camera` session created with
+    /// `camera`, every one of `cameras` otherwise), each with its image
+    /// size when given.
+    pub cameras: Vec<cameras::SessionCamera>,
+    pub setup: Setup,
 }
 
 impl SessionSpec {
@@ -146,21 +215,20 @@ impl SessionSpec {
     /// the sample's JSON path (e.g. `samples[3]`).
     pub fn check_sample(&self, field: &str, s: &Sample) -> Result<()> {
         let f = |name: &str| format!("{field}.{name}");
-        match (&s.joints, &s.position) {
-            (None, None) => {
-                return Err(Error::invalid(
-                    field,
-                    "a sample needs `joints` (encoder readings) or `position`",
-                ))
+        let module = self.method.module();
+        module.check_members(self, field, s)?;
+        let reach = |which: &str, p: &Vector3<f64>| -> Result<()> {
+            if within_reach(p.as_slice()) {
+                return Ok(());
             }
-            (Some(_), Some(_)) => {
-                return Err(Error::invalid(
-                    field,
-                    "give either `joints` or `position`, not both",
-                ))
-            }
-            _ => {}
-        }
+            Err(Error::invalid(
+                f(which),
+                format!(
+                    "puts the point {:.3e} mm from the origin; coordinates are limited to {MAX_COORDINATE_MM:.0e} mm",
+                    p.amax()
+                ),
+            ))
+        };
         if let Some(q) = &s.joints {
             self.chain
                 .check_joints(&f("joints"), q)
@@ -170,32 +238,14 @@ impl SessionSpec {
                     }
                     other => Error::Core(other),
                 })?;
+            reach("joints", &self.chain.forward(q)?.translation)?;
         }
         if let Some(p) = &s.position {
             finite(&f("position"), p)?;
+            reach("position", &Vector3::from(*p))?;
         }
-        let p = self.point_of(s)?;
-        if !within_reach(p.as_slice()) {
-            let which = if s.joints.is_some() {
-                "joints"
-            } else {
-                "position"
-            };
-            return Err(Error::invalid(
-                f(which),
-                format!(
-                    "puts the point {:.3e} mm from the origin; coordinates are limited to {MAX_COORDINATE_MM:.0e} mm",
-                    p.amax()
-                ),
-            ));
-        }
+        module.check_sample(self, field, s)?;
         if let Some(im) = &s.image {
-            if self.method != Method::Camera {
-                return Err(Error::invalid(
-                    f("image"),
-                    "image points are only taken by sessions of method `camera`",
-                ));
-            }
             finite(&f("image"), im)?;
         }
         if let Some(d) = s.depth {
@@ -243,24 +293,17 @@ impl SessionSpec {
         usize::try_from(point).ok().and_then(|k| g.get(k)).copied()
     }
 
-    /// Number of points usable by the session's method: points with an
-    /// original (sample or grid) and a current sample for `internal` and
-    /// `velocity`; current samples with an image for `camera`.
+    /// Number of points usable by the session's method (its
+    /// [`MethodModule::count_pairs`]): points with an original (sample or
+    /// grid point) and a current sample for `internal` and `velocity`;
+    /// current samples with an image for `camera`.
     pub fn count_pairs(&self, samples: &[Sample]) -> usize {
-        let latest = self.latest(samples);
-        latest
-            .iter()
-            .filter(|((frame, point), s)| {
-                *frame == Frame::Current
-                    && match self.method {
-                        Method::Camera => s.image.is_some(),
-                        _ => {
-                            latest.contains_key(&(Frame::Original, *point))
-                                || self.grid_point(*point).is_some()
-                        }
-                    }
-            })
-            .count()
+        self.method.module().count_usable(self, samples)
+    }
+
+    /// The method's rule for counting pairs, for the stored counters.
+    pub fn pairing(&self) -> Pairing {
+        self.method.module().pairing(self)
     }
 
     /// Point pairs (original in E_b, current in E_b1) by ascending label.
@@ -319,7 +362,8 @@ mod tests {
             method: Method::Internal,
             chain: crate::core::chain::zebra_zero(),
             grid: None,
-            camera: None,
+            cameras: Vec::new(),
+            setup: Setup::default(),
         }
     }
 

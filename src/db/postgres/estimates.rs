@@ -49,6 +49,7 @@ impl PgStore {
                 .bind(&v.velocity_linear)
                 .bind(&v.velocity_angular)
                 .bind(v.underdetermined)
+                .bind(&v.calibration)
                 .execute(&self.pool)
                 .await
                 .map(|_| ())

@@ -94,6 +94,7 @@ impl SqliteStore {
                         v.velocity_linear,
                         v.velocity_angular,
                         v.underdetermined as i64,
+                        v.calibration,
                     ],
                 )
             })

@@ -72,7 +72,7 @@ super::port::storage_by_inherent_methods!(SqliteStore, "sqlite");
 
 /// The session, its counters and its latest estimate's answer, by id.
 const SESSION_VIEW: &str = "SELECT s.id, s.method, s.label, s.robot_id, s.robot, s.grid, s.camera,
-            s.created_at, s.cell_id, s.created_by, s.acceptance,
+            s.created_at, s.cell_id, s.created_by, s.acceptance, s.setup,
             c.batches, c.original, c.current, c.pairs,
             (SELECT e.answer FROM estimates e WHERE e.session_id = s.id
              ORDER BY e.seq DESC LIMIT 1)
@@ -92,12 +92,12 @@ const LATEST_BATCHES: &str = "SELECT samples FROM batches
 fn session_view_row(r: &impl Columns) -> Result<SessionView> {
     Ok(SessionView {
         counts: Counts {
-            batches: r.opt_int(11)?.unwrap_or(0),
-            original: r.opt_int(12)?.unwrap_or(0),
-            current: r.opt_int(13)?.unwrap_or(0),
-            pairs: r.opt_int(14)?.unwrap_or(0),
+            batches: r.opt_int(12)?.unwrap_or(0),
+            original: r.opt_int(13)?.unwrap_or(0),
+            current: r.opt_int(14)?.unwrap_or(0),
+            pairs: r.opt_int(15)?.unwrap_or(0),
         },
-        latest_estimate: r.opt_text(15)?,
+        latest_estimate: r.opt_text(16)?,
         replans: Vec::new(),
         record: rows::session_row(r)?,
     })
@@ -302,8 +302,8 @@ impl SqliteStore {
                 writer::insert_row(
                     c,
                     "INSERT INTO sessions (id, method, label, robot_id, robot, grid, camera, created_at,
-                                           cell_id, created_by, acceptance)
-                     VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                                           cell_id, created_by, acceptance, setup)
+                     VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
                     rusqlite::params![
                         &s.id,
                         &s.method,
@@ -316,6 +316,7 @@ impl SqliteStore {
                         &s.cell_id,
                         &s.created_by,
                         acceptance,
+                        s.setup.as_ref().map(Stored::json),
                     ],
                 )?;
                 writer::insert_row(

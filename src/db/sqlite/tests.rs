@@ -39,6 +39,7 @@ fn session(id: &str, method: &str, grid: Option<usize>) -> SessionRecord {
         cell_id: None,
         created_by: None,
         acceptance: None,
+        setup: None,
     }
 }
 
@@ -54,8 +55,9 @@ fn sample(frame: Frame, point: i64, image: bool) -> Sample {
 }
 
 const INTERNAL: Pairing = Pairing {
-    camera: false,
+    current_image_only: false,
     grid_points: 0,
+    originals: crate::session::Originals::Paired,
 };
 
 async fn store_paired(
@@ -582,7 +584,8 @@ fn spec_of(method: Method, grid: usize) -> SessionSpec {
         method,
         chain: crate::core::chain::zebra_zero(),
         grid: (grid > 0).then(|| vec![nalgebra::Vector3::zeros(); grid]),
-        camera: None,
+        cameras: Vec::new(),
+        setup: Default::default(),
     }
 }
 
@@ -633,8 +636,9 @@ async fn counters_agree_with_a_recount_of_all_samples() {
         };
         let spec = spec_of(method, grid);
         let pairing = Pairing {
-            camera: method == Method::Camera,
+            current_image_only: method == Method::Camera,
             grid_points: grid as i64,
+            ..Pairing::default()
         };
         let sid = format!("s{case}");
         db.insert_session(&session(&sid, method.as_str(), (grid > 0).then_some(grid)))
@@ -1046,8 +1050,9 @@ async fn a_batch_s_samples_are_read_back_exactly() {
             .map(|_| random_full_sample(&mut rng, frame))
             .collect();
         let pairing = Pairing {
-            camera: true,
+            current_image_only: true,
             grid_points: 0,
+            ..Pairing::default()
         };
         store_paired(&db, "s", None, "fp", batch.clone(), pairing)
             .await
