@@ -268,7 +268,7 @@ pub const BOUNDS: &[Bound] = &[
         Max(super::dto::trust::MAX_MIN_POINTS as f64),
     ),
     b("AcceptanceDto", "min_model_p", ExclusiveMin(0.0)),
-    b("AcceptanceDto", "min_model_p", Max(1.0)),
+    b("AcceptanceDto", "min_model_p", ExclusiveMax(1.0)),
     // measurements
     b(
         "MeasurementBatch",
