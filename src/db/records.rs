@@ -453,6 +453,9 @@ impl From<StoredSetup> for crate::session::Setup {
 /// Lengths in mm.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "lowercase")]
+// One per stored estimate, read and written once: the size of a variant
+// does not matter.
+#[allow(clippy::large_enum_variant)]
 pub enum StoredCalibration {
     /// Method `kinematic`.
     Kinematic {

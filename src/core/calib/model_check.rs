@@ -184,7 +184,7 @@ const GAMMA_ITERATIONS: usize = 100_000;
 /// `ln Q(a, x)`, the logarithm of the regularised upper incomplete gamma
 /// function, `a > 0`, `x ≥ 0`.
 pub fn ln_upper_gamma(a: f64, x: f64) -> Result<f64> {
-    if !(a > 0.0 && a.is_finite()) || !(x >= 0.0) || x.is_nan() {
+    if !(a > 0.0 && a.is_finite() && x >= 0.0) {
         return Err(Error::invalid(
             "upper_gamma",
             format!("needs a > 0 and x >= 0 (a = {a}, x = {x})"),

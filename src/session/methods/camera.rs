@@ -16,8 +16,8 @@ use crate::core::calib::weighted::{self, WeightedPair};
 use crate::core::pose::Pose;
 use crate::session::estimate::{
     classify_pairs, kept, pick, points_solver, run, sample_covariance, CameraReport, CameraVariant,
-    Classification, Cut, EstimateOptions, Estimator, Fit, InternalCheck, ModelCheck,
-    Observations, RobustSettings,
+    Classification, Cut, EstimateOptions, Estimator, Fit, InternalCheck, ModelCheck, Observations,
+    RobustSettings,
 };
 use crate::session::{Error, Frame, Method, Result, Sample, SessionSpec};
 

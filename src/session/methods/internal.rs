@@ -61,6 +61,10 @@ impl MethodModule for Internal {
     }
 }
 
+/// The joint readings (rad) of a pair's original and current sample,
+/// where the sample was read by joints.
+type PairJoints = (Option<Vec<f64>>, Option<Vec<f64>>);
+
 /// Method 1's pairs (λ_i in E_b, c_i in E_b1), with their covariances for
 /// the weighted fit.
 struct PairObservations<'o> {
@@ -75,7 +79,7 @@ struct PairObservations<'o> {
     shapes: Option<Vec<WeightedPair>>,
     /// The joint readings of each pair's original and current sample, if
     /// read by joints (for the model check's kinematic candidate).
-    joints: Vec<(Option<Vec<f64>>, Option<Vec<f64>>)>,
+    joints: Vec<PairJoints>,
     opts: &'o EstimateOptions,
 }
 
@@ -207,7 +211,7 @@ impl Observations for PairObservations<'_> {
 pub(crate) fn pairs_model_check(
     spec: &SessionSpec,
     pairs: &[WeightedPair],
-    joints: &[(Option<Vec<f64>>, Option<Vec<f64>>)],
+    joints: &[PairJoints],
     pose: &Pose,
     fitted: &[usize],
     significance: f64,
