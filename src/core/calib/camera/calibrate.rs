@@ -810,7 +810,9 @@ fn scaled_svd(j: &DMatrix<f64>, names: &[String]) -> Result<ScaledSvd> {
         f64::INFINITY
     };
     let weak: Vec<usize> = (0..s.len())
-        .filter(|&k| !(s[k] > RANK_TOLERANCE * smax))
+        .filter(|&k| {
+            s[k].partial_cmp(&(RANK_TOLERANCE * smax)) != Some(std::cmp::Ordering::Greater)
+        })
         .collect();
     if !weak.is_empty() {
         // the parameters of the null directions, largest components first

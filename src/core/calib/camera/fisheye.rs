@@ -232,7 +232,7 @@ impl FisheyeLens {
         for i in 1..=steps {
             let t = half_pi * i as f64 / steps as f64 * (1.0 - 1e-12);
             let (v, dv) = self.theta_d(t);
-            if !(dv > 0.0) {
+            if dv.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) {
                 break;
             }
             if v >= td {

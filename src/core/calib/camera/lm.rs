@@ -136,7 +136,7 @@ pub(crate) fn levenberg_marquardt<P: DenseProblem>(
                 None => {
                     lambda *= nu;
                     nu *= 2.0;
-                    if !(lambda < 1e16) {
+                    if lambda.partial_cmp(&1e16) != Some(std::cmp::Ordering::Less) {
                         // no damped step decreases the cost: a stationary
                         // point to working precision
                         converged = true;

@@ -26,6 +26,16 @@ use crate::core::error::{ensure_finite, Error, Result};
 use crate::core::pose::Pose;
 use crate::core::rotation;
 
+/// What [`Camera::derivatives_in_camera`] gives: the image (px), then
+/// `∂/∂p_c`, `∂/∂(lens parameters)`, `∂/∂[d, n_x, n_y]` and `∂/∂μ_w`.
+pub type InCameraDerivatives = (
+    Vector2<f64>,
+    Matrix2x3<f64>,
+    ParameterJacobian,
+    Matrix2x3<f64>,
+    Vector2<f64>,
+);
+
 /// A camera fixed in the workspace: lens, optional flat port, pose in E_b.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Camera {
@@ -181,16 +191,7 @@ impl Camera {
 
     /// Image, `∂/∂p_c`, `∂/∂(lens parameters)`, `∂/∂[d, n_x, n_y]` and
     /// `∂/∂μ_w` of a point in camera coordinates.
-    pub fn derivatives_in_camera(
-        &self,
-        pc: &Vector3<f64>,
-    ) -> Result<(
-        Vector2<f64>,
-        Matrix2x3<f64>,
-        ParameterJacobian,
-        Matrix2x3<f64>,
-        Vector2<f64>,
-    )> {
+    pub fn derivatives_in_camera(&self, pc: &Vector3<f64>) -> Result<InCameraDerivatives> {
         match &self.port {
             None => {
                 let (uv, j, t) = self.lens.project_derivatives(pc)?;

@@ -40,6 +40,11 @@ use nalgebra::{Matrix2, Matrix2x3, Matrix3, SMatrix, Vector2, Vector3};
 use super::lens::{check_matrix, in_front, LensModel, ParameterJacobian};
 use crate::core::error::{Error, Result};
 
+/// What [`PinholeLens::distort_derivatives`] gives: `(x'', y'')`, `ρ`,
+/// `∂(x'', y'')/∂(x', y')` and `∂(x'', y'')/∂k` (the first 12
+/// coefficients).
+type DistortDerivatives = (Vector2<f64>, f64, Matrix2<f64>, SMatrix<f64, 2, 12>);
+
 /// The distortion coefficient counts OpenCV accepts.
 pub const PINHOLE_COEFFICIENT_COUNTS: [usize; 6] = [0, 4, 5, 8, 12, 14];
 
@@ -200,7 +205,7 @@ impl PinholeLens {
         let r6 = r4 * r2;
         let num = 1.0 + k[0] * r2 + k[1] * r4 + k[4] * r6;
         let den = 1.0 + k[5] * r2 + k[6] * r4 + k[7] * r6;
-        if !(den > 0.0) {
+        if den.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) {
             return None;
         }
         let rho = num / den;
@@ -215,18 +220,14 @@ impl PinholeLens {
 
     /// `(x'', y'')`, `ρ`, `∂(x'', y'')/∂(x', y')` and `∂(x'', y'')/∂k`
     /// for the first 12 coefficients (`k1 … s4`).
-    pub(crate) fn distort_derivatives(
-        &self,
-        x: f64,
-        y: f64,
-    ) -> Option<(Vector2<f64>, f64, Matrix2<f64>, SMatrix<f64, 2, 12>)> {
+    pub(crate) fn distort_derivatives(&self, x: f64, y: f64) -> Option<DistortDerivatives> {
         let k = &self.coefficients;
         let r2 = x * x + y * y;
         let r4 = r2 * r2;
         let r6 = r4 * r2;
         let num = 1.0 + k[0] * r2 + k[1] * r4 + k[4] * r6;
         let den = 1.0 + k[5] * r2 + k[6] * r4 + k[7] * r6;
-        if !(den > 0.0) {
+        if den.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) {
             return None;
         }
         let rho = num / den;
@@ -544,7 +545,10 @@ impl PinholeLens {
                 &mut count,
             )
             .ok_or_else(|| undistort_failed(count, f64::INFINITY))?;
-        if !(r <= UNDISTORT_TOLERANCE) {
+        if !matches!(
+            r.partial_cmp(&UNDISTORT_TOLERANCE),
+            Some(std::cmp::Ordering::Less | std::cmp::Ordering::Equal)
+        ) {
             return Err(undistort_failed(count, r));
         }
         Ok(q)

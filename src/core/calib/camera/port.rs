@@ -157,7 +157,7 @@ impl FlatPort {
                 format!("must be a unit vector (its norm is {norm:.9})"),
             ));
         }
-        if !(n.z > 0.0) {
+        if n.z.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) {
             return Err(Error::invalid(
                 "port.normal",
                 format!(
@@ -230,7 +230,7 @@ impl FlatPort {
         let ri = &self.refractive_index;
         let h = n.dot(p);
         let outer = d + t;
-        if !(h > outer) {
+        if h.partial_cmp(&outer) != Some(std::cmp::Ordering::Greater) {
             let place = if h <= 0.0 {
                 "behind the camera"
             } else if h <= d {
@@ -313,7 +313,7 @@ impl FlatPort {
                     lo = th;
                 }
                 let mut next = th - f / df;
-                if !(next > lo && next < hi) || !f.is_finite() {
+                if !(next > lo && next < hi && f.is_finite()) {
                     next = 0.5 * (lo + hi);
                 }
                 let step = (next - th).abs();
@@ -385,7 +385,7 @@ impl FlatPort {
         let ri = &self.refractive_index;
         let d_in = d_in.normalize();
         let c = n.dot(&d_in);
-        if !(c > 0.0) {
+        if c.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) {
             return Err(Error::not_visible(
                 "image",
                 "its ray inside the housing runs parallel to the window or away from it",

@@ -94,6 +94,7 @@ pub(crate) fn noise(rng: &mut ChaCha8Rng, sigma: f64) -> Vector2<f64> {
 /// within `rad` of the identity; a pose whose marker images outside the
 /// 1280 x 960 sensor (or not at all) is drawn again. Images exact, plus
 /// Gaussian noise of `sigma` px.
+#[allow(clippy::too_many_arguments)] // a scene's parameters, each named
 pub(crate) fn robot_samples(
     rng: &mut ChaCha8Rng,
     n: usize,

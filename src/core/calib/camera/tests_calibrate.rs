@@ -123,7 +123,7 @@ fn the_std_predicts_the_scatter_over_noise_draws() {
     };
     let mut rng = ChaCha8Rng::seed_from_u64(3);
     let draws = 300;
-    let mut z2 = vec![0.0; 17];
+    let mut z2 = [0.0; 17];
     for _ in 0..draws {
         let samples: Vec<CalibrationSample> = exact
             .iter()
@@ -135,7 +135,7 @@ fn the_std_predicts_the_scatter_over_noise_draws() {
         let c = calibrate_cameras(&[start], marker, &samples, &opts).unwrap();
         let got = &c.cameras[0];
         // errors in the parameters' own coordinates
-        let mut e = vec![0.0; 17];
+        let mut e = [0.0; 17];
         let dt = got.base_from_camera.translation - truth.base_from_camera.translation;
         let dr = rotation::log_so3(
             &(got.base_from_camera.rotation * truth.base_from_camera.rotation.transpose()),
