@@ -83,18 +83,18 @@ pub const NON_BLANK: &str =
 
 /// A pinhole or fisheye camera matrix: `[[fx, 0, cx], [0, fy, cy], [0, 0,
 /// 1]]` with fx, fy > 0 (the skew 0: OpenCV's projection has none).
-const CAMERA_MATRIX: &str = r#"{"type": "array", "prefixItems": [
-    {"type": "array", "prefixItems": [{"type": "number", "exclusiveMinimum": 0}, {"type": "number", "enum": [0]}, {"type": "number"}]},
-    {"type": "array", "prefixItems": [{"type": "number", "enum": [0]}, {"type": "number", "exclusiveMinimum": 0}, {"type": "number"}]},
-    {"type": "array", "prefixItems": [{"type": "number", "enum": [0]}, {"type": "number", "enum": [0]}, {"type": "number", "enum": [1]}]}]}"#;
+const CAMERA_MATRIX: &str = r#"{"type": "array", "items": false, "prefixItems": [
+    {"type": "array", "items": false, "prefixItems": [{"type": "number", "exclusiveMinimum": 0}, {"type": "number", "enum": [0]}, {"type": "number"}]},
+    {"type": "array", "items": false, "prefixItems": [{"type": "number", "enum": [0]}, {"type": "number", "exclusiveMinimum": 0}, {"type": "number"}]},
+    {"type": "array", "items": false, "prefixItems": [{"type": "number", "enum": [0]}, {"type": "number", "enum": [0]}, {"type": "number", "enum": [1]}]}]}"#;
 
 /// OpenCV's coefficient counts of the pinhole model (0, 4, 5, 8, 12, 14;
 /// `PINHOLE_COEFFICIENT_COUNTS`), the sensor tilts below π/2 in magnitude.
 const PINHOLE_DISTORTION: &str = r#"{"anyOf": [{"type": "null"},
-    {"type": "array", "maxItems": 0}, {"type": "array", "minItems": 4, "maxItems": 4},
-    {"type": "array", "minItems": 5, "maxItems": 5}, {"type": "array", "minItems": 8, "maxItems": 8},
-    {"type": "array", "minItems": 12, "maxItems": 12},
-    {"type": "array", "minItems": 14, "maxItems": 14, "prefixItems": [{"type": "number"}, {"type": "number"}, {"type": "number"}, {"type": "number"}, {"type": "number"}, {"type": "number"}, {"type": "number"}, {"type": "number"}, {"type": "number"}, {"type": "number"}, {"type": "number"}, {"type": "number"},
+    {"type": "array", "items": {"type": "number"}, "maxItems": 0}, {"type": "array", "items": {"type": "number"}, "minItems": 4, "maxItems": 4},
+    {"type": "array", "items": {"type": "number"}, "minItems": 5, "maxItems": 5}, {"type": "array", "items": {"type": "number"}, "minItems": 8, "maxItems": 8},
+    {"type": "array", "items": {"type": "number"}, "minItems": 12, "maxItems": 12},
+    {"type": "array", "minItems": 14, "maxItems": 14, "items": false, "prefixItems": [{"type": "number"}, {"type": "number"}, {"type": "number"}, {"type": "number"}, {"type": "number"}, {"type": "number"}, {"type": "number"}, {"type": "number"}, {"type": "number"}, {"type": "number"}, {"type": "number"}, {"type": "number"},
         {"type": "number", "exclusiveMinimum": -1.5707963267948966, "exclusiveMaximum": 1.5707963267948966},
         {"type": "number", "exclusiveMinimum": -1.5707963267948966, "exclusiveMaximum": 1.5707963267948966}]}]}"#;
 
@@ -161,7 +161,7 @@ pub const BOUNDS: &[Bound] = &[
         "PortDto",
         "normal",
         Also(
-            r#"{"type": ["array", "null"], "prefixItems": [{"type": "number"}, {"type": "number"}, {"type": "number", "exclusiveMinimum": 0}]}"#,
+            r#"{"type": ["array", "null"], "items": false, "prefixItems": [{"type": "number"}, {"type": "number"}, {"type": "number", "exclusiveMinimum": 0}]}"#,
         ),
     ),
     b("PortDto", "distance", ExclusiveMin(0.0)),
@@ -456,7 +456,11 @@ fn members_each_method_needs() -> String {
                     properties.insert((*o).into(), serde_json::json!({"type": "null"}));
                 }
             }
-            serde_json::json!({"type": "object", "required": required, "properties": properties})
+            let mut object = serde_json::json!({"type": "object", "properties": properties});
+            if !required.is_empty() {
+                object["required"] = serde_json::json!(required);
+            }
+            object
         })
         .collect();
     serde_json::json!({ "anyOf": each }).to_string()
@@ -629,6 +633,24 @@ mod tests {
         super::super::openapi_extra::complete(&mut doc);
         let missing = apply(&mut doc);
         assert!(missing.is_empty(), "bounds not found: {missing:?}");
+    }
+
+    /// An `Also` schema reaches the document as written: utoipa's `Schema`
+    /// is untagged, and an array without `items` would be read as an
+    /// object, silently dropping `prefixItems` (which it once did).
+    #[test]
+    fn every_also_schema_survives_utoipas_model() {
+        for bound in BOUNDS {
+            let json = match bound.rule {
+                Also(json) => json.to_string(),
+                AlsoMade(f) => f(),
+                _ => continue,
+            };
+            let written: serde_json::Value = serde_json::from_str(&json).unwrap();
+            let schema: Schema = serde_json::from_str(&json).unwrap();
+            let read = serde_json::to_value(&schema).unwrap();
+            assert_eq!(read, written, "{}.{}", bound.schema, bound.path);
+        }
     }
 
     #[test]

@@ -42,16 +42,27 @@ impl SessionCamera {
     }
 }
 
+/// What a projection or a ray whose numbers leave double precision says
+/// (a camera of extreme numbers, e.g. a scale of 1e-320 px/mm): an answer
+/// would hold no number.
+pub const OVERFLOW: &str =
+    "overflows double precision with this camera's numbers (no finite answer)";
+
 /// Images (px) of points in E_b (mm); a point the camera cannot see is an
-/// error naming `points[i]`.
+/// error naming `points[i]`; one whose image overflows is bad input.
 pub fn project(camera: &Camera, points: &[Vector3<f64>]) -> Result<Vec<Vector2<f64>>> {
     points
         .iter()
         .enumerate()
         .map(|(i, p)| {
-            camera
+            let field = format!("points[{i}]");
+            let image = camera
                 .image(p)
-                .map_err(|e| Error::Core(e.at_field(format!("points[{i}]"))))
+                .map_err(|e| Error::Core(e.at_field(field.clone())))?;
+            if !(image.x.is_finite() && image.y.is_finite()) {
+                return Err(Error::invalid(field, OVERFLOW));
+            }
+            Ok(image)
         })
         .collect()
 }
@@ -65,10 +76,14 @@ pub fn unproject(camera: &SessionCamera, image: &[[f64; 2]]) -> Result<Vec<Ray>>
         .map(|(i, m)| {
             let field = format!("image[{i}]");
             camera.check_image(&field, m)?;
-            camera
+            let ray = camera
                 .camera
                 .unproject(&Vector2::from(*m))
-                .map_err(|e| Error::Core(e.at_field(field)))
+                .map_err(|e| Error::Core(e.at_field(field.clone())))?;
+            if !(ray.origin.iter().chain(ray.direction.iter())).all(|x| x.is_finite()) {
+                return Err(Error::invalid(field, OVERFLOW));
+            }
+            Ok(ray)
         })
         .collect()
 }
