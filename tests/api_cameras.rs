@@ -258,4 +258,22 @@ async fn bad_cameras_and_points_are_refused_naming_the_field() {
         )
         .await;
     expect_problem_field(&r, 422, "invalid_input", "camera.pose");
+    // a camera whose numbers overflow: no ray of nulls, no image of NaN
+    // (Schemathesis found both as a 200)
+    let tiny = json!({"focal_length": 4.4e16, "scale": [5e-324, 5e-324],
+                      "pose": {"position": [0.0, 4.4e16, 0.0]}});
+    let r = srv
+        .post(
+            "/v1/cameras/unproject",
+            &json!({"camera": tiny, "image": [[0.0, 0.0], [0.0, -5.9e88]]}),
+        )
+        .await;
+    let p = expect_problem_field(&r, 422, "invalid_input", "image[1]");
+    assert!(
+        p["detail"]
+            .as_str()
+            .unwrap()
+            .contains("overflows double precision"),
+        "{p}"
+    );
 }
