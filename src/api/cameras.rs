@@ -33,7 +33,7 @@ pub async fn project(
 /// outer surface (or the camera centre without a port).
 #[utoipa::path(post, path = "/v1/cameras/unproject", tag = "cameras", request_body = UnprojectRequest,
     responses((status = 200, description = "One ray per image point", body = UnprojectResponse),
-              (status = 422, description = "Invalid camera, or an image point outside `image_size` (`invalid_input`, `field` = `image[i]`)", body = Problem, content_type = "application/problem+json")))]
+              (status = 422, description = "Invalid camera, or an image point outside `image_size` (`invalid_input`, `field` = `image[i]`); an image point beyond the fold of the lens's distortion (`not_visible`), or one its inverse does not reach (`not_converged`)", body = Problem, content_type = "application/problem+json")))]
 pub async fn unproject(
     State(state): State<AppState>,
     ApiJson(req): ApiJson<UnprojectRequest>,

@@ -230,11 +230,11 @@ pub const REFUSALS: &[Refusal] = &[
     },
     Refusal {
         name: "not-visible",
-        operations: &["project"],
+        operations: &["project", "unproject"],
         code: "not_visible",
-        field: r"points\[\d+\]",
+        field: r"points\[\d+\]|image\[\d+\]",
         detail: "",
-        why: "a point the camera cannot see: behind it, or not beyond its port's outer surface (geometry of the point and the camera)",
+        why: "a point the camera cannot see: behind it, or not beyond its port's outer surface; an image point beyond the fold of the lens's distortion, where no ray in its field of view images (geometry of the point and the camera)",
         example: (Some("points[0]"), "points[0]: is not beyond the port's outer surface"),
     },
     Refusal {
