@@ -29,7 +29,7 @@ from recal_client.models import (
     CreateSession,
     EstimateList,
     EstimateRequest,
-    EstimateResponse,
+    TransformEstimate,
     MeasurementBatch,
     ReplanRequest,
     ReplanResponse,
@@ -90,7 +90,7 @@ def main():
     assert batch.pairs == len(samples), f"pairs {batch.pairs}"
 
     # 4. the estimate of T_bb1 against the thesis' truth
-    est = ok(estimate.sync_detailed(session.id, client=client, body=EstimateRequest.from_dict({})), 200, EstimateResponse, "estimate")
+    est = ok(estimate.sync_detailed(session.id, client=client, body=EstimateRequest.from_dict({})), 200, TransformEstimate, "estimate")
     truth = thesis["truth"]["position"]
     err = math.dist(est.transform.position, truth)
     assert err < 1e-6, f"estimate position error {err} mm"
@@ -114,7 +114,7 @@ def main():
     # 6. exports
     listed = ok(list_estimates.sync_detailed(session.id, client=client), 200, EstimateList, "list estimates")
     assert listed.estimates[0].id == est.id
-    stored = ok(get_estimate.sync_detailed(session.id, est.id, client=client), 200, EstimateResponse, "get estimate")
+    stored = ok(get_estimate.sync_detailed(session.id, est.id, client=client), 200, TransformEstimate, "get estimate")
     assert stored.transform.position == est.transform.position
     abb = export_estimate.sync_detailed(session.id, est.id, client=client, format_=TransformFormatDto.ABB)
     if abb.status_code != 200 or b"PERS wobjdata recal_wobj" not in abb.content:

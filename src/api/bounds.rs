@@ -83,10 +83,10 @@ pub const NON_BLANK: &str =
 
 /// A pinhole or fisheye camera matrix: `[[fx, 0, cx], [0, fy, cy], [0, 0,
 /// 1]]` with fx, fy > 0 (the skew 0: OpenCV's projection has none).
-const CAMERA_MATRIX: &str = r#"{"type": "array", "items": false, "prefixItems": [
-    {"type": "array", "items": false, "prefixItems": [{"type": "number", "exclusiveMinimum": 0}, {"type": "number", "enum": [0]}, {"type": "number"}]},
-    {"type": "array", "items": false, "prefixItems": [{"type": "number", "enum": [0]}, {"type": "number", "exclusiveMinimum": 0}, {"type": "number"}]},
-    {"type": "array", "items": false, "prefixItems": [{"type": "number", "enum": [0]}, {"type": "number", "enum": [0]}, {"type": "number", "enum": [1]}]}]}"#;
+const CAMERA_MATRIX: &str = r#"{"type": "array", "items": {"type": "array"}, "prefixItems": [
+    {"type": "array", "items": {"type": "number"}, "prefixItems": [{"type": "number", "exclusiveMinimum": 0}, {"type": "number", "enum": [0]}, {"type": "number"}]},
+    {"type": "array", "items": {"type": "number"}, "prefixItems": [{"type": "number", "enum": [0]}, {"type": "number", "exclusiveMinimum": 0}, {"type": "number"}]},
+    {"type": "array", "items": {"type": "number"}, "prefixItems": [{"type": "number", "enum": [0]}, {"type": "number", "enum": [0]}, {"type": "number", "enum": [1]}]}]}"#;
 
 /// OpenCV's coefficient counts of the pinhole model (0, 4, 5, 8, 12, 14;
 /// `PINHOLE_COEFFICIENT_COUNTS`), the sensor tilts below π/2 in magnitude.
@@ -94,12 +94,9 @@ const PINHOLE_DISTORTION: &str = r#"{"anyOf": [{"type": "null"},
     {"type": "array", "items": {"type": "number"}, "maxItems": 0}, {"type": "array", "items": {"type": "number"}, "minItems": 4, "maxItems": 4},
     {"type": "array", "items": {"type": "number"}, "minItems": 5, "maxItems": 5}, {"type": "array", "items": {"type": "number"}, "minItems": 8, "maxItems": 8},
     {"type": "array", "items": {"type": "number"}, "minItems": 12, "maxItems": 12},
-    {"type": "array", "minItems": 14, "maxItems": 14, "items": false, "prefixItems": [{"type": "number"}, {"type": "number"}, {"type": "number"}, {"type": "number"}, {"type": "number"}, {"type": "number"}, {"type": "number"}, {"type": "number"}, {"type": "number"}, {"type": "number"}, {"type": "number"}, {"type": "number"},
+    {"type": "array", "minItems": 14, "maxItems": 14, "items": {"type": "number"}, "prefixItems": [{"type": "number"}, {"type": "number"}, {"type": "number"}, {"type": "number"}, {"type": "number"}, {"type": "number"}, {"type": "number"}, {"type": "number"}, {"type": "number"}, {"type": "number"}, {"type": "number"}, {"type": "number"},
         {"type": "number", "exclusiveMinimum": -1.5707963267948966, "exclusiveMaximum": 1.5707963267948966},
         {"type": "number", "exclusiveMinimum": -1.5707963267948966, "exclusiveMaximum": 1.5707963267948966}]}]}"#;
-
-/// A request whose `camera` must carry its pose.
-const CAMERA_WITH_POSE: &str = r#"{"type": "object", "properties": {"camera": {"type": "object", "required": ["pose"], "properties": {"pose": {"type": "object"}}}}}"#;
 
 use Rule::*;
 
@@ -161,7 +158,7 @@ pub const BOUNDS: &[Bound] = &[
         "PortDto",
         "normal",
         Also(
-            r#"{"type": ["array", "null"], "items": false, "prefixItems": [{"type": "number"}, {"type": "number"}, {"type": "number", "exclusiveMinimum": 0}]}"#,
+            r#"{"type": ["array", "null"], "items": {"type": "number"}, "prefixItems": [{"type": "number"}, {"type": "number"}, {"type": "number", "exclusiveMinimum": 0}]}"#,
         ),
     ),
     b("PortDto", "distance", ExclusiveMin(0.0)),
@@ -185,14 +182,12 @@ pub const BOUNDS: &[Bound] = &[
         "points/[]/[]",
         Max(session::MAX_COORDINATE_MM),
     ),
-    b("ProjectRequest", "", Also(CAMERA_WITH_POSE)),
     b(
         "UnprojectRequest",
         "image",
         Items(1, app::cameras::MAX_POINTS),
     ),
     b("UnprojectRequest", "image/[]", Items(2, 2)),
-    b("UnprojectRequest", "", Also(CAMERA_WITH_POSE)),
     // trajectories
     b("CubicTrajectory", "waypoints", MinItems(2)),
     b("CubicTrajectory", "waypoints/[]", MinItems(1)),

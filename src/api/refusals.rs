@@ -257,11 +257,11 @@ pub const REFUSALS: &[Refusal] = &[
     },
     Refusal {
         name: "camera-pose",
-        operations: &["sessions_create"],
+        operations: &["project", "unproject", "sessions_create"],
         code: "invalid_input",
         field: r"cameras?(\[\d+\])?\.pose",
         detail: r"is required",
-        why: "a camera's pose in E_b is required wherever the camera measures; only a calibration that refines the pose may leave it out: a relation between members",
+        why: "a camera's pose in E_b is required wherever the camera measures; only a calibration that refines the pose may leave it out (one camera schema serves every operation: a stricter copy merged into a request is what client generators cannot read)",
         example: (Some("camera.pose"), "camera.pose: is required"),
     },
     Refusal {
