@@ -25,7 +25,7 @@
 
 use nalgebra::{Matrix2, Matrix2x3, Vector2, Vector3};
 
-use super::lens::{check_matrix, in_front, LensModel, ParameterJacobian};
+use super::lens::{check_matrix, in_front, LensModel, ParameterJacobian, MIN_DEPTH_MM};
 use crate::core::error::{Error, Result};
 
 const NAMES: [&str; 8] = ["fx", "fy", "cx", "cy", "k1", "k2", "k3", "k4"];
@@ -149,18 +149,20 @@ impl LensModel for FisheyeLens {
         }
     }
 
-    fn project(&self, p: &Vector3<f64>) -> Result<Vector2<f64>> {
-        in_front(p)?;
+    fn try_project(&self, p: &Vector3<f64>) -> Option<Vector2<f64>> {
+        if !(p.z > MIN_DEPTH_MM) {
+            return None;
+        }
         let (d, _, _, _) = self.distort(p.x / p.z, p.y / p.z);
-        Ok(Vector2::new(
+        Some(Vector2::new(
             self.fx * d.x + self.cx,
             self.fy * d.y + self.cy,
         ))
     }
 
-    fn project_jacobian(&self, p: &Vector3<f64>) -> Result<(Vector2<f64>, Matrix2x3<f64>)> {
-        let (uv, j, _) = self.derivatives(p, false)?;
-        Ok((uv, j))
+    fn try_project_jacobian(&self, p: &Vector3<f64>) -> Option<(Vector2<f64>, Matrix2x3<f64>)> {
+        let (uv, j, _) = self.derivatives(p, false).ok()?;
+        Some((uv, j))
     }
 
     fn project_derivatives(

@@ -58,13 +58,37 @@ pub trait LensModel: Copy + std::fmt::Debug + PartialEq {
     /// order of [`LensModel::parameter_names`]); not validated.
     fn with_parameters(&self, values: &[f64]) -> Self;
 
+    /// The image `[u, v]` (px) of a point `p` in camera coordinates, `None`
+    /// when `p` is not in front of the camera (`z ≤` [`MIN_DEPTH_MM`]) or
+    /// outside the model's domain (the estimators' inner loops).
+    fn try_project(&self, p: &Vector3<f64>) -> Option<Vector2<f64>>;
+
+    /// The image and its Jacobian `∂[u, v]/∂p` (px per mm), `None` as
+    /// [`LensModel::try_project`].
+    fn try_project_jacobian(&self, p: &Vector3<f64>) -> Option<(Vector2<f64>, Matrix2x3<f64>)>;
+
+    /// Why `p` has no image ([`Error::NotVisible`] on field `point`).
+    fn why_not_visible(&self, p: &Vector3<f64>) -> Error {
+        match in_front(p) {
+            Err(e) => e,
+            Ok(()) => Error::not_visible("point", "is outside the lens model's domain"),
+        }
+    }
+
     /// The image `[u, v]` (px) of a point `p` in camera coordinates.
     /// [`Error::NotVisible`] on field `point` when `p` is not in front of
     /// the camera (`z ≤ 0`) or outside the model's domain.
-    fn project(&self, p: &Vector3<f64>) -> Result<Vector2<f64>>;
+    #[inline]
+    fn project(&self, p: &Vector3<f64>) -> Result<Vector2<f64>> {
+        self.try_project(p).ok_or_else(|| self.why_not_visible(p))
+    }
 
     /// The image and its Jacobian `∂[u, v]/∂p` (px per mm).
-    fn project_jacobian(&self, p: &Vector3<f64>) -> Result<(Vector2<f64>, Matrix2x3<f64>)>;
+    #[inline]
+    fn project_jacobian(&self, p: &Vector3<f64>) -> Result<(Vector2<f64>, Matrix2x3<f64>)> {
+        self.try_project_jacobian(p)
+            .ok_or_else(|| self.why_not_visible(p))
+    }
 
     /// The image, `∂[u, v]/∂p` and `∂[u, v]/∂θ` (every intrinsic
     /// parameter, in the order of [`LensModel::parameter_names`]).
@@ -168,12 +192,15 @@ macro_rules! lens_registry {
                 match self { $(Lens::$variant(m) => Lens::$variant(m.with_parameters(values)),)* }
             }
             #[inline]
-            fn project(&self, p: &Vector3<f64>) -> Result<Vector2<f64>> {
-                match self { $(Lens::$variant(m) => m.project(p),)* }
+            fn try_project(&self, p: &Vector3<f64>) -> Option<Vector2<f64>> {
+                match self { $(Lens::$variant(m) => m.try_project(p),)* }
             }
             #[inline]
-            fn project_jacobian(&self, p: &Vector3<f64>) -> Result<(Vector2<f64>, Matrix2x3<f64>)> {
-                match self { $(Lens::$variant(m) => m.project_jacobian(p),)* }
+            fn try_project_jacobian(&self, p: &Vector3<f64>) -> Option<(Vector2<f64>, Matrix2x3<f64>)> {
+                match self { $(Lens::$variant(m) => m.try_project_jacobian(p),)* }
+            }
+            fn why_not_visible(&self, p: &Vector3<f64>) -> Error {
+                match self { $(Lens::$variant(m) => m.why_not_visible(p),)* }
             }
             fn project_derivatives(
                 &self,

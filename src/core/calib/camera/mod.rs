@@ -84,6 +84,8 @@ pub mod starts;
 #[cfg(test)]
 mod tests;
 #[cfg(test)]
+mod tests_accuracy;
+#[cfg(test)]
 mod tests_calibrate;
 #[cfg(test)]
 mod tests_check;

@@ -150,33 +150,58 @@ impl Camera {
 
     // ---------------------------------------------------- camera frame
 
+    /// Image `[u, v]` (px) of a point in camera coordinates (mm), `None`
+    /// where it has none (the estimators' inner loops).
+    #[inline]
+    pub fn try_image_in_camera(&self, pc: &Vector3<f64>) -> Option<Vector2<f64>> {
+        match &self.port {
+            None => self.lens.try_project(pc),
+            Some(port) => self.lens.try_project(&port.inside_direction(pc).ok()?),
+        }
+    }
+
+    /// Image and `∂[u, v]/∂p_c` (px/mm), `None` where it has none.
+    #[inline]
+    pub fn try_jacobian_in_camera(
+        &self,
+        pc: &Vector3<f64>,
+    ) -> Option<(Vector2<f64>, Matrix2x3<f64>)> {
+        match &self.port {
+            None => self.lens.try_project_jacobian(pc),
+            Some(port) => {
+                let s = port.inside_direction_derivatives(pc).ok()?;
+                let (uv, l) = self.lens.try_project_jacobian(&s.direction)?;
+                Some((uv, l * s.d_point))
+            }
+        }
+    }
+
+    /// Why a point in camera coordinates has no image.
+    #[cold]
+    #[inline(never)]
+    fn why_not_visible(&self, pc: &Vector3<f64>) -> Error {
+        match &self.port {
+            None => self.lens.why_not_visible(pc),
+            Some(port) => match port.inside_direction(pc) {
+                Err(e) => e,
+                Ok(d) => outside_field(self.lens.why_not_visible(&d), &d),
+            },
+        }
+    }
+
     /// Image `[u, v]` (px) of a point in camera coordinates (mm);
     /// [`Error::NotVisible`] on `point` when it has none.
     #[inline]
     pub fn image_in_camera(&self, pc: &Vector3<f64>) -> Result<Vector2<f64>> {
-        match &self.port {
-            None => self.lens.project(pc),
-            Some(port) => {
-                let d = port.inside_direction(pc)?;
-                self.lens.project(&d).map_err(|e| outside_field(e, &d))
-            }
-        }
+        self.try_image_in_camera(pc)
+            .ok_or_else(|| self.why_not_visible(pc))
     }
 
     /// Image and `∂[u, v]/∂p_c` (px/mm) of a point in camera coordinates.
     #[inline]
     pub fn jacobian_in_camera(&self, pc: &Vector3<f64>) -> Result<(Vector2<f64>, Matrix2x3<f64>)> {
-        match &self.port {
-            None => self.lens.project_jacobian(pc),
-            Some(port) => {
-                let s = port.inside_direction_derivatives(pc)?;
-                let (uv, l) = self
-                    .lens
-                    .project_jacobian(&s.direction)
-                    .map_err(|e| outside_field(e, &s.direction))?;
-                Ok((uv, l * s.d_point))
-            }
-        }
+        self.try_jacobian_in_camera(pc)
+            .ok_or_else(|| self.why_not_visible(pc))
     }
 
     /// Image, `∂/∂p_c`, `∂/∂(lens parameters)`, `∂/∂[d, n_x, n_y]` and
@@ -236,15 +261,20 @@ impl Camera {
     /// or not beyond the port's outer surface).
     pub fn image(&self, point_in_base: &Vector3<f64>) -> Result<Vector2<f64>> {
         ensure_finite("point", point_in_base.as_slice())?;
-        self.image_in_camera(&self.camera_from_base().transform_point(point_in_base))
+        self.image_in_camera(&self.in_camera(point_in_base))
     }
 
     /// Image `[u, v]` (pixels) of a point given in E_b (mm), (3.13–3.19) for
     /// the thesis model. A point without an image is
     /// [`Error::InvalidInput`] on `point` (v1's error; [`Camera::image`]
     /// gives [`Error::NotVisible`]).
+    #[inline]
     pub fn project(&self, point_in_base: &Vector3<f64>) -> Result<Vector2<f64>> {
-        self.image(point_in_base).map_err(as_invalid)
+        let pc = self.in_camera(point_in_base);
+        match self.try_image_in_camera(&pc) {
+            Some(uv) => Ok(uv),
+            None => Err(as_invalid(self.why_not_visible(&pc))),
+        }
     }
 
     /// Image `[u, v]` (pixels) and its 2x3 Jacobian `∂[u, v]/∂p_b`
@@ -254,11 +284,11 @@ impl Camera {
         &self,
         point_in_base: &Vector3<f64>,
     ) -> Result<(Vector2<f64>, Matrix2x3<f64>)> {
-        ensure_finite("point", point_in_base.as_slice())?;
-        let cb = self.camera_from_base();
-        let pc = cb.transform_point(point_in_base);
-        let (uv, j) = self.jacobian_in_camera(&pc).map_err(as_invalid)?;
-        Ok((uv, j * cb.rotation))
+        let pc = self.in_camera(point_in_base);
+        match self.try_jacobian_in_camera(&pc) {
+            Some((uv, j)) => Ok((uv, j * self.base_from_camera.rotation.transpose())),
+            None => Err(as_invalid(self.why_not_visible(&pc))),
+        }
     }
 
     /// Everything about one point's image: the image and its derivatives
@@ -433,14 +463,20 @@ impl Projector {
     #[cfg(test)]
     pub(crate) fn image_of(&self, pc: &Vector3<f64>) -> Vector2<f64> {
         self.camera
-            .image_in_camera(pc)
-            .unwrap_or_else(|_| Vector2::new(f64::NAN, f64::NAN))
+            .try_image_in_camera(pc)
+            .unwrap_or_else(|| Vector2::new(f64::NAN, f64::NAN))
     }
 
     /// Image of a point in camera coordinates, `None` where it has none.
     #[inline]
     pub(crate) fn try_image(&self, pc: &Vector3<f64>) -> Option<Vector2<f64>> {
-        self.camera.image_in_camera(pc).ok()
+        self.camera.try_image_in_camera(pc)
+    }
+
+    /// Image and `∂[u, v]/∂p_c`, `None` where it has none.
+    #[inline]
+    pub(crate) fn try_jacobian(&self, pc: &Vector3<f64>) -> Option<(Vector2<f64>, Matrix2x3<f64>)> {
+        self.camera.try_jacobian_in_camera(pc)
     }
 
     /// Image and `∂[u, v]/∂p_c`.

@@ -37,7 +37,7 @@
 
 use nalgebra::{Matrix2, Matrix2x3, Matrix3, SMatrix, Vector2, Vector3};
 
-use super::lens::{check_matrix, in_front, LensModel, ParameterJacobian};
+use super::lens::{check_matrix, in_front, LensModel, ParameterJacobian, MIN_DEPTH_MM};
 use crate::core::error::{Error, Result};
 
 /// The distortion coefficient counts OpenCV accepts.
@@ -348,25 +348,30 @@ impl LensModel for PinholeLens {
         out
     }
 
-    fn project(&self, p: &Vector3<f64>) -> Result<Vector2<f64>> {
-        in_front(p)?;
+    fn try_project(&self, p: &Vector3<f64>) -> Option<Vector2<f64>> {
+        if !(p.z > MIN_DEPTH_MM) {
+            return None;
+        }
         let (x, y) = (p.x / p.z, p.y / p.z);
-        let d = self.distort(x, y).ok_or_else(Self::outside_domain)?;
+        let d = self.distort(x, y)?;
         let d = match self.tilt() {
             Some(t) => t.apply(&d).0,
             None => d,
         };
         let uv = Vector2::new(self.fx * d.x + self.cx, self.fy * d.y + self.cy);
-        if uv.iter().all(|v| v.is_finite()) {
-            Ok(uv)
-        } else {
-            Err(Self::outside_domain())
-        }
+        uv.iter().all(|v| v.is_finite()).then_some(uv)
     }
 
-    fn project_jacobian(&self, p: &Vector3<f64>) -> Result<(Vector2<f64>, Matrix2x3<f64>)> {
-        let (uv, j, _) = self.derivatives(p, false)?;
-        Ok((uv, j))
+    fn try_project_jacobian(&self, p: &Vector3<f64>) -> Option<(Vector2<f64>, Matrix2x3<f64>)> {
+        let (uv, j, _) = self.derivatives(p, false).ok()?;
+        Some((uv, j))
+    }
+
+    fn why_not_visible(&self, p: &Vector3<f64>) -> Error {
+        match in_front(p) {
+            Err(e) => e,
+            Ok(()) => Self::outside_domain(),
+        }
     }
 
     fn project_derivatives(

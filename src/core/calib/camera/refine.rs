@@ -3,7 +3,7 @@
 //! where the projection Jacobian is sparse) and retraction, and the
 //! refinement of one start.
 
-use nalgebra::{Matrix6, SVector, Vector2, Vector3, Vector6};
+use nalgebra::{Matrix3, Matrix6, SVector, Vector2, Vector3, Vector6};
 
 use super::model::{as_invalid, Camera, Projector};
 use crate::core::error::{Error, Result};
@@ -136,29 +136,69 @@ impl PnpProblem<'_> {
     pub(crate) fn normal_in_camera(&self, x: &Pose, s: f64) -> Result<Normal<6>> {
         let m = self.proj.camera_from_base.compose(x);
         let q = 1.0 / s;
-        let mut jtj = Matrix6::zeros();
-        let mut jtf = Vector6::zeros();
+        // the blocks of JᵀJ = [[AᵀA, AᵀB], [BᵀA, BᵀB]] (rows of B: the
+        // scaled w × a_k), accumulated on their upper triangles
+        let mut aa = [0.0f64; 6];
+        let mut ab = Matrix3::zeros();
+        let mut bb = [0.0f64; 6];
+        let mut g = [0.0f64; 6];
         let mut cost = 0.0;
         for (i, (c, uv)) in self.current.iter().zip(self.image).enumerate() {
             let w = m.rotation * c;
             let pc = w + m.translation;
-            let (im, a) = self
-                .proj
-                .jacobian(&pc)
-                .map_err(|e| as_invalid(e).at_field(format!("points_in_current[{i}]")))?;
-            let r = im - uv;
+            let Some((im, a)) = self.proj.try_jacobian(&pc) else {
+                let e = self
+                    .proj
+                    .camera
+                    .jacobian_in_camera(&pc)
+                    .err()
+                    .unwrap_or_else(|| {
+                        crate::core::error::Error::not_visible("point", "has no image")
+                    });
+                return Err(as_invalid(e).at_field(format!("points_in_current[{i}]")));
+            };
+            let (r1, r2) = (im.x - uv.x, im.y - uv.y);
             let a1 = Vector3::new(a[(0, 0)], a[(0, 1)], a[(0, 2)]);
             let a2 = Vector3::new(a[(1, 0)], a[(1, 1)], a[(1, 2)]);
             let u = w.cross(&a1) * q;
             let v = w.cross(&a2) * q;
-            let j1 = Vector6::new(a1.x, a1.y, a1.z, u.x, u.y, u.z);
-            let j2 = Vector6::new(a2.x, a2.y, a2.z, v.x, v.y, v.z);
-            jtj += j1 * j1.transpose() + j2 * j2.transpose();
-            jtf += j1 * r.x + j2 * r.y;
-            cost += r.norm_squared();
+            sym_add(&mut aa, &a1, &a2);
+            sym_add(&mut bb, &u, &v);
+            ab += a1 * u.transpose() + a2 * v.transpose();
+            for k in 0..3 {
+                g[k] += a1[k] * r1 + a2[k] * r2;
+                g[3 + k] += u[k] * r1 + v[k] * r2;
+            }
+            cost += r1 * r1 + r2 * r2;
         }
-        Ok(Normal { jtj, jtf, cost })
+        let mut jtj = Matrix6::zeros();
+        jtj.fixed_view_mut::<3, 3>(0, 0).copy_from(&sym(&aa));
+        jtj.fixed_view_mut::<3, 3>(0, 3).copy_from(&ab);
+        jtj.fixed_view_mut::<3, 3>(3, 0).copy_from(&ab.transpose());
+        jtj.fixed_view_mut::<3, 3>(3, 3).copy_from(&sym(&bb));
+        Ok(Normal {
+            jtj,
+            jtf: Vector6::from_column_slice(&g),
+            cost,
+        })
     }
+}
+
+/// Adds `p pᵀ + q qᵀ` to the upper triangle `[00, 01, 02, 11, 12, 22]`.
+#[inline]
+fn sym_add(t: &mut [f64; 6], p: &Vector3<f64>, q: &Vector3<f64>) {
+    t[0] += p.x * p.x + q.x * q.x;
+    t[1] += p.x * p.y + q.x * q.y;
+    t[2] += p.x * p.z + q.x * q.z;
+    t[3] += p.y * p.y + q.y * q.y;
+    t[4] += p.y * p.z + q.y * q.z;
+    t[5] += p.z * p.z + q.z * q.z;
+}
+
+/// The symmetric matrix of an upper triangle.
+#[inline]
+fn sym(t: &[f64; 6]) -> Matrix3<f64> {
+    Matrix3::new(t[0], t[1], t[2], t[1], t[3], t[4], t[2], t[4], t[5])
 }
 
 /// `(exp([δ_r]×) R, t + δ_p)`. The product of two rotations is orthonormal

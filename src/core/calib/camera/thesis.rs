@@ -12,7 +12,7 @@
 
 use nalgebra::{Matrix2x3, Vector2, Vector3};
 
-use super::lens::{in_front, LensModel, ParameterJacobian, MATRIX_NAMES};
+use super::lens::{LensModel, ParameterJacobian, MATRIX_NAMES, MIN_DEPTH_MM};
 use crate::core::error::{ensure_finite, Error, Result};
 
 /// The thesis' lens: focal length, pixel scales and principal point.
@@ -84,10 +84,12 @@ impl LensModel for ThesisLens {
     }
 
     #[inline]
-    fn project(&self, p: &Vector3<f64>) -> Result<Vector2<f64>> {
-        in_front(p)?;
+    fn try_project(&self, p: &Vector3<f64>) -> Option<Vector2<f64>> {
+        if !(p.z > MIN_DEPTH_MM) {
+            return None;
+        }
         let iz = 1.0 / p.z;
-        Ok(Vector2::new(
+        Some(Vector2::new(
             self.fx() * p.x * iz + self.principal_point[0],
             self.fy() * p.y * iz + self.principal_point[1],
         ))
@@ -95,8 +97,8 @@ impl LensModel for ThesisLens {
 
     /// `∂[u, v]/∂p = [[fx/z, 0, −fx x/z²], [0, fy/z, −fy y/z²]]`.
     #[inline]
-    fn project_jacobian(&self, p: &Vector3<f64>) -> Result<(Vector2<f64>, Matrix2x3<f64>)> {
-        let uv = self.project(p)?;
+    fn try_project_jacobian(&self, p: &Vector3<f64>) -> Option<(Vector2<f64>, Matrix2x3<f64>)> {
+        let uv = self.try_project(p)?;
         let (fx, fy) = (self.fx(), self.fy());
         let iz = 1.0 / p.z;
         let j = Matrix2x3::new(
@@ -107,7 +109,7 @@ impl LensModel for ThesisLens {
             fy * iz,
             -fy * p.y * iz * iz,
         );
-        Ok((uv, j))
+        Some((uv, j))
     }
 
     /// `∂u/∂fx = x/z`, `∂v/∂fy = y/z`, `∂u/∂cx = ∂v/∂cy = 1`.
