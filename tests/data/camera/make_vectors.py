@@ -18,6 +18,12 @@ Writes, next to this file:
   search then polished by scipy.optimize.least_squares, the lens applied
   by OpenCV), and the ray in the water of each pixel (traced forward
   through both planes by vector Snell);
+- calibration_lsq.json: simulated camera calibrations (a distorting lens
+  behind a tilted two-surface port, 80 samples of a marker held by the
+  robot, 0.3 px noise, 20 parameters) and the solution of each by
+  scipy.optimize.least_squares on an independent implementation of the
+  same model (OpenCV's projection, the port by brentq on the 1-D root),
+  for the accuracy comparison of the Rust estimator;
 - gamma.json: scipy.special.gammaincc / scipy.stats.chi2.sf values and
   ln Q by mpmath (40 digits), far tails included, for the model check's
   p-value.
@@ -461,6 +467,198 @@ def gamma_cases():
     return {"gammaincc": out, "chi2_sf": chi}
 
 
+# ------------------------------------------------- the calibration vs scipy
+
+
+class NotVisible(Exception):
+    """A point not beyond the port's outer surface."""
+
+
+def inside_direction_1d(port, x):
+    """The inside direction to x by the 1-D root in the inside angle
+    (scipy.optimize.brentq on the bracket [0, θ_max))."""
+    n = np.asarray(port["normal"])
+    d, t = port["distance"], port["thickness"]
+    ri = port["refractive_index"]
+    kg, kw = ri["inside"] / ri["glass"], ri["inside"] / ri["outside"]
+    h = n @ x
+    if h <= d + t:
+        raise NotVisible()
+    xp = x - h * n
+    rho = np.linalg.norm(xp)
+    if rho == 0:
+        return n.copy()
+    e = xp / rho
+    lw = h - d - t
+
+    def term(k, s):
+        return k * s / np.sqrt(1 - k * k * s * s)
+
+    def f(th):
+        s = np.sin(th)
+        return d * np.tan(th) + (t * term(kg, s) if t > 0 else 0.0) + lw * term(kw, s) - rho
+
+    hi = np.pi / 2
+    for k, active in [(kg, t > 0), (kw, True)]:
+        if active and k > 1:
+            hi = min(hi, np.arcsin(1 / k))
+    hi = hi * (1 - 1e-15)
+    th = scipy.optimize.brentq(f, 0.0, hi, xtol=1e-300, rtol=8.9e-16, maxiter=500)
+    return np.sin(th) * e + np.cos(th) * n
+
+
+def calib_model(x, samples, lens_n, port_fixed):
+    """Residuals (px) of the calibration model at parameters x =
+    [rotation vector of R_bc (3), P_bc (3), fx, fy, cx, cy, distortion
+    (lens_n), port distance, n_x, n_y, marker (3)]."""
+    r_bc = rodrigues(x[0:3])
+    p_bc = x[3:6]
+    fx, fy, cx, cy = x[6:10]
+    dist = x[10 : 10 + lens_n]
+    i = 10 + lens_n
+    nx, ny = x[i + 1], x[i + 2]
+    if not (x[i] > 0 and nx * nx + ny * ny < 1 and fx > 0 and fy > 0):
+        # outside the parameters' domain: a residual no step will keep
+        return np.full(2 * len(samples), 1e6)
+    nz = np.sqrt(1 - nx * nx - ny * ny)
+    port = dict(port_fixed, distance=x[i], normal=[nx, ny, nz])
+    m = x[i + 3 : i + 6]
+    k = np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]])
+    out = np.empty(2 * len(samples))
+    for j, (r_t, p_t, uv) in enumerate(samples):
+        pb = r_t @ m + p_t
+        pc = r_bc.T @ (pb - p_bc)
+        d_in = inside_direction_1d(port, pc)
+        img, _ = cv2.projectPoints(d_in.reshape(1, 3), np.zeros(3), np.zeros(3), k, dist)
+        out[2 * j : 2 * j + 2] = img.reshape(2) - uv
+    return out
+
+
+def calib_residuals(x, samples, lens_n, port_fixed):
+    """calib_model for the solver: a point not beyond the window is a
+    residual no step will keep."""
+    try:
+        return calib_model(x, samples, lens_n, port_fixed)
+    except NotVisible:
+        return np.full(2 * len(samples), 1e6)
+
+
+def calibration_cases():
+    """Simulated calibrations (0.3 px noise) solved by
+    scipy.optimize.least_squares (Levenberg–Marquardt, finite-difference
+    Jacobian, x_scale='jac') from a start near the truth. Cases 0-3: the
+    marker 0.25-0.75 m from the camera, every parameter refined (20,
+    the port's distance and normal included: at this range the window's
+    offset is observable); cases 4-5: 0.9-1.7 m away, the port given (17
+    parameters: there its distance is not observable, std ~100 mm)."""
+    cases = []
+    sigma = 0.3
+    for c in range(6):
+        close = c < 4
+        rng = np.random.default_rng(500 + c)
+        centre = np.array([0.0, 0.0, 300.0])
+        half = np.array([150.0, 150.0, 200.0]) if close else np.array([250.0, 250.0, 200.0])
+        marker = np.array([10.0, -20.0, 80.0])
+        lens_n = 4
+        dist = np.array([-0.18, 0.06, 0.0008, -0.0005]) * rng.uniform(0.5, 1.5)
+        k = np.array([[820.0, 0, 645.0], [0, 815.0, 470.0], [0, 0, 1]]) + np.diag([rng.uniform(-20, 20)] * 2 + [0])
+        tilt = rng.uniform(0, 0.05)
+        port_fixed = {
+            "thickness": float(rng.uniform(5, 12)),
+            "refractive_index": {"inside": 1.0, "glass": 1.49, "outside": 1.333},
+        }
+        d_port = float(rng.uniform(15, 40))
+        normal = [0.0, float(np.sin(tilt)), float(np.cos(tilt))]
+        # the camera looking at the centre
+        direction = rng.normal(size=3)
+        direction[2] = abs(direction[2]) + 0.5
+        direction /= np.linalg.norm(direction)
+        eye = centre + direction * (rng.uniform(420, 500) if close else rng.uniform(1200, 1500))
+        z = (centre - eye) / np.linalg.norm(centre - eye)
+        helper = np.array([0, 0, 1.0]) if abs(z[2]) < 0.9 else np.array([1.0, 0, 0])
+        xa = np.cross(helper, z)
+        xa /= np.linalg.norm(xa)
+        r_bc = np.column_stack([xa, np.cross(z, xa), z])
+        rvec = cv2.Rodrigues(r_bc)[0].ravel()
+        truth = np.concatenate(
+            [rvec, eye, [k[0, 0], k[1, 1], k[0, 2], k[1, 2]], dist, [d_port, normal[0], normal[1]], marker]
+        )
+        samples = []
+        while len(samples) < 80:
+            p = centre + rng.uniform(-1, 1, 3) * half
+            r_t = rodrigues(rng.uniform(-0.7, 0.7, 3))
+            try:
+                uv = calib_model(truth, [(r_t, p, np.zeros(2))], lens_n, port_fixed)
+            except NotVisible:
+                continue
+            if not (20 < uv[0] < 1260 and 20 < uv[1] < 940):
+                continue
+            noisy = uv + rng.normal(0, sigma, 2)
+            samples.append((r_t, p, noisy))
+        start = truth.copy()
+        start[0:3] += rng.normal(0, 0.01, 3)
+        start[3:6] += rng.normal(0, 10, 3)
+        start[6:10] = [800, 800, 640, 480]
+        start[10:14] = 0.0
+        if close:
+            start[14] += 5.0
+            start[15:17] = 0.0
+        start[17:20] += [3, -2, 4]
+        free = np.ones(20, dtype=bool)
+        if not close:
+            free[14:17] = False
+
+        def fun(y):
+            x = start.copy()
+            x[free] = y
+            return calib_residuals(x, samples, lens_n, port_fixed)
+
+        sol = scipy.optimize.least_squares(
+            fun, start[free], method="lm", x_scale="jac", xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=40000
+        )
+        xs = start.copy()
+        xs[free] = sol.x
+        res = sol.fun.reshape(-1, 2)
+        rms = float(np.sqrt(np.mean(np.sum(res**2, axis=1))))
+        cases.append(
+            {
+                "sigma": sigma,
+                "refine": ["pose", "matrix", "distortion", "port", "marker"]
+                if close
+                else ["pose", "matrix", "distortion", "marker"],
+                "truth": {
+                    "pose": pose_json(rodrigues(truth[0:3]), truth[3:6]),
+                    "matrix": k.tolist(),
+                    "distortion": list(map(float, dist)),
+                    "port": dict(port_fixed, distance=d_port, normal=normal),
+                    "marker": marker.tolist(),
+                },
+                "start": {
+                    "matrix": [[800.0, 0, 640.0], [0, 800.0, 480.0], [0, 0, 1.0]],
+                    "distortion": [0.0] * lens_n,
+                    "port": dict(port_fixed, distance=float(start[14]), normal=[float(start[15]), float(start[16]), float(np.sqrt(1 - start[15] ** 2 - start[16] ** 2))]),
+                    "marker": list(map(float, start[17:20])),
+                },
+                "samples": [
+                    {"tool_pose": pose_json(r_t, p), "image": list(map(float, uv))}
+                    for r_t, p, uv in samples
+                ],
+                "scipy": {
+                    "status": int(sol.status),
+                    "nfev": int(sol.nfev),
+                    "residual_rms": rms,
+                    "pose": pose_json(rodrigues(xs[0:3]), xs[3:6]),
+                    "position_error": float(np.linalg.norm(xs[3:6] - truth[3:6])),
+                    "parameters": list(map(float, xs[6:])),
+                },
+            }
+        )
+        print(
+            "calibration case", c, sol.status, sol.nfev, rms, cases[-1]["scipy"]["position_error"], flush=True
+        )
+    return cases
+
+
 def write(name, cases):
     path = os.path.join(HERE, name)
     with open(path, "w") as f:
@@ -480,3 +678,4 @@ if __name__ == "__main__":
     write("fisheye.json", fisheye_cases())
     write("port.json", port_cases())
     write("gamma.json", gamma_cases())
+    write("calibration_lsq.json", calibration_cases())

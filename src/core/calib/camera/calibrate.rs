@@ -32,7 +32,12 @@
 //!    the estimate is `camera_from_base`); its closed-form starts work on
 //!    the unprojected rays' bearings, the port's offsets left out, and its
 //!    refinement includes the port.
-//! 3. Levenberg–Marquardt with Marquardt's scaling ([`super::lm`]).
+//! 3. Levenberg–Marquardt with Marquardt's scaling ([`super::lm`]), coarse
+//!    to fine: the pose with the matrix, then with the distortion, then
+//!    everything named (from a start by PnP with a rough lens, fitting all
+//!    at once can end in a local minimum). A fit that runs into the edge of
+//!    the parameters' domain before its minimum (a port distance driven to
+//!    0: the data do not observe it) is [`Error::Degenerate`] saying so.
 //! 4. The scaled Jacobian `J S⁻¹` (`S` its column norms) by SVD: its
 //!    condition number `s_max/s_min`, a rank test (`s_min < 1e-10 s_max`
 //!    is [`Error::Degenerate`], naming the parameters of the null
@@ -322,17 +327,24 @@ impl DenseProblem for Calibration<'_> {
         2 * self.samples.len()
     }
 
-    fn residuals(&self, x: &State, r: &mut DVector<f64>) -> bool {
+    fn residuals(&self, x: &State, r: &mut DVector<f64>) -> std::result::Result<(), String> {
         for (i, s) in self.samples.iter().enumerate() {
-            match x.cameras[s.camera].image(&self.point(x, s)) {
-                Ok(uv) => {
+            let p = self.point(x, s);
+            match x.cameras[s.camera].try_image_in_camera(&x.cameras[s.camera].in_camera(&p)) {
+                Some(uv) => {
                     r[2 * i] = uv.x - s.image.x;
                     r[2 * i + 1] = uv.y - s.image.y;
                 }
-                Err(_) => return false,
+                None => {
+                    let why = x.cameras[s.camera].image(&p).err().map(|e| e.to_string());
+                    return Err(format!(
+                        "samples[{i}] {}",
+                        why.unwrap_or_else(|| "has no image".into())
+                    ));
+                }
             }
         }
-        true
+        Ok(())
     }
 
     fn linearize(&self, x: &State, r: &mut DVector<f64>, j: &mut DMatrix<f64>) -> Result<()> {
@@ -379,7 +391,7 @@ impl DenseProblem for Calibration<'_> {
         Ok(())
     }
 
-    fn retract(&self, x: &State, delta: &DVector<f64>) -> Option<State> {
+    fn retract(&self, x: &State, delta: &DVector<f64>) -> std::result::Result<State, String> {
         let mut out = x.clone();
         for (c, b) in out.cameras.iter_mut().zip(&self.layout.blocks) {
             if let Some(at) = b.pose {
@@ -399,24 +411,29 @@ impl DenseProblem for Calibration<'_> {
                     }
                 }
                 let lens = c.lens.with_parameters(&p);
-                lens.validate().ok()?;
+                lens.validate().map_err(|e| e.to_string())?;
                 c.lens = lens;
             }
-            if let Some(at) = b.port {
-                let port = c.port?;
+            if let (Some(at), Some(port)) = (b.port, c.port) {
                 let moved = FlatPort {
                     distance: port.distance + delta[at],
                     ..port
                 }
-                .with_normal_xy(port.normal.x + delta[at + 1], port.normal.y + delta[at + 2])?;
-                moved.validate().ok()?;
+                .with_normal_xy(port.normal.x + delta[at + 1], port.normal.y + delta[at + 2])
+                .ok_or_else(|| "port.normal: would leave the hemisphere n_z > 0".to_string())?;
+                moved.validate().map_err(|e| {
+                    format!(
+                        "{e} (the step takes port.distance to {:.3} mm)",
+                        moved.distance
+                    )
+                })?;
                 c.port = Some(moved);
             }
         }
         if let Some(at) = self.layout.marker {
             out.marker += Vector3::new(delta[at], delta[at + 1], delta[at + 2]);
         }
-        Some(out)
+        Ok(out)
     }
 
     fn magnitudes(&self, x: &State) -> DVector<f64> {
@@ -531,7 +548,7 @@ pub fn calibrate_cameras(
     };
     // the start must see every marker
     let mut r0 = DVector::zeros(2 * n);
-    if !problem.residuals(&state, &mut r0) {
+    if problem.residuals(&state, &mut r0).is_err() {
         for (i, s) in samples.iter().enumerate() {
             state.cameras[s.camera]
                 .image(&s.base_from_tool.transform_point(&state.marker))
@@ -545,8 +562,32 @@ pub fn calibrate_cameras(
         scaled_svd(&j, &layout.names)?;
     }
 
-    // 3. fit
-    let sol = lm::levenberg_marquardt(&problem, state, opts.stopping)?;
+    // 3. fit, coarse to fine: the matrix with the pose, then the
+    // distortion, then everything (from a start by PnP with a rough lens,
+    // fitting everything at once can end in a local minimum; the stages
+    // do not)
+    let mut state = state;
+    let mut stage_iterations = 0;
+    for stage in stages(&refine) {
+        let stage_layout = Layout::new(&state.cameras, &stage, opts.naming);
+        let stage_problem = Calibration {
+            samples,
+            layout: &stage_layout,
+        };
+        if let Ok(s) = lm::levenberg_marquardt(&stage_problem, state.clone(), opts.stopping) {
+            if s.blocked.is_none() {
+                stage_iterations += s.iterations;
+                state = s.x;
+            }
+        }
+    }
+    let mut sol = lm::levenberg_marquardt(&problem, state, opts.stopping)?;
+    sol.iterations += stage_iterations;
+    if let Some(why) = &sol.blocked {
+        return Err(Error::degenerate(format!(
+            "the fit runs into the edge of the parameters' domain before its minimum ({why}): the data do not determine what is refined well enough; fix the parameter that runs away (e.g. give the port's distance instead of refining it), or add samples that observe it (a wider range of depths)"
+        )));
+    }
 
     // 4. covariance, condition, rank
     let sv = scaled_svd(&sol.jacobian, &layout.names)?;
@@ -596,6 +637,32 @@ pub fn calibrate_cameras(
         leave_one_out,
         model_check,
     })
+}
+
+/// The coarse stages before the full refinement: `{pose, matrix}`, then
+/// `{pose, matrix, distortion}`, each restricted to what is refined, kept
+/// when it is new and not the whole set.
+fn stages(refine: &Refine) -> Vec<Refine> {
+    let mut out: Vec<Refine> = Vec::new();
+    for s in [
+        Refine {
+            pose: refine.pose,
+            matrix: refine.matrix,
+            ..Refine::default()
+        },
+        Refine {
+            pose: refine.pose,
+            matrix: refine.matrix,
+            distortion: refine.distortion,
+            ..Refine::default()
+        },
+    ] {
+        let empty = s == Refine::default();
+        if !empty && s != *refine && out.last() != Some(&s) {
+            out.push(s);
+        }
+    }
+    out
 }
 
 fn check_inputs(
@@ -939,7 +1006,7 @@ fn calibration_check(
             marker: sol.x.marker,
         };
         let mut r1 = DVector::zeros(r.len());
-        if problem.residuals(&start, &mut r1) {
+        if problem.residuals(&start, &mut r1).is_ok() {
             let refit = Calibration { samples, layout };
             if let Ok(s) = lm::levenberg_marquardt(&refit, start, opts.stopping) {
                 candidates.push(refit_port_candidate(

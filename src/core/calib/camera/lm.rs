@@ -20,12 +20,18 @@ pub(crate) trait DenseProblem {
     fn parameters(&self) -> usize;
     /// Number of scalar residuals.
     fn residual_count(&self) -> usize;
-    /// `r(x)`; `false` where it is not defined (a point without an image).
-    fn residuals(&self, x: &Self::State, r: &mut DVector<f64>) -> bool;
+    /// `r(x)`; `Err` with the reason where it is not defined (a point
+    /// without an image).
+    fn residuals(&self, x: &Self::State, r: &mut DVector<f64>) -> std::result::Result<(), String>;
     /// `r(x)` and `J = ∂r/∂δ` at `δ = 0`.
     fn linearize(&self, x: &Self::State, r: &mut DVector<f64>, j: &mut DMatrix<f64>) -> Result<()>;
-    /// `x ⊞ δ`; `None` where that leaves the parameters' domain.
-    fn retract(&self, x: &Self::State, delta: &DVector<f64>) -> Option<Self::State>;
+    /// `x ⊞ δ`; `Err` with the reason where that leaves the parameters'
+    /// domain.
+    fn retract(
+        &self,
+        x: &Self::State,
+        delta: &DVector<f64>,
+    ) -> std::result::Result<Self::State, String>;
     /// Each parameter's magnitude, for the relative step test.
     fn magnitudes(&self, x: &Self::State) -> DVector<f64>;
 }
@@ -39,6 +45,11 @@ pub(crate) struct DenseSolution<S> {
     pub jacobian: DMatrix<f64>,
     pub iterations: usize,
     pub converged: bool,
+    /// Set when the run ended against the edge of the parameters' domain:
+    /// the undamped step still promised a decrease of the cost (by more
+    /// than 1e-6 of it) but every step toward it left the domain; the
+    /// reason of the last such step.
+    pub blocked: Option<String>,
 }
 
 /// `A δ = −b` for symmetric positive semi-definite `A` (Cholesky, with a
@@ -81,6 +92,7 @@ pub(crate) fn levenberg_marquardt<P: DenseProblem>(
     let mut nu = 2.0;
     let mut iterations = 1;
     let mut converged = false;
+    let mut blocked = None;
     let mut trial = DVector::zeros(m);
     'outer: while iterations <= stop.max_iterations {
         let a = j.transpose() * &j;
@@ -88,13 +100,15 @@ pub(crate) fn levenberg_marquardt<P: DenseProblem>(
         let dmax = a.diagonal().amax().max(f64::MIN_POSITIVE);
         let d: Vec<f64> = a.diagonal().iter().map(|v| v.max(1e-12 * dmax)).collect();
         // the undamped step: the stopping test
+        let mut promised = 0.0;
         if let Some(gn) = solve(&a, &g) {
             let mag = problem.magnitudes(&x);
             let small = (0..n).all(|k| gn[k].abs() <= stop.tolerance * (1.0 + mag[k].abs()));
             let predicted = -gn.dot(&g);
+            promised = predicted;
             if small || cost == 0.0 || predicted <= 1e-15 * cost {
-                if let Some(xg) = problem.retract(&x, &gn) {
-                    if problem.residuals(&xg, &mut trial) && trial.norm_squared() <= cost {
+                if let Ok(xg) = problem.retract(&x, &gn) {
+                    if problem.residuals(&xg, &mut trial).is_ok() && trial.norm_squared() <= cost {
                         x = xg;
                         problem.linearize(&x, &mut r, &mut j)?;
                         cost = r.norm_squared();
@@ -104,14 +118,22 @@ pub(crate) fn levenberg_marquardt<P: DenseProblem>(
                 break;
             }
         }
+        let mut outside: Option<String> = None;
         for _ in 0..60 {
             let mut damped = a.clone();
             for k in 0..n {
                 damped[(k, k)] += lambda * d[k];
             }
             let accepted = solve(&damped, &g).and_then(|delta| {
-                let xn = problem.retract(&x, &delta)?;
-                if !problem.residuals(&xn, &mut trial) {
+                let xn = match problem.retract(&x, &delta) {
+                    Ok(xn) => xn,
+                    Err(why) => {
+                        outside = Some(why);
+                        return None;
+                    }
+                };
+                if let Err(why) = problem.residuals(&xn, &mut trial) {
+                    outside = Some(why);
                     return None;
                 }
                 let c_new = trial.norm_squared();
@@ -138,8 +160,13 @@ pub(crate) fn levenberg_marquardt<P: DenseProblem>(
                     nu *= 2.0;
                     if !(lambda < 1e16) {
                         // no damped step decreases the cost: a stationary
-                        // point to working precision
-                        converged = true;
+                        // point to working precision, unless the undamped
+                        // step still promised a real decrease and the
+                        // steps were refused for leaving the domain
+                        if promised > 1e-6 * cost {
+                            blocked = outside.take();
+                        }
+                        converged = blocked.is_none();
                         break 'outer;
                     }
                 }
@@ -155,5 +182,6 @@ pub(crate) fn levenberg_marquardt<P: DenseProblem>(
         jacobian: j,
         iterations: iterations.min(stop.max_iterations),
         converged,
+        blocked,
     })
 }

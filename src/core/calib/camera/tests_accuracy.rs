@@ -3,7 +3,7 @@
 //! of the same model, tests/data/camera/calibration_lsq.json), and its
 //! reported std against the scatter over repeated noise draws (a Monte
 //! Carlo run when `RECAL_CAMERA_TRIALS` is set, ≥ 200 draws:
-//! `RECAL_CAMERA_TRIALS=400 cargo test --release --lib camera_monte_carlo -- --nocapture`).
+//! `RECAL_CAMERA_TRIALS=400 cargo test --lib camera_monte_carlo -- --nocapture`).
 
 use nalgebra::{Vector2, Vector3};
 use rand::SeedableRng;
@@ -70,6 +70,7 @@ fn port(v: &serde_json::Value) -> FlatPort {
 }
 
 struct Case {
+    refine: Refine,
     truth: Camera,
     marker: Vector3<f64>,
     start: CalibrationCamera,
@@ -97,7 +98,20 @@ fn case(c: &serde_json::Value) -> Case {
             camera: 0,
         })
         .collect();
+    let names: Vec<&str> = c["refine"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_str().unwrap())
+        .collect();
     Case {
+        refine: Refine {
+            pose: names.contains(&"pose"),
+            matrix: names.contains(&"matrix"),
+            distortion: names.contains(&"distortion"),
+            port: names.contains(&"port"),
+            marker: names.contains(&"marker"),
+        },
         truth,
         marker: v3(&t["marker"]),
         start: CalibrationCamera {
@@ -111,25 +125,15 @@ fn case(c: &serde_json::Value) -> Case {
     }
 }
 
-fn everything() -> Refine {
-    Refine {
-        pose: true,
-        matrix: true,
-        distortion: true,
-        port: true,
-        marker: true,
-    }
-}
-
 #[test]
 fn calibration_is_as_good_as_a_generic_least_squares_solver() {
     let v = vectors();
-    eprintln!("| case | RMS scipy (px) | RMS recal (px) | position error scipy (mm) | position error recal (mm) | max parameter difference / std |");
-    eprintln!("|---|---|---|---|---|---|");
+    eprintln!("| case | parameters | RMS scipy (px) | RMS recal (px) | position error scipy (mm) | position error recal (mm) | position std recal (mm) | max parameter difference / std |");
+    eprintln!("|---|---|---|---|---|---|---|---|");
     for (k, c) in v["cases"].as_array().unwrap().iter().enumerate() {
         let cs = case(c);
         let opts = CalibrationOptions {
-            refine: everything(),
+            refine: cs.refine,
             ..CalibrationOptions::default()
         };
         let ours = calibrate_cameras(&[cs.start], cs.start_marker, &cs.samples, &opts).unwrap();
@@ -139,20 +143,44 @@ fn calibration_is_as_good_as_a_generic_least_squares_solver() {
         let err_ours = (ours.cameras[0].base_from_camera.translation
             - cs.truth.base_from_camera.translation)
             .norm();
-        // the same minimum: our parameters against scipy's, in our std
+        // the same minimum: our parameters against scipy's (lens 8, port
+        // 3, marker 3), in our std, by name
         let theirs = floats(&sp["parameters"]);
         let mut mine = ours.cameras[0].lens.parameters();
         let p = ours.cameras[0].port.unwrap();
         mine.extend([p.distance, p.normal.x, p.normal.y]);
         mine.extend(ours.marker_in_tool.iter());
-        let worst = mine
+        let lens_names = ours.cameras[0].lens.parameter_names();
+        let names: Vec<String> = lens_names
             .iter()
-            .zip(&theirs)
-            .zip(&ours.std[6..])
-            .map(|((a, b), s)| (a - b).abs() / s)
-            .fold(0.0, f64::max);
+            .enumerate()
+            .map(|(i, n)| {
+                if i < 4 {
+                    format!("camera.matrix.{n}")
+                } else {
+                    format!("camera.distortion.{n}")
+                }
+            })
+            .chain(
+                [
+                    "camera.port.distance",
+                    "camera.port.normal.x",
+                    "camera.port.normal.y",
+                ]
+                .map(String::from),
+            )
+            .chain(["marker.x", "marker.y", "marker.z"].map(String::from))
+            .collect();
+        let mut worst = 0.0f64;
+        for (i, n) in names.iter().enumerate() {
+            if let Some(j) = ours.parameters.iter().position(|q| q == n) {
+                worst = worst.max((mine[i] - theirs[i]).abs() / ours.std[j]);
+            }
+        }
+        let std = (ours.std[0].powi(2) + ours.std[1].powi(2) + ours.std[2].powi(2)).sqrt();
         eprintln!(
-            "| {k} | {rms_scipy:.5} | {:.5} | {err_scipy:.4} | {err_ours:.4} | {worst:.1e} |",
+            "| {k} | {} | {rms_scipy:.5} | {:.5} | {err_scipy:.4} | {err_ours:.4} | {std:.3} | {worst:.1e} |",
+            ours.parameters.len(),
             ours.residual_rms
         );
         assert!(
@@ -198,7 +226,7 @@ fn camera_monte_carlo_std_matches_the_scatter() {
         })
         .collect();
     let opts = CalibrationOptions {
-        refine: everything(),
+        refine: cs.refine,
         image_sigma: Some(cs.sigma),
         leave_one_out: false,
         ..CalibrationOptions::default()
