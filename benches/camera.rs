@@ -240,9 +240,10 @@ fn gaussian(rng: &mut rand_chacha::ChaCha8Rng, sigma: f64) -> Vector2<f64> {
 /// Method 2 through a two-surface port: 20 points in a 500 x 500 x 400 mm
 /// volume seen from 1.3 m by a distorting 800 px lens behind the window,
 /// 0.3 px noise; and the camera calibration: 100 samples of a marker held
-/// by the robot, 20 parameters (pose 6, matrix 4, distortion k1 k2 p1 p2,
-/// the port's distance and normal 3, the marker 3), the pose started by
-/// PnP, with the leave-one-out validation and (σ given) the model check.
+/// by the robot 0.25-0.75 m from the camera, 20 parameters (pose 6, matrix
+/// 4, distortion k1 k2 p1 p2, the port's distance and normal 3, the marker
+/// 3), the pose started by PnP, with the leave-one-out validation and (σ
+/// given) the model check.
 fn bench_models(c: &mut Criterion) {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(34);
     let lens = PinholeLens::new(800.0, 800.0, 640.0, 480.0, &[-0.21, 0.05, 0.0005, -0.0005])
@@ -354,8 +355,9 @@ fn bench_models(c: &mut Criterion) {
     let (dp, dr) = r.cameras[0]
         .base_from_camera
         .distance(&calib_cam.base_from_camera);
+    let sp = (r.std[0].powi(2) + r.std[1].powi(2) + r.std[2].powi(2)).sqrt();
     eprintln!(
-        "calibration, 100 samples, {} parameters: camera {dp:.3} mm {dr:.2e} rad from the truth, rms {:.3} px, {} iterations, condition {:.3e}, model check p = {:.3}",
+        "calibration, 100 samples, {} parameters: camera {dp:.3} mm (std {sp:.3} mm), {dr:.2e} rad from the truth, rms {:.3} px, {} iterations, condition {:.3e}, model check p = {:.3}",
         r.parameters.len(),
         r.residual_rms,
         r.iterations,
