@@ -254,6 +254,30 @@ pub const BOUNDS: &[Bound] = &[
     b("CreateSession", "refine", Items(1, super::dto::MAX_REFINE)),
     b(
         "CreateSession",
+        "cameras",
+        Items(1, super::dto::MAX_CAMERAS),
+    ),
+    // `camera` or `cameras`, not both
+    b(
+        "CreateSession",
+        "",
+        Also(
+            r#"{"anyOf": [{"type": "object", "properties": {"camera": {"type": "null"}}}, {"type": "object", "properties": {"cameras": {"type": "null"}}}]}"#,
+        ),
+    ),
+    b("CreateSession", "marker", Items(3, 3)),
+    b(
+        "CreateSession",
+        "marker/[]",
+        Min(-session::MAX_COORDINATE_MM),
+    ),
+    b(
+        "CreateSession",
+        "marker/[]",
+        Max(session::MAX_COORDINATE_MM),
+    ),
+    b(
+        "CreateSession",
         "refine/[]",
         Length(1, super::dto::MAX_REFINE_NAME),
     ),
@@ -268,21 +292,29 @@ pub const BOUNDS: &[Bound] = &[
         Max(super::dto::trust::MAX_MIN_POINTS as f64),
     ),
     b("AcceptanceDto", "min_model_p", ExclusiveMin(0.0)),
-    b("AcceptanceDto", "min_model_p", Max(1.0)),
+    b("AcceptanceDto", "min_model_p", ExclusiveMax(1.0)),
     // measurements
     b(
         "MeasurementBatch",
         "samples",
         Items(1, app::sessions::MAX_BATCH_SAMPLES),
     ),
-    // `joints`, `position` or both (both: kinematic sessions; which a
-    // session takes is its method's, a data-dependent refusal)
+    // `joints`, `position`, `tool_pose` or some of them (joints and
+    // position: kinematic sessions; tool_pose: camera-calibration
+    // sessions; which a session takes is its method's, a data-dependent
+    // refusal)
     b(
         "SampleDto",
         "",
         Also(
-            r#"{"anyOf": [{"type": "object", "required": ["joints"], "properties": {"joints": {"type": "array"}}}, {"type": "object", "required": ["position"], "properties": {"position": {"type": "array"}}}]}"#,
+            r#"{"anyOf": [{"type": "object", "required": ["joints"], "properties": {"joints": {"type": "array"}}}, {"type": "object", "required": ["position"], "properties": {"position": {"type": "array"}}}, {"type": "object", "required": ["tool_pose"], "properties": {"tool_pose": {"type": "object"}}}]}"#,
         ),
+    ),
+    b("SampleDto", "camera", Min(0.0)),
+    b(
+        "SampleDto",
+        "camera",
+        Max((super::dto::MAX_CAMERAS - 1) as f64),
     ),
     b(
         "SampleDto",
@@ -445,9 +477,17 @@ fn members_each_method_needs() -> String {
                 serde_json::json!({"type": "string", "enum": [m.as_str()]}),
             );
             let mut required = Vec::new();
+            let mut alternatives = Vec::new();
             for (member, schema) in needs {
                 let schema: serde_json::Value =
                     serde_json::from_str(schema).unwrap_or(serde_json::json!({"type": "object"}));
+                // `one|list`: the member, or a list of them under the other name
+                if let Some((one, list)) = member.split_once('|') {
+                    alternatives.push(serde_json::json!({"anyOf": [
+                        {"required": [one], "properties": {one: schema}},
+                        {"required": [list], "properties": {list: {"type": "array", "items": schema}}}]}));
+                    continue;
+                }
                 properties.insert((*member).into(), schema);
                 required.push(*member);
             }
@@ -456,7 +496,11 @@ fn members_each_method_needs() -> String {
                     properties.insert((*o).into(), serde_json::json!({"type": "null"}));
                 }
             }
-            serde_json::json!({"type": "object", "required": required, "properties": properties})
+            let mut object = serde_json::json!({"type": "object", "required": required, "properties": properties});
+            if !alternatives.is_empty() {
+                object["allOf"] = serde_json::Value::Array(alternatives);
+            }
+            object
         })
         .collect();
     serde_json::json!({ "anyOf": each }).to_string()

@@ -113,7 +113,7 @@ pub async fn measurements(
     turn: IngestTurn,
     ApiJson(batch): ApiJson<MeasurementBatch>,
 ) -> Result<Response, ApiError> {
-    let (frame, samples) = batch.samples();
+    let (frame, samples) = batch.samples()?;
     // The fingerprint is over the parsed body re-serialised, so formatting
     // and key order do not matter.
     let fingerprint = hex(&Sha256::digest(to_json(&batch)?.as_bytes()));

@@ -153,6 +153,8 @@ pub struct NewSession {
     pub grid: Option<StoredGrid>,
     /// The camera, checked.
     pub camera: Option<StoredCamera>,
+    /// The cameras of a session created with `cameras`, each checked.
+    pub cameras: Option<Vec<StoredCamera>>,
     pub acceptance: Option<Acceptance>,
     /// The members only some methods take (`refine`), read by the
     /// method's own check.
@@ -162,12 +164,28 @@ pub struct NewSession {
 /// Creates a session for the caller's cell; the session as stored.
 pub async fn create(app: &App, caller: &Caller, new: NewSession) -> Result<SessionView> {
     let robot = robots::resolve(app, caller, new.robot, "robot").await?;
-    let cameras = match &new.camera {
-        Some(c) => vec![c
-            .camera()
+    let cameras = match (&new.camera, &new.cameras) {
+        (Some(_), Some(_)) => {
+            return Err(Error::invalid(
+                "cameras",
+                "give either `camera` (one camera) or `cameras` (a list), not both",
+            ))
+        }
+        (Some(c), None) => vec![c
+            .camera_or_unposed()
             .map_err(|e| session::Error::Core(e).within("camera"))?],
-        None => Vec::new(),
+        (None, Some(list)) => list
+            .iter()
+            .enumerate()
+            .map(|(i, c)| {
+                c.camera_or_unposed()
+                    .map_err(|e| session::Error::Core(e).within(&format!("cameras[{i}]")))
+            })
+            .collect::<std::result::Result<Vec<_>, _>>()?,
+        (None, None) => Vec::new(),
     };
+    let mut setup = new.setup.clone();
+    setup.several_cameras = new.cameras.is_some();
     let spec = SessionSpec {
         method: new.method,
         chain: robot.chain,
@@ -176,10 +194,14 @@ pub async fn create(app: &App, caller: &Caller, new: NewSession) -> Result<Sessi
             .as_ref()
             .map(|g| g.iter().copied().map(Vector3::from).collect()),
         cameras,
-        setup: new.setup.clone(),
+        setup: setup.clone(),
     };
     let module = new.method.module();
-    for (member, given) in [("refine", new.setup.refine.is_some())] {
+    for (member, given) in [
+        ("refine", new.setup.refine.is_some()),
+        ("marker", new.setup.marker.is_some()),
+        ("cameras", new.cameras.is_some()),
+    ] {
         if given && !module.takes().contains(&member) {
             let takers: Vec<&str> = Method::ALL
                 .iter()
@@ -205,8 +227,8 @@ pub async fn create(app: &App, caller: &Caller, new: NewSession) -> Result<Sessi
         cell_id: caller.cell.clone(),
         created_by: caller.created_by(),
         acceptance: new.acceptance,
-        setup: (!new.setup.is_empty())
-            .then(|| stored(&StoredSetup::from(&new.setup)))
+        setup: (!setup.is_empty())
+            .then(|| stored(&StoredSetup::of(&setup, new.cameras.as_deref())))
             .transpose()?,
     };
     app.db.insert_session(&record).await?;
@@ -301,7 +323,7 @@ pub async fn estimate(
     // The estimators use the latest sample of each point and frame
     // (`SessionSpec::latest`): read only those, in one query; a method
     // whose samples share labels (tcp's touches) reads them all.
-    let samples = if fixed.spec.method.module().every_sample() {
+    let samples = if fixed.spec.method.module().every_sample(&fixed.spec) {
         app.db.samples(id).await?
     } else {
         app.db.latest_samples(id).await?

@@ -13,7 +13,7 @@ use nalgebra::{Matrix3, Matrix6, Vector3};
 use sqlx::Row;
 
 use super::readers::{bad, json, required, Columns, ReadError};
-use super::records::{StoredCalibration, StoredRobot};
+use super::records::{StoredCalibration, StoredCamera, StoredRobot};
 use super::writer::{insert_row, Lane};
 use super::{Db, Result};
 use crate::core::calib::velocity::VelocityProfile;
@@ -146,6 +146,37 @@ impl StoredEstimate {
                     }),
                 })
             }
+            Estimated::Cameras(c) => {
+                let f = &c.fit;
+                verdict(StoredEstimate {
+                    method: Method::CameraCalibration,
+                    solver: CAMERA_CALIBRATION_SOLVER.to_string(),
+                    parameterization: "rotation-vector".to_string(),
+                    estimator: c.estimator.as_str().to_string(),
+                    base_from_current: None,
+                    points: c.labels.clone(),
+                    iterations: f.iterations,
+                    converged: f.converged,
+                    residual_rms: finite(f.residual_rms),
+                    residuals: f.residuals.clone(),
+                    covariance: None,
+                    std_position: None,
+                    std_rotation: None,
+                    condition_number: finite(f.condition_number),
+                    accepted: None,
+                    rejections: Vec::new(),
+                    velocity: None,
+                    underdetermined: false,
+                    calibration: Some(StoredCalibration::Cameras {
+                        cameras: c.cameras.iter().map(StoredCamera::of).collect(),
+                        several: c.several,
+                        marker: f.marker_in_tool.into(),
+                        parameters: f.parameters.clone(),
+                        sigma: f.sigma,
+                        sigma_given: !f.sigma_estimated,
+                    }),
+                })
+            }
             Estimated::Tcp(t) => {
                 let f = &t.fit;
                 verdict(StoredEstimate {
@@ -235,6 +266,9 @@ impl StoredEstimate {
 pub const KINEMATIC_SOLVER: &str = "levenberg-marquardt";
 /// The solver a tcp estimate records (linear least squares).
 pub const TCP_SOLVER: &str = "linear-least-squares";
+
+/// What fits a camera calibration.
+pub const CAMERA_CALIBRATION_SOLVER: &str = "levenberg-marquardt";
 
 /// A stored estimate.
 #[derive(Debug, Clone, PartialEq)]

@@ -56,8 +56,14 @@ struct BatchPoint {
 
 /// A sample as it is stored in its batch's `samples` array: `[frame,
 /// point, joints, position, image, depth]`, each of the last four null when
-/// absent (migration 0007).
-type StoredSample<'a> = (
+/// absent (migration 0007), and, only when the sample names them (API
+/// v1.2), two more: `camera` (the index of the camera that saw `image`, or
+/// null) and `tool_pose` (the tool's pose in E_b as 12 numbers, the
+/// rotation's rows then the translation in mm, or null). A batch written
+/// before v1.2 reads as it did; serde_json writes every f64 so that it
+/// reads back exactly.
+#[derive(serde::Serialize)]
+struct StoredSample<'a>(
     &'a str,
     i64,
     &'a Option<Vec<f64>>,
@@ -66,34 +72,139 @@ type StoredSample<'a> = (
     Option<f64>,
 );
 
+/// [`StoredSample`] with the members of v1.2.
+#[derive(serde::Serialize)]
+struct StoredView<'a>(
+    &'a str,
+    i64,
+    &'a Option<Vec<f64>>,
+    &'a Option<[f64; 3]>,
+    &'a Option<[f64; 2]>,
+    Option<f64>,
+    Option<usize>,
+    Option<[f64; 12]>,
+);
+
+fn pose_numbers(p: &crate::core::pose::Pose) -> [f64; 12] {
+    let r = &p.rotation;
+    let t = &p.translation;
+    [
+        r[(0, 0)],
+        r[(0, 1)],
+        r[(0, 2)],
+        r[(1, 0)],
+        r[(1, 1)],
+        r[(1, 2)],
+        r[(2, 0)],
+        r[(2, 1)],
+        r[(2, 2)],
+        t.x,
+        t.y,
+        t.z,
+    ]
+}
+
+fn pose_of_numbers(v: &[f64; 12]) -> crate::core::pose::Pose {
+    crate::core::pose::Pose::new(
+        nalgebra::Matrix3::new(v[0], v[1], v[2], v[3], v[4], v[5], v[6], v[7], v[8]),
+        nalgebra::Vector3::new(v[9], v[10], v[11]),
+    )
+}
+
 /// The `samples` text of a batch (see [`StoredSample`]).
 pub(super) fn encode_samples(samples: &[Sample]) -> String {
-    let rows: Vec<StoredSample<'_>> = samples
-        .iter()
-        .map(|s| {
-            (
-                s.frame.as_str(),
-                s.point,
+    let mut out = String::with_capacity(64 * samples.len() + 2);
+    out.push('[');
+    for (i, s) in samples.iter().enumerate() {
+        if i > 0 {
+            out.push(',');
+        }
+        let (frame, point) = (s.frame.as_str(), s.point);
+        // Serialising numbers, options and arrays cannot fail.
+        let row = if s.camera.is_none() && s.tool_pose.is_none() {
+            serde_json::to_string(&StoredSample(
+                frame,
+                point,
                 &s.joints,
                 &s.position,
                 &s.image,
                 s.depth,
-            )
-        })
-        .collect();
-    // Serialising numbers, options and arrays cannot fail.
-    serde_json::to_string(&rows).unwrap_or_default()
+            ))
+        } else {
+            serde_json::to_string(&StoredView(
+                frame,
+                point,
+                &s.joints,
+                &s.position,
+                &s.image,
+                s.depth,
+                s.camera,
+                s.tool_pose.as_ref().map(pose_numbers),
+            ))
+        };
+        out.push_str(&row.unwrap_or_default());
+    }
+    out.push(']');
+    out
 }
 
-/// A stored sample as it is read back (see [`StoredSample`]).
-type ReadSample<'a> = (
-    std::borrow::Cow<'a, str>,
-    i64,
-    Option<Vec<f64>>,
-    Option<[f64; 3]>,
-    Option<[f64; 2]>,
-    Option<f64>,
-);
+/// A stored sample as it is read back (see [`StoredSample`]): six members,
+/// or eight.
+struct ReadSample<'a> {
+    frame: std::borrow::Cow<'a, str>,
+    point: i64,
+    joints: Option<Vec<f64>>,
+    position: Option<[f64; 3]>,
+    image: Option<[f64; 2]>,
+    depth: Option<f64>,
+    camera: Option<usize>,
+    tool_pose: Option<[f64; 12]>,
+}
+
+impl<'de: 'a, 'a> serde::Deserialize<'de> for ReadSample<'a> {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
+        struct Visitor<'a>(std::marker::PhantomData<&'a ()>);
+        impl<'de: 'a, 'a> serde::de::Visitor<'de> for Visitor<'a> {
+            type Value = ReadSample<'a>;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str("[frame, point, joints, position, image, depth(, camera, tool_pose)]")
+            }
+            fn visit_seq<A: serde::de::SeqAccess<'de>>(
+                self,
+                mut seq: A,
+            ) -> std::result::Result<Self::Value, A::Error> {
+                use serde::de::Error as _;
+                let missing = |i: usize| A::Error::invalid_length(i, &"6 or 8 members");
+                #[derive(serde::Deserialize)]
+                struct Frame<'a>(#[serde(borrow)] std::borrow::Cow<'a, str>);
+                let frame: Frame<'de> = seq.next_element()?.ok_or_else(|| missing(0))?;
+                let point = seq.next_element()?.ok_or_else(|| missing(1))?;
+                let joints = seq.next_element()?.ok_or_else(|| missing(2))?;
+                let position = seq.next_element()?.ok_or_else(|| missing(3))?;
+                let image = seq.next_element()?.ok_or_else(|| missing(4))?;
+                let depth = seq.next_element()?.ok_or_else(|| missing(5))?;
+                let (camera, tool_pose) = match seq.next_element::<Option<usize>>()? {
+                    None => (None, None),
+                    Some(camera) => (camera, seq.next_element()?.ok_or_else(|| missing(7))?),
+                };
+                if seq.next_element::<serde::de::IgnoredAny>()?.is_some() {
+                    return Err(A::Error::invalid_length(9, &"6 or 8 members"));
+                }
+                Ok(ReadSample {
+                    frame: frame.0,
+                    point,
+                    joints,
+                    position,
+                    image,
+                    depth,
+                    camera,
+                    tool_pose,
+                })
+            }
+        }
+        d.deserialize_seq(Visitor(std::marker::PhantomData))
+    }
+}
 
 /// The samples of a batch's `samples` text, in their order in the batch;
 /// appended to `into`.
@@ -101,14 +212,16 @@ pub(super) fn decode_samples(text: &str, into: &mut Vec<Sample>) -> Result<()> {
     let bad = |why: String| sqlx::Error::Decode(format!("column samples: {why}").into());
     let rows: Vec<ReadSample<'_>> = serde_json::from_str(text).map_err(|e| bad(e.to_string()))?;
     into.reserve(rows.len());
-    for (frame, point, joints, position, image, depth) in rows {
+    for r in rows {
         into.push(Sample {
-            frame: Frame::parse(&frame).ok_or_else(|| bad(format!("frame {frame:?}")))?,
-            point,
-            joints,
-            position,
-            image,
-            depth,
+            frame: Frame::parse(&r.frame).ok_or_else(|| bad(format!("frame {:?}", r.frame)))?,
+            point: r.point,
+            joints: r.joints,
+            position: r.position,
+            image: r.image,
+            depth: r.depth,
+            camera: r.camera,
+            tool_pose: r.tool_pose.as_ref().map(pose_of_numbers),
         });
     }
     Ok(())
@@ -416,5 +529,57 @@ impl Db {
                 job.run(c, respond).map_err(super::writer::sqlite_error)
             })
             .await
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::core::pose::Pose;
+
+    fn sample(camera: Option<usize>, tool_pose: Option<Pose>) -> Sample {
+        Sample {
+            frame: Frame::Original,
+            point: 3,
+            joints: None,
+            position: None,
+            image: Some([0.1 + 0.2, 1.0 / 3.0]),
+            depth: None,
+            camera,
+            tool_pose,
+        }
+    }
+
+    #[test]
+    fn samples_with_a_camera_and_a_tool_pose_read_back_exactly_and_old_rows_still_read() {
+        let pose = Pose::new(
+            crate::core::rotation::exp_so3(&nalgebra::Vector3::new(0.3, -0.2, 1.1)),
+            nalgebra::Vector3::new(1.0 / 7.0, -250.125, 1e-9),
+        );
+        let samples = vec![
+            sample(None, None),
+            sample(Some(2), None),
+            sample(None, Some(pose)),
+            sample(Some(1), Some(pose)),
+        ];
+        let text = encode_samples(&samples);
+        // a sample without the members of v1.2 is written as before
+        assert!(
+            text.starts_with(
+                r#"[["original",3,null,null,[0.30000000000000004,0.3333333333333333],null],"#
+            ),
+            "{text}"
+        );
+        let mut back = Vec::new();
+        decode_samples(&text, &mut back).unwrap();
+        assert_eq!(back, samples);
+        // seven or nine members are not a stored sample
+        for bad in [
+            r#"[["original",3,null,null,null,null,1]]"#,
+            r#"[["original",3,null,null,null,null,1,null,5]]"#,
+            r#"[["original",3,null,null,null]]"#,
+        ] {
+            assert!(decode_samples(bad, &mut Vec::new()).is_err(), "{bad}");
+        }
     }
 }

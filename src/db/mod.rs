@@ -121,9 +121,22 @@ impl SessionRecord {
                 ),
                 None => None,
             },
-            cameras: match &self.camera {
-                Some(c) => vec![c.get("camera")?.camera().map_err(stored("camera"))?],
-                None => Vec::new(),
+            cameras: {
+                let several = match &self.setup {
+                    Some(s) => s.get("setup")?.cameras,
+                    None => None,
+                };
+                match (&self.camera, several) {
+                    (Some(c), _) => vec![c
+                        .get("camera")?
+                        .camera_or_unposed()
+                        .map_err(stored("camera"))?],
+                    (None, Some(list)) => list
+                        .iter()
+                        .map(|c| c.camera_or_unposed().map_err(stored("cameras")))
+                        .collect::<Result<Vec<_>>>()?,
+                    (None, None) => Vec::new(),
+                }
             },
             setup: match &self.setup {
                 Some(s) => s.get("setup")?.into(),

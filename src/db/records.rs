@@ -229,6 +229,19 @@ impl StoredCamera {
         self.camera_at(pose)
     }
 
+    /// The camera at its pose when given, else at the identity with
+    /// `pose_given` false (a start method `camera-calibration` replaces).
+    pub fn camera_or_unposed(&self) -> crate::core::Result<SessionCamera> {
+        match &self.pose {
+            Some(_) => self.camera(),
+            None => {
+                let mut c = self.camera_at(Pose::identity())?;
+                c.pose_given = false;
+                Ok(c)
+            }
+        }
+    }
+
     /// [`StoredCamera::camera`] at `pose` (its own `pose` is not read).
     pub fn camera_at(&self, pose: Pose) -> crate::core::Result<SessionCamera> {
         let refuse = |model: &str, members: &[(&str, bool)]| -> crate::core::Result<()> {
@@ -319,6 +332,7 @@ impl StoredCamera {
         Ok(SessionCamera {
             camera: Camera::with_lens(lens, port, pose)?,
             image_size: self.image_size,
+            pose_given: true,
         })
     }
 
@@ -425,24 +439,45 @@ impl StoredRobot {
 }
 
 /// The members of a session's creation that only some methods take
-/// (`sessions.setup`, migration 0008): `refine` as given.
+/// (`sessions.setup`, migration 0008, a JSON object): `refine` as given;
+/// since v1.2 also `marker` (mm, method `camera-calibration`) and
+/// `cameras`, the list of a session created with `cameras` (its `camera`
+/// column is then NULL), each as [`StoredCamera`].
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct StoredSetup {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub refine: Option<Vec<String>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub marker: Option<[f64; 3]>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cameras: Option<Vec<StoredCamera>>,
+}
+
+impl StoredSetup {
+    /// The record of a setup, with the cameras of a session created with
+    /// `cameras`.
+    pub fn of(s: &crate::session::Setup, cameras: Option<&[StoredCamera]>) -> Self {
+        StoredSetup {
+            refine: s.refine.clone(),
+            marker: s.marker,
+            cameras: cameras.map(<[StoredCamera]>::to_vec),
+        }
+    }
 }
 
 impl From<&crate::session::Setup> for StoredSetup {
     fn from(s: &crate::session::Setup) -> Self {
-        StoredSetup {
-            refine: s.refine.clone(),
-        }
+        StoredSetup::of(s, None)
     }
 }
 
 impl From<StoredSetup> for crate::session::Setup {
     fn from(s: StoredSetup) -> Self {
-        crate::session::Setup { refine: s.refine }
+        crate::session::Setup {
+            refine: s.refine,
+            marker: s.marker,
+            several_cameras: s.cameras.is_some(),
+        }
     }
 }
 
@@ -471,6 +506,21 @@ pub enum StoredCalibration {
         /// The same on the validation samples, when there were some.
         #[serde(default, skip_serializing_if = "Option::is_none")]
         validation_after: Option<[f64; 2]>,
+    },
+    /// Method `camera-calibration`.
+    Cameras {
+        /// The calibrated cameras (complete), in the session's order.
+        cameras: Vec<StoredCamera>,
+        /// Whether the session was created with `cameras` (else `camera`).
+        several: bool,
+        /// The marker in the tool frame (mm).
+        marker: [f64; 3],
+        /// The estimated parameters' names.
+        parameters: Vec<String>,
+        /// σ of an image coordinate the covariance used (px), and whether
+        /// it was given.
+        sigma: f64,
+        sigma_given: bool,
     },
     /// Method `tcp`.
     Tcp {

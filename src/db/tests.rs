@@ -41,6 +41,8 @@ fn sample(frame: Frame, point: i64, image: bool) -> Sample {
         position: Some([point as f64, 1.0, 2.0]),
         image: image.then_some([1.0, 2.0]),
         depth: None,
+        camera: None,
+        tool_pose: None,
     }
 }
 
@@ -917,6 +919,8 @@ fn random_full_sample(rng: &mut impl Rng, frame: Frame) -> Sample {
         position: rng.gen_bool(0.6).then_some(position),
         image: rng.gen_bool(0.4).then_some(image),
         depth: rng.gen_bool(0.4).then_some(depth),
+        camera: None,
+        tool_pose: None,
     }
 }
 

@@ -7,6 +7,7 @@
 //!
 //! Units: mm and rad.
 
+pub use crate::core::calib::camera::CameraCalibration as CameraFit;
 pub use crate::core::calib::kinematic::{
     Estimate as RobotFit, Fit, ParameterEstimate, Unidentifiable, Warning,
 };
@@ -28,6 +29,9 @@ pub enum Estimated {
     Kinematic(KinematicResult),
     /// The tool point from touches (`tcp`).
     Tcp(TcpResult),
+    /// The cameras (and the marker) from a robot holding a marker
+    /// (`camera-calibration`).
+    Cameras(CameraCalibrationResult),
 }
 
 impl Estimated {
@@ -37,6 +41,7 @@ impl Estimated {
             Estimated::Transform(r) => r.method,
             Estimated::Kinematic(_) => Method::Kinematic,
             Estimated::Tcp(_) => Method::Tcp,
+            Estimated::Cameras(_) => Method::CameraCalibration,
         }
     }
 
@@ -45,6 +50,7 @@ impl Estimated {
             Estimated::Transform(r) => r,
             Estimated::Kinematic(r) => r,
             Estimated::Tcp(r) => r,
+            Estimated::Cameras(r) => r,
         }
     }
 }
@@ -187,6 +193,75 @@ impl Judged for TcpResult {
     }
     fn model_check(&self) -> Option<(f64, String)> {
         self.model_check
+            .as_ref()
+            .map(|c| (c.p_value, c.reason.clone()))
+    }
+}
+
+/// A calibration of the cameras (method `camera-calibration`).
+#[derive(Debug, Clone)]
+pub struct CameraCalibrationResult {
+    /// The fit: the cameras (complete), the marker, the parameters with
+    /// their covariance, the residuals, leave-one-out, the model check.
+    pub fit: CameraFit,
+    /// The session's cameras as calibrated, each with its image size.
+    pub cameras: Vec<super::cameras::SessionCamera>,
+    /// The label of each sample fitted, in the order of the residuals.
+    pub labels: Vec<i64>,
+    /// Whether the session was created with `cameras` (the answer then
+    /// gives `cameras`, else `camera`).
+    pub several: bool,
+    /// `weighted` with the image noise given, else `least-squares`.
+    pub estimator: Estimator,
+    /// Leave-one-out over the samples (px), `worst_point` a label.
+    pub validation: Option<ValidationReport>,
+}
+
+/// Whether a camera calibration's parameter is a length (mm): a
+/// position, a port's distance, the marker.
+pub fn is_length(name: &str) -> bool {
+    name.contains("pose.position.")
+        || name.ends_with("port.distance")
+        || name.starts_with("marker.")
+}
+
+/// Whether a camera calibration's parameter is an angle (rad): the
+/// rotation of a camera's pose.
+pub fn is_angle(name: &str) -> bool {
+    name.contains("pose.rotation.")
+}
+
+impl Judged for CameraCalibrationResult {
+    fn residual_rms(&self) -> Option<f64> {
+        finite(self.fit.residual_rms)
+    }
+    fn max_length_std(&self) -> Measured {
+        largest(
+            self.fit
+                .parameters
+                .iter()
+                .zip(&self.fit.std)
+                .map(|(n, s)| (is_length(n), *s)),
+        )
+    }
+    fn max_angle_std(&self) -> Measured {
+        largest(
+            self.fit
+                .parameters
+                .iter()
+                .zip(&self.fit.std)
+                .map(|(n, s)| (is_angle(n), *s)),
+        )
+    }
+    fn condition_number(&self) -> Option<f64> {
+        finite(self.fit.condition_number)
+    }
+    fn points_used(&self) -> usize {
+        self.fit.residuals.len()
+    }
+    fn model_check(&self) -> Option<(f64, String)> {
+        self.fit
+            .model_check
             .as_ref()
             .map(|c| (c.p_value, c.reason.clone()))
     }

@@ -20,6 +20,10 @@ pub struct SessionCamera {
     pub camera: Camera,
     /// `[width, height]` (px).
     pub image_size: Option<[f64; 2]>,
+    /// Whether the camera's pose was given (method `camera-calibration`
+    /// may start without one: then `camera.base_from_camera` is the
+    /// identity, a placeholder the calibration replaces).
+    pub pose_given: bool,
 }
 
 impl SessionCamera {

@@ -247,6 +247,9 @@ pub struct EstimateResult {
     /// The model check of a fit made with a noise model (API "Model
     /// check"); `None` without one.
     pub model_check: Option<ModelCheck>,
+    /// A camera session with several cameras: the camera of each
+    /// residual (in the order of `labels`).
+    pub residual_cameras: Option<Vec<usize>>,
 }
 
 impl EstimateResult {
@@ -351,6 +354,11 @@ pub(crate) trait Observations {
 
     /// The ordinary estimator on the points `idx` (ascending).
     fn fit(&self, idx: &[usize]) -> crate::core::Result<Fit>;
+
+    /// The camera of each observation, for sessions with several cameras.
+    fn cameras_of(&self) -> Option<&[usize]> {
+        None
+    }
 
     /// Prediction error of point k against `pose` (mm; px for the
     /// reprojection estimator).
@@ -627,6 +635,7 @@ pub(crate) fn run(
         camera: fit.camera,
         velocity: fit.velocity,
         model_check,
+        residual_cameras: obs.cameras_of().map(|c| pick(c, &fitted)),
     }))
 }
 

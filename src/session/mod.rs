@@ -43,7 +43,7 @@ pub enum Error {
     #[error("estimate {id} was not accepted by the session's acceptance criteria; give \"force\": true to replan with it anyway")]
     NotAccepted { id: String },
     /// The estimate is a robot or tool calibration, not a T_bb1.
-    #[error("estimate {id} is a calibration of the robot (method `{method}`), not a T_bb1: {what} needs an estimate of a session of method internal, camera or velocity")]
+    #[error("estimate {id} is a calibration (method `{method}`: of the robot, its tool or its cameras), not a T_bb1: {what} needs an estimate of a session of method internal, camera or velocity")]
     NotATransform {
         id: String,
         method: &'static str,
@@ -139,6 +139,18 @@ pub struct Sample {
     /// Depth z_c of the point in the camera frame (mm), for the thesis'
     /// lifted camera variant.
     pub depth: Option<f64>,
+    /// Index of the session's camera that saw `image` (absent: camera 0).
+    pub camera: Option<usize>,
+    /// The tool's pose in E_b as the controller reports it (mm), instead
+    /// of `joints` (method `camera-calibration`).
+    pub tool_pose: Option<crate::core::pose::Pose>,
+}
+
+impl Sample {
+    /// The camera that saw the image point (0 when not named).
+    pub fn camera_index(&self) -> usize {
+        self.camera.unwrap_or(0)
+    }
 }
 
 /// The thesis scenario (`data/zebra_zero.json`): the grid, the Zebra
@@ -185,6 +197,12 @@ pub struct Setup {
     /// What to refine, as given (method `kinematic`: parameter names or
     /// the groups `joints`, `base`, `tool`); `None`: the method's default.
     pub refine: Option<Vec<String>>,
+    /// The marker in the tool frame (mm), method `camera-calibration`;
+    /// `None`: the tool origin.
+    pub marker: Option<[f64; 3]>,
+    /// Whether the session was created with `cameras` (a list) rather
+    /// than `camera`: answers then name `cameras[i]`.
+    pub several_cameras: bool,
 }
 
 impl Setup {
@@ -248,6 +266,7 @@ impl SessionSpec {
         if let Some(im) = &s.image {
             finite(&f("image"), im)?;
         }
+        self.check_view(field, s)?;
         if let Some(d) = s.depth {
             if !(d.is_finite() && d > 0.0) {
                 return Err(Error::invalid(
@@ -261,6 +280,42 @@ impl SessionSpec {
                     "is only meaningful with an `image` point",
                 ));
             }
+        }
+        Ok(())
+    }
+
+    /// The camera a sample names, and its image point within that
+    /// camera's image: `camera` within the session's cameras (optional,
+    /// and then 0, with one camera), `image` inside its `image_size`.
+    fn check_view(&self, field: &str, s: &Sample) -> Result<()> {
+        let f = |name: &str| format!("{field}.{name}");
+        if let Some(k) = s.camera {
+            if self.cameras.is_empty() {
+                return Err(Error::invalid(
+                    f("camera"),
+                    "names a camera, and this session has none (camera indices are taken by sessions of method camera and camera-calibration)",
+                ));
+            }
+            if s.image.is_none() {
+                return Err(Error::invalid(
+                    f("camera"),
+                    "names the camera that saw `image`, and the sample has no image point",
+                ));
+            }
+            if k >= self.cameras.len() {
+                return Err(Error::invalid(
+                    f("camera"),
+                    format!(
+                        "camera {k} is out of range: the session has {} camera{} (indices 0 to {})",
+                        self.cameras.len(),
+                        if self.cameras.len() == 1 { "" } else { "s" },
+                        self.cameras.len() - 1
+                    ),
+                ));
+            }
+        }
+        if let (Some(im), Some(cam)) = (&s.image, self.cameras.get(s.camera_index())) {
+            cam.check_image(&f("image"), im)?;
         }
         Ok(())
     }
@@ -375,6 +430,8 @@ mod tests {
             position: Some(p),
             image: None,
             depth: None,
+            camera: None,
+            tool_pose: None,
         }
     }
 

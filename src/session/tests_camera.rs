@@ -36,6 +36,8 @@ fn camera_session(seed: u64, joints_sigma: f64, image_sigma: f64) -> (SessionSpe
                 position: None,
                 image: Some([uv.x, uv.y]),
                 depth: None,
+                camera: None,
+                tool_pose: None,
             }
         })
         .collect();
@@ -46,6 +48,7 @@ fn camera_session(seed: u64, joints_sigma: f64, image_sigma: f64) -> (SessionSpe
         cameras: vec![crate::session::cameras::SessionCamera {
             camera: cam,
             image_size: None,
+            pose_given: true,
         }],
         setup: Default::default(),
     };

@@ -76,6 +76,8 @@ fn pairs_session(grid: Vec<Vector3<f64>>, current: &[Vector3<f64>]) -> (SessionS
             position: Some([c.x, c.y, c.z]),
             image: None,
             depth: None,
+            camera: None,
+            tool_pose: None,
         })
         .collect();
     (spec, samples)
@@ -329,6 +331,8 @@ fn with_a_joint_noise_model_each_pair_is_judged_by_its_own_covariance() {
                 position: None,
                 image: None,
                 depth: None,
+                camera: None,
+                tool_pose: None,
             });
         }
         let spec = SessionSpec {

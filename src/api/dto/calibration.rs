@@ -13,10 +13,13 @@ use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
 use super::trust::{rejections_out, ModelCheckDto, RejectionDto, ValidationDto};
+use super::CameraDto;
 use super::{rfc3339, MethodDto, RobotModel, TransformEstimate, TransformSummary};
 use crate::api::error::ApiError;
 use crate::app::sessions::Rendering;
-use crate::session::calibration::{self as cal, KinematicResult, TcpResult};
+use crate::session::calibration::{
+    self as cal, CameraCalibrationResult, KinematicResult, TcpResult,
+};
 use crate::session::{self, Estimated};
 
 /// RMS and largest of the per-sample residual norms.
@@ -214,10 +217,85 @@ pub struct ToolCalibrationEstimate {
     pub rejections: Vec<RejectionDto>,
 }
 
+/// A calibration of fixed cameras (method `camera-calibration`).
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct CameraCalibrationEstimate {
+    /// Id of the stored estimate.
+    pub id: String,
+    pub created_at: String,
+    pub method: MethodDto,
+    /// `weighted` with `noise.image_sigma` given (every coordinate has
+    /// that σ; the covariance and the model check use it), else
+    /// `least-squares`.
+    pub estimator: String,
+    /// Sessions created with `camera`: the calibrated camera, complete
+    /// and valid as it is in a `camera` session.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub camera: Option<CameraDto>,
+    /// Sessions created with `cameras`: every camera, calibrated, in the
+    /// order given.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cameras: Option<Vec<CameraDto>>,
+    /// The marker in the tool frame (mm): fitted when `refine` includes
+    /// `marker`, else as given.
+    pub marker: [f64; 3],
+    /// The estimated parameters, the order of `covariance` and `std`:
+    /// `camera.pose.position.x|y|z` (mm, E_b), `camera.pose.rotation.x|y|z`
+    /// (rad, a rotation vector of a perturbation in E_b, R' = exp([δ]×) R),
+    /// `camera.matrix.fx|fy|cx|cy` (px), `camera.distortion.k1` … (1),
+    /// `camera.port.distance` (mm), `camera.port.normal.x|y` (1),
+    /// `marker.x|y|z` (mm); `cameras[i].` for sessions created with
+    /// `cameras`.
+    pub parameters: Vec<String>,
+    /// Over `parameters`, in that order.
+    pub covariance: Vec<Vec<f64>>,
+    /// √ of the covariance's diagonal, per parameter.
+    pub std: Vec<f64>,
+    /// Labels of the samples fitted, in the order of `residuals`.
+    pub points: Vec<i64>,
+    /// Samples fitted.
+    pub points_used: usize,
+    /// √(mean of the residuals' squares) (px).
+    pub residual_rms: f64,
+    /// Per sample, |observed − projected| (px).
+    pub residuals: Vec<f64>,
+    /// Per residual, the index of the camera that saw it.
+    pub residual_cameras: Vec<usize>,
+    /// s_max / s_min of the column-scaled Jacobian at the solution.
+    pub condition_number: f64,
+    /// σ of an image coordinate the covariance used (px): the given
+    /// `noise.image_sigma`, or from the residuals (‖r‖² / (2n − p)).
+    pub sigma: f64,
+    /// Whether `sigma` was given.
+    pub sigma_given: bool,
+    /// Image coordinates minus parameters (2n − p).
+    pub dof: usize,
+    /// Indices of the cameras whose pose was started from the samples
+    /// (PnP), having none at creation.
+    pub started_from_samples: Vec<usize>,
+    /// Levenberg–Marquardt iterations of the final fit.
+    pub iterations: usize,
+    pub converged: bool,
+    /// Leave-one-out prediction error over the samples (the linearised
+    /// form; px); `worst_point` is a label.
+    #[serde(default)]
+    pub validation: Option<ValidationDto>,
+    /// With `noise.image_sigma` given: the χ² test of the whitened image
+    /// residuals and their pattern (radial: unmodelled distortion; port:
+    /// a mis-modelled window; pose-dependent: a marker offset).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub model_check: Option<ModelCheckDto>,
+    /// Whether the estimate meets the session's acceptance criteria.
+    pub accepted: bool,
+    /// The criteria it fails.
+    pub rejections: Vec<RejectionDto>,
+}
+
 /// An estimate, by what it found: a T_bb1 (methods `internal`, `camera`,
-/// `velocity`), the robot's geometry (`kinematic`) or its tool point
-/// (`tcp`). The kinds are told apart by their required members
-/// (`transform`, `robot`, `tool`).
+/// `velocity`), the robot's geometry (`kinematic`), its tool point
+/// (`tcp`) or fixed cameras (`camera-calibration`). The kinds are told
+/// apart by their required members (`transform`, `robot`, `tool`,
+/// `marker`).
 #[allow(clippy::large_enum_variant)] // one per answer
 #[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
 #[serde(untagged)]
@@ -225,6 +303,7 @@ pub enum EstimateResponse {
     Transform(TransformEstimate),
     RobotCalibration(RobotCalibrationEstimate),
     ToolCalibration(ToolCalibrationEstimate),
+    CameraCalibration(CameraCalibrationEstimate),
 }
 
 /// A calibration of the robot in the session's list.
@@ -274,14 +353,42 @@ pub struct ToolCalibrationSummary {
     pub accepted: Option<bool>,
 }
 
+/// A calibration of cameras in the session's list.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct CameraCalibrationSummary {
+    pub id: String,
+    pub created_at: String,
+    pub method: MethodDto,
+    pub solver: String,
+    pub estimator: String,
+    /// Samples fitted.
+    pub points_used: usize,
+    pub converged: bool,
+    /// px.
+    pub residual_rms: Option<f64>,
+    pub condition_number: Option<f64>,
+    /// Sessions created with `camera`: the calibrated camera.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub camera: Option<CameraDto>,
+    /// Sessions created with `cameras`: the calibrated cameras.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cameras: Option<Vec<CameraDto>>,
+    /// The marker in the tool frame (mm).
+    pub marker: [f64; 3],
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub accepted: Option<bool>,
+}
+
 /// An estimate in the session's list, by kind (as [`EstimateResponse`]):
 /// what it is and how good, without residuals and covariance.
+#[allow(clippy::large_enum_variant)] // one per item of a list
 #[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
 #[serde(untagged)]
 pub enum EstimateSummary {
     Transform(TransformSummary),
     RobotCalibration(RobotCalibrationSummary),
     ToolCalibration(ToolCalibrationSummary),
+    CameraCalibration(CameraCalibrationSummary),
 }
 
 impl EstimateSummary {
@@ -355,6 +462,33 @@ impl EstimateSummary {
                 point: *point,
                 accepted: e.accepted,
             }),
+            (
+                None,
+                Some(C::Cameras {
+                    cameras,
+                    several,
+                    marker,
+                    ..
+                }),
+            ) => {
+                let list: Vec<CameraDto> = cameras.iter().map(CameraDto::from).collect();
+                let (camera, cameras) = one_or_list(list, *several);
+                EstimateSummary::CameraCalibration(CameraCalibrationSummary {
+                    id: head.0,
+                    created_at: head.1,
+                    method: head.2,
+                    solver: head.3,
+                    estimator: head.4,
+                    points_used: e.points.len(),
+                    converged: e.converged,
+                    residual_rms: e.residual_rms,
+                    condition_number: e.condition_number,
+                    camera,
+                    cameras,
+                    marker: *marker,
+                    accepted: e.accepted,
+                })
+            }
             (None, None) => {
                 return Err(ApiError::Internal(format!(
                     "stored estimate {} has neither a T_bb1 nor a calibration",
@@ -480,6 +614,54 @@ pub fn tool_calibration_out(
     }
 }
 
+/// `camera` (a session created with one) or `cameras`.
+fn one_or_list(list: Vec<CameraDto>, several: bool) -> (Option<CameraDto>, Option<Vec<CameraDto>>) {
+    if several {
+        (None, Some(list))
+    } else {
+        (list.into_iter().next(), None)
+    }
+}
+
+/// The answer of a camera calibration.
+pub fn camera_calibration_out(
+    at: &Rendering<'_>,
+    c: &CameraCalibrationResult,
+    rejections: &[session::Rejection],
+) -> CameraCalibrationEstimate {
+    let f = &c.fit;
+    let list: Vec<CameraDto> = c.cameras.iter().map(CameraDto::of).collect();
+    let (camera, cameras) = one_or_list(list, c.several);
+    CameraCalibrationEstimate {
+        id: at.id.to_string(),
+        created_at: rfc3339(at.created_at),
+        method: MethodDto(session::Method::CameraCalibration),
+        estimator: c.estimator.as_str().to_string(),
+        camera,
+        cameras,
+        marker: f.marker_in_tool.into(),
+        parameters: f.parameters.clone(),
+        covariance: rows(&f.covariance),
+        std: f.std.clone(),
+        points: c.labels.clone(),
+        points_used: f.residuals.len(),
+        residual_rms: f.residual_rms,
+        residuals: f.residuals.clone(),
+        residual_cameras: f.residual_cameras.clone(),
+        condition_number: f.condition_number,
+        sigma: f.sigma,
+        sigma_given: !f.sigma_estimated,
+        dof: f.dof,
+        started_from_samples: f.started_poses.clone(),
+        iterations: f.iterations,
+        converged: f.converged,
+        validation: validation_of(&c.validation),
+        model_check: f.model_check.as_ref().map(ModelCheckDto::from),
+        accepted: rejections.is_empty(),
+        rejections: rejections_out(rejections),
+    }
+}
+
 /// The JSON answer of `POST .../estimate`, by the estimate's kind.
 pub fn estimate_json(
     at: &Rendering<'_>,
@@ -497,5 +679,8 @@ pub fn estimate_json(
             crate::app::sessions::json(&robot_calibration_out(at, k, rejections))
         }
         Estimated::Tcp(t) => crate::app::sessions::json(&tool_calibration_out(at, t, rejections)),
+        Estimated::Cameras(c) => {
+            crate::app::sessions::json(&camera_calibration_out(at, c, rejections))
+        }
     }
 }

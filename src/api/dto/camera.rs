@@ -309,6 +309,17 @@ impl CameraDto {
         Ok((stored, camera))
     }
 
+    /// The record to store, checked against its model; its `pose` may be
+    /// absent (whether a session's method takes a camera without one is
+    /// the method's check).
+    pub fn to_record(&self, field: &str) -> Result<StoredCamera, ApiError> {
+        let stored = StoredCamera::from(self);
+        stored
+            .camera_or_unposed()
+            .map_err(|e| ApiError::from(e).within(field))?;
+        Ok(stored)
+    }
+
     /// The wire form of a camera an estimate made (complete).
     pub fn of(c: &SessionCamera) -> CameraDto {
         CameraDto::from(&StoredCamera::of(c))

@@ -523,9 +523,19 @@ pub struct CreateSession {
     /// of label k.
     #[serde(default)]
     pub grid: Option<Vec<[f64; 3]>>,
-    /// Required for `camera` sessions.
+    /// Required for `camera` sessions (or `cameras`); the initial model of
+    /// a `camera-calibration` session, whose `pose` may be absent when
+    /// `refine` includes `pose`.
     #[serde(default)]
     pub camera: Option<CameraDto>,
+    /// Several cameras instead of `camera` (methods `camera` and
+    /// `camera-calibration`); samples name theirs by index (`camera`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cameras: Option<Vec<CameraDto>>,
+    /// Camera-calibration sessions: the marker in the tool frame (mm);
+    /// default the tool origin.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub marker: Option<[f64; 3]>,
     /// Criteria every estimate is judged by (`accepted`, `rejections`).
     #[serde(
         default,
@@ -539,10 +549,15 @@ pub struct CreateSession {
     /// `tool` (the tool point) or one parameter's name (`joints[1].beta`,
     /// `base.rotation.z`, `tool.position.x`); default `["joints", "base",
     /// "tool"]`. What the data cannot identify is left at nominal and
-    /// reported (`unidentifiable`).
+    /// reported (`unidentifiable`). Camera-calibration sessions: any of
+    /// `pose`, `matrix` (fx, fy, cx, cy), `distortion` (every coefficient
+    /// given), `port` (distance and normal), `marker`; default `["pose"]`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub refine: Option<Vec<String>>,
 }
+
+/// Most cameras of a session.
+pub const MAX_CAMERAS: usize = 16;
 
 /// Most entries of `refine`.
 pub const MAX_REFINE: usize = 256;
@@ -593,6 +608,12 @@ pub struct SessionOut {
     pub grid: Option<Vec<[f64; 3]>>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub camera: Option<CameraDto>,
+    /// The cameras of a session created with `cameras`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cameras: Option<Vec<CameraDto>>,
+    /// Camera-calibration sessions: `marker` as given at creation (mm).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub marker: Option<[f64; 3]>,
     pub created_at: String,
     pub measurements: MeasurementCounts,
     /// The latest estimate, if any, exactly as it was answered.
@@ -601,8 +622,8 @@ pub struct SessionOut {
     /// Acceptance criteria set at creation.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub acceptance: Option<trust::AcceptanceDto>,
-    /// Kinematic sessions: `refine` as given at creation (absent: the
-    /// default `["joints", "base", "tool"]`).
+    /// Kinematic and camera-calibration sessions: `refine` as given at
+    /// creation (absent: the method's default).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub refine: Option<Vec<String>>,
     /// Stored replans, oldest first.
@@ -668,6 +689,18 @@ pub struct SampleDto {
     /// lifted camera variant.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub depth: Option<f64>,
+    /// Index of the session's camera that saw `image` (in `cameras`);
+    /// optional, and then 0, with one camera.
+    #[serde(
+        default,
+        skip_serializing_if = "Option::is_none",
+        deserialize_with = "whole::opt"
+    )]
+    pub camera: Option<i64>,
+    /// Camera-calibration sessions: the tool's pose in E_b as the
+    /// controller reports it, instead of `joints`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tool_pose: Option<PoseIn>,
 }
 
 /// `POST /v1/sessions/{id}/measurements`.
@@ -999,6 +1032,10 @@ pub struct TransformEstimate {
     pub residual_rms: Option<f64>,
     /// Per-point residual norms (mm; px for camera sessions).
     pub residuals: Vec<f64>,
+    /// A camera session with several cameras: the index of the camera
+    /// of each residual.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub residual_cameras: Option<Vec<usize>>,
     /// 6x6 covariance over [position (mm); rotation vector (rad)] in E_b
     /// (left perturbation). From the residual variance and JᵀJ, or the
     /// Cramér–Rao bound for the weighted estimator. Null when the data
@@ -1203,8 +1240,39 @@ impl CreateSession {
         let camera = self
             .camera
             .as_ref()
-            .map(|c| c.to_stored("camera").map(|(stored, _)| stored))
+            .map(|c| c.to_record("camera"))
             .transpose()?;
+        let cameras = match &self.cameras {
+            Some(list) => {
+                if list.is_empty() || list.len() > MAX_CAMERAS {
+                    return Err(ApiError::invalid(
+                        "cameras",
+                        format!("give 1 to {MAX_CAMERAS} cameras, or use `camera`"),
+                    ));
+                }
+                Some(
+                    list.iter()
+                        .enumerate()
+                        .map(|(i, c)| c.to_record(&format!("cameras[{i}]")))
+                        .collect::<Result<Vec<_>, _>>()?,
+                )
+            }
+            None => None,
+        };
+        if let Some(m) = &self.marker {
+            if !m
+                .iter()
+                .all(|v| v.is_finite() && v.abs() <= session::MAX_COORDINATE_MM)
+            {
+                return Err(ApiError::invalid(
+                    "marker",
+                    format!(
+                        "must be finite numbers (mm) within {:.0e}",
+                        session::MAX_COORDINATE_MM
+                    ),
+                ));
+            }
+        }
         let acceptance = self
             .acceptance
             .as_ref()
@@ -1232,31 +1300,54 @@ impl CreateSession {
             label: self.label.clone(),
             grid: self.grid.clone(),
             camera,
+            cameras,
             acceptance,
             setup: session::Setup {
                 refine: self.refine.clone(),
+                marker: self.marker,
+                several_cameras: false,
             },
         })
     }
 }
 
 impl MeasurementBatch {
-    /// The batch's frame and samples.
-    pub fn samples(&self) -> (session::Frame, Vec<session::Sample>) {
+    /// The batch's frame and samples; errors name `samples[i].camera`
+    /// and `samples[i].tool_pose`.
+    pub fn samples(&self) -> Result<(session::Frame, Vec<session::Sample>), ApiError> {
         let frame: session::Frame = self.frame.into();
         let samples = self
             .samples
             .iter()
-            .map(|s| session::Sample {
-                frame,
-                point: s.point,
-                joints: s.joints.clone(),
-                position: s.position,
-                image: s.image,
-                depth: s.depth,
+            .enumerate()
+            .map(|(i, s)| {
+                Ok(session::Sample {
+                    frame,
+                    point: s.point,
+                    joints: s.joints.clone(),
+                    position: s.position,
+                    image: s.image,
+                    depth: s.depth,
+                    camera: s
+                        .camera
+                        .map(|k| {
+                            usize::try_from(k).map_err(|_| {
+                                ApiError::invalid(
+                                    format!("samples[{i}].camera"),
+                                    "must be a camera index, 0 or more",
+                                )
+                            })
+                        })
+                        .transpose()?,
+                    tool_pose: s
+                        .tool_pose
+                        .as_ref()
+                        .map(|p| p.to_pose(&format!("samples[{i}].tool_pose")))
+                        .transpose()?,
+                })
             })
-            .collect();
-        (frame, samples)
+            .collect::<Result<Vec<_>, ApiError>>()?;
+        Ok((frame, samples))
     }
 }
 
@@ -1284,6 +1375,7 @@ pub fn estimate_out(
         converged: r.converged,
         residual_rms: q.and_then(|q| finite(q.residual_rms)),
         residuals: q.map(|q| q.residuals.clone()).unwrap_or_default(),
+        residual_cameras: r.residual_cameras.clone(),
         covariance: q.and_then(|q| matrix6_rows(&q.covariance)),
         std: q.and_then(|q| {
             let ok = q
@@ -1461,6 +1553,17 @@ pub fn session_out(view: crate::db::SessionView) -> Result<SessionOut, ApiError>
             Some(c) => Some(CameraDto::from(&c.get("camera")?)),
             None => None,
         },
+        cameras: match &r.setup {
+            Some(s) => s
+                .get("setup")?
+                .cameras
+                .map(|l| l.iter().map(CameraDto::from).collect()),
+            None => None,
+        },
+        marker: match &r.setup {
+            Some(s) => s.get("setup")?.marker,
+            None => None,
+        },
         id: r.id,
         label: r.label,
         robot_id: r.robot_id,
@@ -1516,6 +1619,14 @@ pub fn session_json(view: &crate::db::SessionView) -> Result<String, ApiError> {
     if let Some(camera) = &r.camera {
         member(&mut out, "camera", camera.json());
     }
+    let setup = r.setup.as_ref().map(|s| s.get("setup")).transpose()?;
+    if let Some(cameras) = setup.as_ref().and_then(|s| s.cameras.as_ref()) {
+        let list: Vec<CameraDto> = cameras.iter().map(CameraDto::from).collect();
+        member(&mut out, "cameras", &to_json(&list)?);
+    }
+    if let Some(marker) = setup.as_ref().and_then(|s| s.marker) {
+        member(&mut out, "marker", &to_json(&marker)?);
+    }
     member(&mut out, "created_at", &to_json(&rfc3339(r.created_at))?);
     member(&mut out, "measurements", &to_json(&counts)?);
     member(
@@ -1530,10 +1641,8 @@ pub fn session_json(view: &crate::db::SessionView) -> Result<String, ApiError> {
             &to_json(&AcceptanceDto::from(acceptance))?,
         );
     }
-    if let Some(setup) = &r.setup {
-        if let Some(refine) = setup.get("setup")?.refine {
-            member(&mut out, "refine", &to_json(&refine)?);
-        }
+    if let Some(refine) = setup.and_then(|s| s.refine) {
+        member(&mut out, "refine", &to_json(&refine)?);
     }
     let replans: Vec<ReplanSummary> = view.replans.iter().map(ReplanSummary::from).collect();
     member(&mut out, "replans", &to_json(&replans)?);

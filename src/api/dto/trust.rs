@@ -157,7 +157,7 @@ pub struct AcceptanceDto {
         deserialize_with = "super::whole::opt"
     )]
     pub min_points: Option<u64>,
-    /// Smallest p-value of the model check, in (0, 1]: judges every
+    /// Smallest p-value of the model check, in (0, 1): judges every
     /// estimate made with a noise model that has a model check (methods
     /// `kinematic` and `tcp`), at 0.001 when not given.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -191,11 +191,11 @@ impl AcceptanceDto {
         };
         let min_model_p = match self.min_model_p {
             None => None,
-            Some(p) if p > 0.0 && p <= 1.0 => Some(p),
+            Some(p) if p > 0.0 && p < 1.0 => Some(p),
             Some(_) => {
                 return Err(ApiError::invalid(
                     format!("{field}.min_model_p"),
-                    "must be a probability in (0, 1]",
+                    "must be a probability in (0, 1): a test at level 1 rejects every estimate",
                 ))
             }
         };

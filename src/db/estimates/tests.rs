@@ -341,6 +341,7 @@ async fn calibrations_and_setups_are_read_back_as_stored() {
     s.setup = Some(
         Stored::new(&StoredSetup {
             refine: Some(vec!["joints[1].beta".into(), "base".into()]),
+            ..StoredSetup::default()
         })
         .unwrap(),
     );

@@ -4,6 +4,13 @@
 //! it, [`weighted::estimate_pnp_weighted`]) or the thesis' lifted variant
 //! (image points lifted with their known depth, then method 1), with
 //! method 1 alongside when the samples also give pairs.
+//!
+//! A session created with `cameras` fits T_bb1 jointly over the views of
+//! every camera ([`camera::estimate_pnp_multi`], the model check by
+//! [`camera::multi_pnp_model_check`]): each sample names its camera, the
+//! latest sample of each point and camera is one view, and the answer
+//! gives each residual's camera. The depth variant, the robust estimator
+//! and the points' own noise carried into the image take one camera.
 
 use std::collections::BTreeMap;
 
@@ -16,8 +23,8 @@ use crate::core::calib::weighted::{self, WeightedPair};
 use crate::core::pose::Pose;
 use crate::session::estimate::{
     classify_pairs, kept, pick, points_solver, run, sample_covariance, CameraReport, CameraVariant,
-    Classification, Cut, EstimateOptions, Estimator, Fit, InternalCheck, ModelCheck,
-    Observations, RobustSettings,
+    Classification, Cut, EstimateOptions, Estimator, Fit, InternalCheck, ModelCheck, Observations,
+    RobustSettings,
 };
 use crate::session::{Error, Frame, Method, Result, Sample, SessionSpec};
 
@@ -35,9 +42,13 @@ impl MethodModule for Camera {
         "A fixed camera (SPEC §5): image points of the points touched from E_b1"
     }
 
+    fn takes(&self) -> &'static [&'static str] {
+        &["cameras"]
+    }
+
     fn needs(&self) -> &'static [(&'static str, &'static str)] {
         &[(
-            "camera",
+            "camera|cameras",
             r#"{"type": "object", "required": ["pose"], "properties": {"pose": {"type": "object"}}}"#,
         )]
     }
@@ -46,8 +57,21 @@ impl MethodModule for Camera {
         if spec.cameras.is_empty() {
             return Err(Error::invalid(
                 "camera",
-                "is required for sessions of method `camera`",
+                "is required for sessions of method `camera` (or `cameras`)",
             ));
+        }
+        for (i, c) in spec.cameras.iter().enumerate() {
+            if !c.pose_given {
+                let member = if spec.setup.several_cameras {
+                    format!("cameras[{i}].pose")
+                } else {
+                    "camera.pose".to_string()
+                };
+                return Err(Error::invalid(
+                    member,
+                    "is required for sessions of method `camera` (a camera-calibration session finds it)",
+                ));
+            }
         }
         Ok(())
     }
@@ -73,6 +97,11 @@ impl MethodModule for Camera {
 
     fn takes_option(&self, option: &str) -> bool {
         option == "camera_estimator"
+    }
+
+    fn every_sample(&self, spec: &SessionSpec) -> bool {
+        // the views of one point by several cameras share its label
+        spec.cameras.len() > 1
     }
 
     fn check_options(&self, opts: &EstimateOptions) -> Result<()> {
@@ -102,6 +131,10 @@ impl MethodModule for Camera {
 struct ImageObservations<'o> {
     labels: Vec<i64>,
     camera: FixedCamera,
+    /// Every camera of the session, and the camera of each observation
+    /// (`None` with one camera).
+    cameras: Vec<FixedCamera>,
+    view_camera: Option<Vec<usize>>,
     current: Vec<Vector3<f64>>,
     image: Vec<Vector2<f64>>,
     /// Lifted points (E_b, mm) for the depth variant.
@@ -127,14 +160,23 @@ impl<'o> ImageObservations<'o> {
             .first()
             .map(|c| c.camera)
             .ok_or_else(|| Error::invalid("camera", "a camera session needs a camera"))?;
-        let latest = spec.latest(samples);
+        let several = spec.setup.several_cameras || spec.cameras.len() > 1;
+        if several {
+            one_camera_only(spec, opts)?;
+        }
+        // the latest current sample of each point and camera is a view
+        let mut latest: BTreeMap<(i64, usize), &Sample> = BTreeMap::new();
+        for s in samples.iter().filter(|s| s.frame == Frame::Current) {
+            latest.insert((s.point, s.camera_index()), s);
+        }
         let mut labels = Vec::new();
         let mut current = Vec::new();
         let mut image = Vec::new();
         let mut depth = Vec::new();
         let mut used = Vec::new();
-        for ((frame, point), s) in &latest {
-            let (Frame::Current, Some(im)) = (frame, s.image) else {
+        let mut view_camera = Vec::new();
+        for ((point, k), s) in &latest {
+            let Some(im) = s.image else {
                 continue;
             };
             labels.push(*point);
@@ -142,6 +184,7 @@ impl<'o> ImageObservations<'o> {
             current.push(spec.point_of(s)?);
             image.push(Vector2::from(im));
             depth.push(s.depth);
+            view_camera.push(*k);
         }
         let lifted = match opts.camera_variant {
             CameraVariant::Reprojection => None,
@@ -248,6 +291,8 @@ impl<'o> ImageObservations<'o> {
         Ok(ImageObservations {
             labels,
             camera: cam,
+            cameras: spec.cameras.iter().map(|c| c.camera).collect(),
+            view_camera: several.then(|| pick(&view_camera, &keep)),
             current: pick(&current, &keep),
             image: pick(&image, &keep),
             lifted: lifted.map(|l| pick(&l, &keep)),
@@ -262,6 +307,26 @@ impl<'o> ImageObservations<'o> {
     /// image noise is given) on the points `idx`.
     fn fit_reprojection(&self, idx: &[usize]) -> crate::core::Result<Fit> {
         let opts = self.opts;
+        if let Some(views) = self.views(idx) {
+            let e = camera::estimate_pnp_multi(
+                &self.cameras,
+                &views,
+                &camera::CameraOptions {
+                    stopping: opts.points.stopping,
+                    initial: opts.points.initial,
+                    image_sigma: self.image_sigma,
+                },
+            )?;
+            let mut f = Fit::of(e.estimate);
+            f.camera = Some(CameraReport {
+                variant: CameraVariant::Reprojection,
+                coplanar: false,
+                ambiguous: false,
+                alternative: None,
+                internal: None,
+            });
+            return Ok(f);
+        }
         let cam = &self.camera;
         let e = camera::estimate_pnp(
             cam,
@@ -304,9 +369,69 @@ impl<'o> ImageObservations<'o> {
     }
 }
 
+impl ImageObservations<'_> {
+    /// With several cameras, the views of the observations `idx`.
+    fn views(&self, idx: &[usize]) -> Option<Vec<camera::View>> {
+        let cams = self.view_camera.as_ref()?;
+        Some(
+            idx.iter()
+                .map(|&i| camera::View {
+                    camera: cams[i],
+                    current: self.current[i],
+                    image: self.image[i],
+                })
+                .collect(),
+        )
+    }
+
+    /// The camera of observation `k`.
+    fn camera_of(&self, k: usize) -> &FixedCamera {
+        match &self.view_camera {
+            Some(c) => &self.cameras[c[k]],
+            None => &self.camera,
+        }
+    }
+}
+
+/// What takes one camera: the depth variant, the robust estimator, the
+/// points' own noise carried into the image.
+fn one_camera_only(spec: &SessionSpec, opts: &EstimateOptions) -> Result<()> {
+    let n = spec.cameras.len();
+    if opts.camera_variant == CameraVariant::Depth {
+        return Err(Error::invalid(
+            "camera_estimator",
+            format!("the depth variant lifts the points of one camera; with several cameras ({n}) use `reprojection`"),
+        ));
+    }
+    if opts.robust.is_some() {
+        return Err(Error::invalid(
+            "estimator",
+            format!("the robust estimator classifies the points of one camera; with several cameras ({n}) use `least-squares` or `weighted`"),
+        ));
+    }
+    if let Some(noise) = &opts.noise {
+        for (given, member) in [
+            (noise.joints_sigma.is_some(), "noise.joints_sigma"),
+            (noise.position_sigma.is_some(), "noise.position_sigma"),
+        ] {
+            if given {
+                return Err(Error::invalid(
+                    member,
+                    format!("the points' own noise is carried into the image of one camera; with several cameras ({n}) the weighted estimator takes `noise.image_sigma` alone"),
+                ));
+            }
+        }
+    }
+    Ok(())
+}
+
 impl Observations for ImageObservations<'_> {
     fn labels(&self) -> &[i64] {
         &self.labels
+    }
+
+    fn cameras_of(&self) -> Option<&[usize]> {
+        self.view_camera.as_deref()
     }
 
     fn solver(&self) -> (&'static str, &'static str) {
@@ -342,7 +467,7 @@ impl Observations for ImageObservations<'_> {
         match &self.lifted {
             Some(lifted) => (lifted[k] - pose.transform_point(&self.current[k])).norm(),
             None => self
-                .camera
+                .camera_of(k)
                 .project(&pose.transform_point(&self.current[k]))
                 .map(|m| (m - self.image[k]).norm())
                 .unwrap_or(f64::INFINITY),
@@ -445,6 +570,15 @@ impl Observations for ImageObservations<'_> {
             ));
         }
         let sigma = self.image_sigma?;
+        if let Some(views) = self.views(fitted) {
+            return Some(camera::multi_pnp_model_check(
+                &self.cameras,
+                &views,
+                pose,
+                sigma,
+                significance,
+            ));
+        }
         let current = pick(&self.current, fitted);
         let image = pick(&self.image, fitted);
         Some(match &self.weighted {

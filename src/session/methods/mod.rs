@@ -26,6 +26,7 @@ use super::estimate::EstimateOptions;
 use super::{Error, Frame, Result, Sample, SessionSpec};
 
 pub mod camera;
+pub mod camera_calibration;
 pub mod internal;
 pub mod kinematic;
 pub mod tcp;
@@ -152,8 +153,9 @@ pub trait MethodModule: Send + Sync + 'static {
 
     /// Whether the estimator takes every sample stored, not only the
     /// latest of each point and frame (the touches of method `tcp` share
-    /// one label).
-    fn every_sample(&self) -> bool {
+    /// one label; the views of one point by several cameras do).
+    fn every_sample(&self, spec: &SessionSpec) -> bool {
+        let _ = spec;
         false
     }
 
@@ -229,6 +231,7 @@ methods! {
     Velocity => velocity::Velocity,
     Kinematic => kinematic::Kinematic,
     Tcp => tcp::Tcp,
+    CameraCalibration => camera_calibration::CameraCalibration,
 }
 
 impl Method {

@@ -78,7 +78,7 @@ impl MethodModule for Tcp {
         }
     }
 
-    fn every_sample(&self) -> bool {
+    fn every_sample(&self, _spec: &SessionSpec) -> bool {
         true
     }
 
