@@ -400,6 +400,22 @@ async fn several_cameras_are_calibrated_together_and_a_camera_session_fits_all_v
     let err = (Vector3::new(tp[0], tp[1], tp[2]) - t_bb1.translation).norm();
     eprintln!("T_bb1 from two cameras: position error {err:.3} mm");
     assert!(err < 3.0, "{t}");
+    // what takes one camera is refused by name
+    for (req, field) in [
+        (json!({"camera_estimator": "depth"}), "camera_estimator"),
+        (json!({"estimator": "robust"}), "estimator"),
+        (
+            json!({"noise": {"image_sigma": SIGMA_PX, "joints_sigma": 0.001}}),
+            "noise.joints_sigma",
+        ),
+    ] {
+        let r = srv.estimate(&cam_id, &req).await;
+        let p = expect_invalid(&r, field);
+        assert!(
+            p["detail"].as_str().unwrap().contains("several cameras"),
+            "{p}"
+        );
+    }
     // a view of a camera the session does not have
     let r = srv
         .upload(
@@ -446,6 +462,27 @@ async fn bad_calibration_inputs_are_refused_naming_the_field_and_nothing_is_stor
         )
         .await;
     expect_invalid(&r, "marker");
+    // a camera without a pose is for camera-calibration sessions only
+    for method in ["camera", "internal"] {
+        let r = srv
+            .post(
+                "/v1/sessions",
+                &json!({"robot": "zebra-zero", "method": method, "camera": camera}),
+            )
+            .await;
+        expect_invalid(&r, "camera.pose");
+        let r = srv
+            .post(
+                "/v1/sessions",
+                &json!({"robot": "zebra-zero", "method": method, "cameras": [camera]}),
+            )
+            .await;
+        if method == "camera" {
+            expect_invalid(&r, "cameras[0].pose");
+        } else {
+            expect_invalid(&r, "cameras");
+        }
+    }
     assert_eq!(srv.session_count().await, before);
 
     let id = srv

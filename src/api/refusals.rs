@@ -287,7 +287,7 @@ pub const REFUSALS: &[Refusal] = &[
         operations: &["sessions_create"],
         code: "invalid_input",
         field: r"(camera|cameras\[\d+\])\.pose|refine\[\d+\]",
-        detail: r"is required unless .refine. includes|is required for sessions of method .camera.|refines a camera's flat port|refines the coefficients a camera's lens gives|is not a camera-calibration refinement",
+        detail: r"is required unless .refine. includes|is required for sessions of method .[a-z-]+.|refines a camera's flat port|refines the coefficients a camera's lens gives|is not a camera-calibration refinement",
         why: "a camera may leave its pose out only in a camera-calibration session whose `refine` includes \"pose\", and `refine` names what the session's cameras have (a port, distortion coefficients): relations between members and the method",
         example: (Some("camera.pose"), "camera.pose: is required unless `refine` includes \"pose\" (then it is started from the samples by PnP and refined)"),
     },

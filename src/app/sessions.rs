@@ -214,6 +214,21 @@ pub async fn create(app: &App, caller: &Caller, new: NewSession) -> Result<Sessi
             ));
         }
     }
+    if !new.method.module().takes_camera_without_pose() {
+        if let Some(i) = spec.cameras.iter().position(|c| !c.pose_given) {
+            let member = match new.cameras {
+                Some(_) => format!("cameras[{i}].pose"),
+                None => "camera.pose".to_string(),
+            };
+            return Err(Error::invalid(
+                member,
+                format!(
+                    "is required for sessions of method `{}` (a camera-calibration session finds it)",
+                    new.method
+                ),
+            ));
+        }
+    }
     module.check_session(&spec)?;
     let record = SessionRecord {
         id: db::new_id("ses"),

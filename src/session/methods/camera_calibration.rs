@@ -96,8 +96,16 @@ impl MethodModule for CameraCalibration {
         "Camera calibration: the pose (and lens, port, marker as refine names) of fixed cameras from a robot holding a marker in their view"
     }
 
+    fn needs(&self) -> &'static [(&'static str, &'static str)] {
+        &[("camera|cameras", r#"{"type": "object"}"#)]
+    }
+
     fn takes(&self) -> &'static [&'static str] {
         &["refine", "marker", "cameras"]
+    }
+
+    fn takes_camera_without_pose(&self) -> bool {
+        true
     }
 
     fn check_session(&self, spec: &SessionSpec) -> Result<()> {

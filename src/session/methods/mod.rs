@@ -85,6 +85,12 @@ pub trait MethodModule: Send + Sync + 'static {
         &[]
     }
 
+    /// Whether the method takes a camera without a `pose` (it finds the
+    /// pose: method `camera-calibration`); the others refuse one.
+    fn takes_camera_without_pose(&self) -> bool {
+        false
+    }
+
     /// What a session of this method needs at creation (e.g. a camera);
     /// errors name the request field.
     fn check_session(&self, spec: &SessionSpec) -> Result<()> {
