@@ -558,3 +558,86 @@ async fn bad_calibration_inputs_are_refused_naming_the_field_and_nothing_is_stor
         .await;
     expect_invalid(&r, "noise.joints_sigma");
 }
+
+#[tokio::test]
+async fn refinements_the_data_cannot_observe_are_degenerate_with_the_reason() {
+    let srv = Server::start();
+    let chain = zebra_zero();
+    let truth = scene(&chain);
+    let camera = true_camera(truth);
+    let centre = chain
+        .forward(&[0.1, 0.55, -0.5, 0.0, 0.3, 0.0])
+        .unwrap()
+        .translation;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+    let session = |refine: Value| {
+        json!({"robot": "zebra-zero", "method": "camera-calibration", "refine": refine,
+               "camera": {"model": "pinhole", "matrix": MATRIX, "distortion": DISTORTION,
+                          "port": port_json(), "pose": pose_json(&truth)}})
+    };
+    // the tool translated in 3-D, never rotated: the marker is not observed
+    let rotation = Matrix3::identity();
+    let samples: Vec<Value> = (0..25)
+        .map(|k| {
+            let p = centre
+                + Vector3::new(
+                    rng.gen_range(-80.0..80.0),
+                    rng.gen_range(-80.0..80.0),
+                    rng.gen_range(-80.0..80.0),
+                );
+            let tool = Pose::new(rotation, p);
+            let uv = camera.image(&p).unwrap();
+            json!({"point": k, "tool_pose": pose_json(&tool), "image": noisy(&mut rng, uv)})
+        })
+        .collect();
+    let id = srv
+        .create_session(&session(json!(["pose", "marker"])))
+        .await;
+    expect_json(
+        &srv.upload(&id, &json!({"frame": "original", "samples": samples}), None)
+            .await,
+        201,
+    );
+    let p = expect_problem(
+        &srv.estimate(&id, &json!({})).await,
+        422,
+        "degenerate_points",
+    );
+    assert!(
+        p["detail"].as_str().unwrap().contains("never rotated"),
+        "{p}"
+    );
+    // the same data fit the pose alone
+    let id = srv.create_session(&session(json!(["pose"]))).await;
+    expect_json(
+        &srv.upload(&id, &json!({"frame": "original", "samples": samples}), None)
+            .await,
+        201,
+    );
+    expect_json(&srv.estimate(&id, &json!({})).await, 200);
+
+    // the marker in one plane: the matrix is not observed with the pose
+    let samples: Vec<Value> = (0..25)
+        .map(|k| {
+            let p = centre + Vector3::new(rng.gen_range(-80.0..80.0), rng.gen_range(-80.0..80.0), 0.0);
+            let uv = camera.image(&p).unwrap();
+            json!({"point": k, "tool_pose": pose_json(&Pose::new(rotation, p)), "image": noisy(&mut rng, uv)})
+        })
+        .collect();
+    let id = srv
+        .create_session(&session(json!(["pose", "matrix"])))
+        .await;
+    expect_json(
+        &srv.upload(&id, &json!({"frame": "original", "samples": samples}), None)
+            .await,
+        201,
+    );
+    let p = expect_problem(
+        &srv.estimate(&id, &json!({})).await,
+        422,
+        "degenerate_points",
+    );
+    assert!(p["detail"].as_str().unwrap().contains("coplanar"), "{p}");
+    let list = expect_json(&srv.get(&format!("/v1/sessions/{id}/estimates")).await, 200);
+    assert_eq!(list["estimates"], json!([]));
+}
