@@ -641,3 +641,71 @@ async fn refinements_the_data_cannot_observe_are_degenerate_with_the_reason() {
     let list = expect_json(&srv.get(&format!("/v1/sessions/{id}/estimates")).await, 200);
     assert_eq!(list["estimates"], json!([]));
 }
+
+#[tokio::test]
+async fn the_lens_and_the_port_are_calibrated_with_the_pose_from_a_rough_start() {
+    let srv = Server::start();
+    let chain = zebra_zero();
+    let truth = scene(&chain);
+    let camera = true_camera(truth);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(23);
+    let qs = configurations(&mut rng, 80);
+    let samples = calibration_samples(&chain, &camera, Vector3::zeros(), &qs, &mut rng);
+    // the data sheet's lens and window, a few percent off
+    let id = srv
+        .create_session(&json!({
+            "robot": "zebra-zero", "method": "camera-calibration",
+            "camera": {"model": "pinhole", "matrix": [[870.0, 0.0, 650.0], [0.0, 930.0, 470.0], [0.0, 0.0, 1.0]],
+                       "distortion": [-0.1, 0.0, 0.0, 0.0, 0.0],
+                       "port": {"type": "flat", "normal": [0.0, 0.0, 1.0], "distance": 25.0, "thickness": 10.0,
+                                "refractive_index": {"inside": 1.0, "glass": 1.49, "outside": 1.333}}},
+            "refine": ["pose", "matrix", "distortion", "port"]}))
+        .await;
+    expect_json(
+        &srv.upload(&id, &json!({"frame": "original", "samples": samples}), None)
+            .await,
+        201,
+    );
+    let r = srv
+        .estimate(&id, &json!({"noise": {"image_sigma": SIGMA_PX}}))
+        .await;
+    let e = expect_json(&r, 200);
+    let names: Vec<String> = e["parameters"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_str().unwrap().to_string())
+        .collect();
+    let std = floats(&e["std"]);
+    let at = |n: &str| names.iter().position(|m| m == n).unwrap();
+    let m = rows(&e["camera"]["matrix"]);
+    let got = [
+        ("camera.matrix.fx", m[0][0], MATRIX[0][0]),
+        ("camera.matrix.fy", m[1][1], MATRIX[1][1]),
+        ("camera.matrix.cx", m[0][2], MATRIX[0][2]),
+        ("camera.matrix.cy", m[1][2], MATRIX[1][2]),
+        (
+            "camera.port.distance",
+            e["camera"]["port"]["distance"].as_f64().unwrap(),
+            20.0,
+        ),
+        (
+            "camera.pose.position.x",
+            floats(&e["camera"]["pose"]["position"])[0],
+            truth.translation.x,
+        ),
+    ];
+    for (n, v, want) in got {
+        let s = std[at(n)];
+        eprintln!("{n}: {v} (truth {want}, std {s})");
+        assert!(
+            (v - want).abs() < 4.0 * s,
+            "{n}: {v} against {want}, std {s}"
+        );
+    }
+    assert!(
+        e["model_check"]["p_value"].as_f64().unwrap() > 0.001,
+        "{}",
+        e["model_check"]
+    );
+}
