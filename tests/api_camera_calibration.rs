@@ -708,4 +708,13 @@ async fn the_lens_and_the_port_are_calibrated_with_the_pose_from_a_rough_start()
         "{}",
         e["model_check"]
     );
+    // the focal lengths are determined to a few percent by this workspace;
+    // the port's distance trades against the camera's position along its
+    // axis (a marker workspace of ±150 mm seen from ~0.8 m), and its std
+    // says so rather than the fit inventing a value
+    assert!(std[at("camera.matrix.fx")] < 0.03 * MATRIX[0][0], "{std:?}");
+    assert!(
+        std[at("camera.port.distance")] > std[at("camera.matrix.fx")],
+        "{std:?}"
+    );
 }
