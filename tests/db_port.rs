@@ -74,6 +74,8 @@ fn samples(seed: usize, points: i64) -> Vec<Sample> {
             position: Some([p as f64, seed as f64, 1.0 / 3.0]),
             image: None,
             depth: None,
+            camera: None,
+            tool_pose: None,
         })
         .collect()
 }
@@ -348,6 +350,8 @@ async fn the_latest_samples_of_a_long_session_reach_back_to_its_first_batch() {
                 position: Some([p as f64, seed as f64, 0.5]),
                 image: None,
                 depth: None,
+                camera: None,
+                tool_pose: None,
             })
             .collect()
     };
@@ -442,6 +446,8 @@ async fn calibrations_setups_and_their_counters_are_stored_and_read_back_through
     k.setup = Some(
         Stored::new(&StoredSetup {
             refine: Some(vec!["joints[1].beta".into(), "base".into()]),
+            marker: None,
+            cameras: None,
         })
         .unwrap(),
     );
@@ -487,6 +493,8 @@ async fn calibrations_setups_and_their_counters_are_stored_and_read_back_through
                 position: Some([p as f64, 1.0 / 3.0, 2.0]),
                 image: None,
                 depth: None,
+                camera: None,
+                tool_pose: None,
             })
             .collect()
     };

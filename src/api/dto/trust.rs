@@ -196,7 +196,7 @@ impl AcceptanceDto {
             Some(_) => {
                 return Err(ApiError::invalid(
                     format!("{field}.min_model_p"),
-                    "must be a probability in (0, 1)",
+                    "must be a probability in (0, 1): a test at level 1 rejects every estimate",
                 ))
             }
         };

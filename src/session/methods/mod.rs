@@ -26,6 +26,7 @@ use super::estimate::EstimateOptions;
 use super::{Error, Frame, Result, Sample, SessionSpec};
 
 pub mod camera;
+pub mod camera_calibration;
 pub mod internal;
 pub mod kinematic;
 pub mod tcp;
@@ -82,6 +83,12 @@ pub trait MethodModule: Send + Sync + 'static {
     /// are refused at creation, and the OpenAPI document says so.
     fn takes(&self) -> &'static [&'static str] {
         &[]
+    }
+
+    /// Whether the method takes a camera without a `pose` (it finds the
+    /// pose: method `camera-calibration`); the others refuse one.
+    fn takes_camera_without_pose(&self) -> bool {
+        false
     }
 
     /// What a session of this method needs at creation (e.g. a camera);
@@ -152,8 +159,9 @@ pub trait MethodModule: Send + Sync + 'static {
 
     /// Whether the estimator takes every sample stored, not only the
     /// latest of each point and frame (the touches of method `tcp` share
-    /// one label).
-    fn every_sample(&self) -> bool {
+    /// one label; the views of one point by several cameras do).
+    fn every_sample(&self, spec: &SessionSpec) -> bool {
+        let _ = spec;
         false
     }
 
@@ -229,6 +237,7 @@ methods! {
     Velocity => velocity::Velocity,
     Kinematic => kinematic::Kinematic,
     Tcp => tcp::Tcp,
+    CameraCalibration => camera_calibration::CameraCalibration,
 }
 
 impl Method {
