@@ -479,8 +479,8 @@ fn members_each_method_needs() -> String {
                 // `one|list`: the member, or a list of them under the other name
                 if let Some((one, list)) = member.split_once('|') {
                     alternatives.push(serde_json::json!({"anyOf": [
-                        {"required": [one], "properties": {one: schema}},
-                        {"required": [list], "properties": {list: {"type": "array", "items": schema}}}]}));
+                        {"type": "object", "required": [one], "properties": {one: schema}},
+                        {"type": "object", "required": [list], "properties": {list: {"type": "array", "items": schema}}}]}));
                     continue;
                 }
                 properties.insert((*member).into(), schema);
@@ -495,10 +495,15 @@ fn members_each_method_needs() -> String {
             if !required.is_empty() {
                 object["required"] = serde_json::json!(required);
             }
-            if !alternatives.is_empty() {
-                object["allOf"] = serde_json::Value::Array(alternatives);
+            if alternatives.is_empty() {
+                object
+            } else {
+                // beside the object, not in it: utoipa's model of an object
+                // schema has no `allOf`, and would drop it
+                let mut all = vec![object];
+                all.extend(alternatives);
+                serde_json::json!({ "allOf": all })
             }
-            object
         })
         .collect();
     serde_json::json!({ "anyOf": each }).to_string()
