@@ -43,6 +43,7 @@ const POSES: &[&str] = &[
     "estimate",
     "replan_session",
     "cartesian_path",
+    "measurements",
 ];
 const MODELS: &[&str] = &["robots_create", "forward", "inverse", "sessions_create"];
 

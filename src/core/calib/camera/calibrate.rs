@@ -566,7 +566,6 @@ pub fn calibrate_cameras(
     // distortion, then everything (from a start by PnP with a rough lens,
     // fitting everything at once can end in a local minimum; the stages
     // do not)
-    let mut state = state;
     let mut stage_iterations = 0;
     for stage in stages(&refine) {
         let stage_layout = Layout::new(&state.cameras, &stage, opts.naming);

@@ -150,7 +150,7 @@ impl LensModel for FisheyeLens {
     }
 
     fn try_project(&self, p: &Vector3<f64>) -> Option<Vector2<f64>> {
-        if !(p.z > MIN_DEPTH_MM) {
+        if p.z.is_nan() || p.z <= MIN_DEPTH_MM {
             return None;
         }
         let (d, _, _, _) = self.distort(p.x / p.z, p.y / p.z);

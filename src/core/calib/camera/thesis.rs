@@ -85,7 +85,7 @@ impl LensModel for ThesisLens {
 
     #[inline]
     fn try_project(&self, p: &Vector3<f64>) -> Option<Vector2<f64>> {
-        if !(p.z > MIN_DEPTH_MM) {
+        if p.z.is_nan() || p.z <= MIN_DEPTH_MM {
             return None;
         }
         let iz = 1.0 / p.z;
