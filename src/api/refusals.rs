@@ -99,7 +99,7 @@ pub const REFUSALS: &[Refusal] = &[
         operations: &["estimate"],
         code: "invalid_input",
         field: r"(exclude|validation)\[\d+\]",
-        detail: r"not among the session's usable points|is also excluded",
+        detail: r"not among the session's (usable points|samples)|is also excluded",
         why: "the points excluded or held out for validation must be among the session's, and none both",
         example: (Some("exclude[0]"), "exclude[0]: point 41 is not among the session's usable points"),
     },
