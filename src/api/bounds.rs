@@ -22,6 +22,7 @@ use utoipa::openapi::{OpenApi, RefOr};
 
 use crate::app;
 use crate::core::chain::MAX_JOINTS;
+use crate::core::pose::MAX_TRANSLATION_MM;
 use crate::session::{self, options as opt, replan};
 
 /// What a row states.
@@ -108,6 +109,11 @@ pub const BOUNDS: &[Bound] = &[
     b("PoseIn", "euler_zyz", Items(3, 3)),
     b("PoseIn", "matrix", Items(4, 4)),
     b("PoseIn", "matrix/[]", Items(4, 4)),
+    b("PoseIn", "position/[]", Min(-MAX_TRANSLATION_MM)),
+    b("PoseIn", "position/[]", Max(MAX_TRANSLATION_MM)),
+    // every entry: the rotation's are within ±1, the last row 0 0 0 1
+    b("PoseIn", "matrix/[]/[]", Min(-MAX_TRANSLATION_MM)),
+    b("PoseIn", "matrix/[]/[]", Max(MAX_TRANSLATION_MM)),
     b(
         "PoseIn",
         "",

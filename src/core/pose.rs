@@ -170,6 +170,11 @@ impl Pose {
 /// orientations of one pose, or a matrix's orthonormality, must agree.
 pub const POSE_AGREEMENT_TOL: f64 = 1e-6;
 
+/// Largest translation component (mm) a pose may have: 10⁹ mm (1000 km) is
+/// beyond any robot cell, and keeps what is computed from a pose (points,
+/// sums of squares of residuals) within double precision.
+pub const MAX_TRANSLATION_MM: f64 = 1e9;
+
 /// The parts in which a pose may be given (API.md "Poses"): `position` (mm)
 /// and one or more of a unit quaternion `[w, x, y, z]`, ZYZ Euler angles
 /// `[φ, ϑ, ψ]` (rad) or a row-major 4x4 homogeneous `matrix`.
@@ -183,7 +188,8 @@ pub struct PoseParts {
 
 impl PoseParts {
     /// The pose, or [`Error::InvalidInput`] naming `field.member`: numbers
-    /// must be finite, a matrix a rigid transform, several orientations (and
+    /// must be finite, the translation within ±[`MAX_TRANSLATION_MM`], a
+    /// matrix a rigid transform, several orientations (and
     /// a matrix's translation and `position`) must agree to
     /// [`POSE_AGREEMENT_TOL`]. Without any orientation the rotation is the
     /// identity; `position` may be left out when `matrix` is given.
@@ -230,6 +236,17 @@ impl PoseParts {
                 "is required (or give `matrix`)",
             ));
         };
+        if position.amax() > MAX_TRANSLATION_MM {
+            let member = if self.position.is_some() {
+                "position"
+            } else {
+                "matrix"
+            };
+            return Err(Error::invalid(
+                f(member),
+                format!("a translation is limited to {MAX_TRANSLATION_MM:.0e} mm per coordinate"),
+            ));
+        }
         let r = match rotations.first() {
             None => Matrix3::identity(),
             Some((_, r0)) => {
@@ -295,6 +312,37 @@ impl Mul<Vector3<f64>> for &Pose {
 mod tests {
     use super::*;
     use approx::assert_relative_eq;
+
+    #[test]
+    fn a_translation_beyond_the_bound_is_refused_by_member() {
+        let at = |position: Option<[f64; 3]>, matrix: Option<[[f64; 4]; 4]>| {
+            PoseParts {
+                position,
+                matrix,
+                ..Default::default()
+            }
+            .to_pose("initial")
+        };
+        assert!(at(Some([MAX_TRANSLATION_MM, -MAX_TRANSLATION_MM, 0.0]), None).is_ok());
+        match at(Some([0.0, 2.9e298, 0.0]), None) {
+            Err(Error::InvalidInput { field, reason }) => {
+                assert_eq!(field, "initial.position");
+                assert!(reason.contains("1e9 mm"), "{reason}");
+            }
+            other => panic!("{other:?}"),
+        }
+        let mut m = [
+            [1.0, 0.0, 0.0, 0.0],
+            [0.0, 1.0, 0.0, 0.0],
+            [0.0, 0.0, 1.0, 0.0],
+            [0.0, 0.0, 0.0, 1.0],
+        ];
+        m[2][3] = -1.5e9;
+        match at(None, Some(m)) {
+            Err(Error::InvalidInput { field, .. }) => assert_eq!(field, "initial.matrix"),
+            other => panic!("{other:?}"),
+        }
+    }
 
     #[test]
     fn thesis_worked_example() {

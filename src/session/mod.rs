@@ -165,7 +165,7 @@ pub const MAX_NAME: usize = 200;
 /// Largest coordinate (mm) a measured or grid point may have: 10⁹ mm
 /// (1000 km) is beyond any robot cell and keeps the sums of squares of the
 /// estimators finite.
-pub const MAX_COORDINATE_MM: f64 = 1e9;
+pub const MAX_COORDINATE_MM: f64 = crate::core::pose::MAX_TRANSLATION_MM;
 
 /// Whether every coordinate of `p` is within ±[`MAX_COORDINATE_MM`].
 pub fn within_reach(p: &[f64]) -> bool {
