@@ -18,10 +18,12 @@
 # SCHEMATHESIS_REPORT_DIR (the HAR file of every request and answer is kept
 # there).
 #
-# Besides Schemathesis' own verdict, the run fails when its stateful phase
-# did not walk a whole session: no 2xx answer to POST measurements, estimate
-# or replan in the HAR report (the table of 2xx answers per session
-# operation is printed).
+# Two runs on one server: the stateful phase alone over a session's
+# calibration operations (the walk, on the fresh database), then every
+# operation in every phase. Besides Schemathesis' own verdicts, the script
+# fails when the stateful phases did not walk a whole session: no 2xx
+# answer to POST measurements, estimate or replan in the two HAR reports
+# (the table of 2xx answers per session operation is printed).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -84,16 +86,35 @@ else
 fi
 echo "schemathesis: seed $SEED (SCHEMATHESIS_SEED=$SEED repeats this run)" >&2
 status=0
-PYTHONPATH="$PWD/scripts${PYTHONPATH:+:$PYTHONPATH}" SCHEMATHESIS_HOOKS=schemathesis_hooks \
-"$VENV/bin/schemathesis" --config-file scripts/schemathesis.toml run "$BASE/openapi.json" \
-  --checks all \
+st() {
+  PYTHONPATH="$PWD/scripts${PYTHONPATH:+:$PYTHONPATH}" SCHEMATHESIS_HOOKS=schemathesis_hooks \
+  "$VENV/bin/schemathesis" --config-file scripts/schemathesis.toml run "$BASE/openapi.json" \
+    --checks all --seed "$SEED" --header "Authorization: Bearer $TOKEN" \
+    --request-timeout 60 --output-sanitize true "$@"
+}
+# First the walk: the stateful phase alone, over the operations of a
+# session's calibration only (the robot list, sessions, measurements,
+# estimate, replan, the session), on the fresh server. With every
+# operation in play a walk of four links competes with the links of 27
+# operations, and the state the earlier phases left (robots, cells,
+# sessions made by the fuzzer, in an order two workers make at random)
+# changes what the links offer, so how many walks got through to a replan
+# varied from run to run with the same seed (7 to 27 in CI's runs of 24-25
+# Dec, and none in a clean-clone run of 25 Dec). Here it starts from the
+# same empty database every time, and the same seed makes the same walks
+# (six runs of seed 20261215: 14 replans each, with one worker or two).
+st --phases stateful --workers 1 \
+  --include-name 'GET /v1/robots' --include-name 'POST /v1/sessions' \
+  --include-name 'GET /v1/sessions/{id}' \
+  --include-name 'POST /v1/sessions/{id}/measurements' \
+  --include-name 'POST /v1/sessions/{id}/estimate' \
+  --include-name 'POST /v1/sessions/{id}/replan' \
+  "${extra[@]}" || status=$?
+# Then everything: every operation, all phases.
+st \
   --phases examples,coverage,fuzzing,stateful \
-  --seed "$SEED" \
   --max-examples "${SCHEMATHESIS_EXAMPLES:-50}" \
-  --header "Authorization: Bearer $TOKEN" \
   --workers 2 \
-  --request-timeout 60 \
-  --output-sanitize true \
   "${extra[@]}" || status=$?
 if ! kill -0 "$PID" 2>/dev/null; then
   echo "schemathesis: the server died during the run:" >&2
@@ -104,13 +125,13 @@ fi
 # measurements, estimate and replan. Only it can get them (the other phases
 # call these operations on ids that do not exist), so they are counted over
 # the whole report.
-HAR=$(ls -t "$REPORT_DIR"/*.json 2>/dev/null | head -n1)
-if [ -z "$HAR" ]; then
-  echo "schemathesis: no HAR report in $REPORT_DIR" >&2
+HARS=$(ls -t "$REPORT_DIR"/*.json 2>/dev/null | head -n2)
+if [ "$(echo "$HARS" | grep -c .)" -lt 2 ]; then
+  echo "schemathesis: expected the two runs' HAR reports in $REPORT_DIR" >&2
   status=1
-elif ! python3 - "$HAR" <<'PY'
+elif ! python3 - $HARS <<'PY'
 import collections, json, re, sys
-entries = json.load(open(sys.argv[1]))["log"]["entries"]
+entries = [e for f in sys.argv[1:] for e in json.load(open(f))["log"]["entries"]]
 count = collections.Counter()
 for e in entries:
     path = re.sub(r"^https?://[^/]+", "", e["request"]["url"]).split("?")[0]
