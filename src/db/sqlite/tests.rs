@@ -547,6 +547,123 @@ async fn a_short_write_cuts_a_long_group_of_batches() {
 }
 
 #[tokio::test]
+async fn batches_wait_for_the_sync_of_a_short_write_committed_before_them() {
+    let dir = tempfile::tempdir().unwrap();
+    let (gate, gate_rx) = std::sync::mpsc::channel::<()>();
+    let syncs = Arc::new(std::sync::atomic::AtomicUsize::new(0));
+    let counted = syncs.clone();
+    let sync: writer::SyncFn = Box::new(move || {
+        counted.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+        gate_rx
+            .recv()
+            .map_err(|_| std::io::Error::other("gate closed"))
+    });
+    let (w, readers) = writer_with(dir.path(), sync).await;
+    let count = |x: i64| {
+        let readers = readers.clone();
+        async move {
+            sqlx::query_scalar::<_, i64>("SELECT COUNT(*) FROM t WHERE x = ?")
+                .bind(x)
+                .fetch_one(&readers)
+                .await
+                .unwrap()
+        }
+    };
+    // A short write, committed and held in its sync.
+    let w1 = w.clone();
+    let short = tokio::spawn(async move { insert(&w1, 1).await });
+    for _ in 0..400 {
+        if count(1).await == 1 && syncs.load(std::sync::atomic::Ordering::SeqCst) == 1 {
+            break;
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(5)).await;
+    }
+    assert_eq!(count(1).await, 1, "the short write is committed");
+    // A batch sent now is not committed while that sync runs.
+    let w2 = w.clone();
+    let batch = tokio::spawn(async move { insert_direct(&w2, Lane::Bulk, 2, None, None).await });
+    until_queued(&w, "the batch taken", |(_, _, b)| b == 0).await;
+    tokio::time::sleep(std::time::Duration::from_millis(150)).await;
+    assert_eq!(
+        count(2).await,
+        0,
+        "the batch waits for the short write's sync"
+    );
+    // Another short write is not held: it commits at once (with the
+    // batch) while the first sync still runs.
+    let w3 = w.clone();
+    let second = tokio::spawn(async move { insert(&w3, 3).await });
+    for _ in 0..400 {
+        if count(3).await == 1 {
+            break;
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(5)).await;
+    }
+    assert_eq!(count(3).await, 1, "a short write is not held");
+    assert_eq!(count(2).await, 1, "the batch went with it");
+    assert_eq!(syncs.load(std::sync::atomic::Ordering::SeqCst), 1);
+    // The first sync returns: the first write is answered; the next sync
+    // answers the other two.
+    gate.send(()).unwrap();
+    short.await.unwrap().unwrap();
+    gate.send(()).unwrap();
+    second.await.unwrap().unwrap();
+    batch.await.unwrap().unwrap();
+    assert_eq!(syncs.load(std::sync::atomic::Ordering::SeqCst), 2);
+}
+
+#[tokio::test]
+async fn batches_held_for_a_short_write_go_once_it_is_synced() {
+    let dir = tempfile::tempdir().unwrap();
+    let (gate, gate_rx) = std::sync::mpsc::channel::<()>();
+    let sync: writer::SyncFn = Box::new(move || {
+        gate_rx
+            .recv()
+            .map_err(|_| std::io::Error::other("gate closed"))
+    });
+    let (w, readers) = writer_with(dir.path(), sync).await;
+    let rows = || {
+        let readers = readers.clone();
+        async move {
+            sqlx::query_scalar::<_, i64>("SELECT COUNT(*) FROM t")
+                .fetch_one(&readers)
+                .await
+                .unwrap()
+        }
+    };
+    let w1 = w.clone();
+    let short = tokio::spawn(async move { insert(&w1, 1).await });
+    // Committed (its sync held) before the batch is sent, so that the
+    // batch cannot join its group.
+    for _ in 0..400 {
+        if rows().await == 1 {
+            break;
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(5)).await;
+    }
+    assert_eq!(rows().await, 1, "the short write is committed");
+    let w2 = w.clone();
+    let batch = tokio::spawn(async move { insert_direct(&w2, Lane::Bulk, 2, None, None).await });
+    until_queued(&w, "the batch taken", |(_, _, b)| b == 0).await;
+    tokio::time::sleep(std::time::Duration::from_millis(100)).await;
+    assert_eq!(rows().await, 1, "held");
+    gate.send(()).unwrap();
+    short.await.unwrap().unwrap();
+    // Synced: the batch is committed without anything else arriving.
+    let mut seen = 0;
+    for _ in 0..400 {
+        seen = rows().await;
+        if seen == 2 {
+            break;
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(5)).await;
+    }
+    assert_eq!(seen, 2, "the batch goes once the short write is synced");
+    gate.send(()).unwrap();
+    batch.await.unwrap().unwrap();
+}
+
+#[tokio::test]
 async fn after_a_failed_sync_no_write_is_acknowledged() {
     let dir = tempfile::tempdir().unwrap();
     let syncs = Arc::new(std::sync::atomic::AtomicUsize::new(0));
