@@ -32,6 +32,19 @@ pub struct Config {
     #[arg(long, env = "RECAL_CRITICAL_NICE", allow_hyphen_values = true,
           value_parser = clap::value_parser!(i32).range(-20..=19))]
     pub critical_nice: Option<i32>,
+    /// Real-time priority (1 to 99) for the control listener's threads
+    /// (its own and its CPU threads; Linux only): they run in the
+    /// `SCHED_FIFO` class, so one that wakes takes a core at once from the
+    /// request handlers and other programs, as a robot's control software
+    /// runs. The writer and the WAL's sync thread keep `--critical-nice`.
+    /// Needs
+    /// CAP_SYS_NICE and a real-time budget (a container's
+    /// `--cpu-rt-runtime` where the host limits it); the server refuses to
+    /// start (exit 2) when it cannot be set. Unset: the threads keep the
+    /// process's class.
+    #[arg(long, env = "RECAL_CRITICAL_REALTIME", value_name = "PRIORITY",
+          value_parser = clap::value_parser!(i32).range(1..=99))]
+    pub critical_realtime: Option<i32>,
     /// The database: `sqlite://PATH` or a bare file path (SQLite, created
     /// if missing; one recal process per file), or
     /// `postgres://user[:password]@host[:port]/db[?sslmode=…]` (also
@@ -222,6 +235,7 @@ impl Config {
             listen: "127.0.0.1:0".into(),
             control_listen: None,
             critical_nice: None,
+            critical_realtime: None,
             database: Some(database),
             database_timeout: crate::db::DEFAULT_TIMEOUT,
             database_pool: crate::db::DEFAULT_POOL,

@@ -81,6 +81,17 @@ pub async fn serve(
         })?;
         crate::sched::set_critical_nice(nice);
     }
+    if let Some(priority) = config.critical_realtime {
+        crate::sched::check_realtime(priority).map_err(|e| {
+            ServeError::Config(format!(
+                "--critical-realtime {priority} (RECAL_CRITICAL_REALTIME) cannot be set: {e}. \
+                 The real-time class needs CAP_SYS_NICE (docker run --cap-add SYS_NICE) \
+                 and a real-time budget (docker run --cpu-rt-runtime=950000 where the host \
+                 limits it); or leave it unset"
+            ))
+        })?;
+        crate::sched::set_critical_realtime(priority);
+    }
     let location = config.location();
     let db = Db::connect(&location, config.db_options())
         .await
@@ -161,13 +172,13 @@ fn spawn_control(
     std::thread::Builder::new()
         .name("recal-control".into())
         .spawn(move || {
-            crate::sched::enter_critical_thread();
+            crate::sched::enter_control_thread();
             // Its blocking threads (the estimators' and planners' work)
             // are critical too.
             let rt = tokio::runtime::Builder::new_current_thread()
                 .enable_all()
                 .thread_name("recal-ctl-cpu")
-                .on_thread_start(crate::sched::enter_critical_thread)
+                .on_thread_start(crate::sched::enter_control_thread)
                 .build()?;
             let served = rt.block_on(async move {
                 let listener = tokio::net::TcpListener::from_std(listener)?;

@@ -624,6 +624,50 @@ fn a_critical_nice_value_that_cannot_be_set_stops_the_server() {
     assert!(!db_made, "refused before opening the database");
 }
 
+#[test]
+fn a_critical_realtime_priority_that_cannot_be_set_stops_the_server() {
+    // Out of range: refused by the flag's parser.
+    let (code, msg, db_made) = run_serve(&["--critical-realtime", "100"], &[]);
+    assert_eq!(code, Some(2), "{msg}");
+    assert!(
+        msg.contains("--critical-realtime") && msg.contains("1..=99"),
+        "{msg}"
+    );
+    assert!(!db_made);
+    // Refused by the OS: as root without CAP_SYS_NICE in the bounding set;
+    // as another user, refused anyway unless an rlimit allows it.
+    let root = Command::new("id")
+        .arg("-u")
+        .output()
+        .is_ok_and(|o| String::from_utf8_lossy(&o.stdout).trim() == "0");
+    let drop_cap: &[&str] = &["setpriv", "--bounding-set", "-sys_nice", "--"];
+    let wrapper: &[&str] = if !root {
+        if recal::sched::check_realtime(5).is_ok() {
+            eprintln!("skipped the refusal by the OS: this user may use SCHED_FIFO");
+            return;
+        }
+        &[]
+    } else if Command::new(drop_cap[0])
+        .args(&drop_cap[1..])
+        .arg("true")
+        .status()
+        .is_ok_and(|s| s.success())
+    {
+        drop_cap
+    } else {
+        eprintln!("skipped the refusal by the OS: root, and setpriv cannot drop CAP_SYS_NICE");
+        return;
+    };
+    let (code, msg, db_made) = run_serve_via(wrapper, &["--critical-realtime", "5"], &[]);
+    assert_eq!(code, Some(2), "{msg}");
+    assert!(
+        msg.contains("RECAL_CRITICAL_REALTIME") && msg.contains("CAP_SYS_NICE"),
+        "names the setting and the fix: {msg}"
+    );
+    assert!(!msg.contains("listening on"), "{msg}");
+    assert!(!db_made, "refused before opening the database");
+}
+
 #[tokio::test]
 async fn the_control_listener_asks_for_the_same_tokens() {
     let store = Store::new();

@@ -406,6 +406,101 @@ fn thread_nice(pid: u32) -> Vec<(String, i64)> {
     out
 }
 
+/// Each thread of process `pid`: its name and scheduling policy (0
+/// `SCHED_OTHER`, 1 `SCHED_FIFO`, field 41 of proc(5)).
+#[cfg(target_os = "linux")]
+fn thread_policy(pid: u32) -> Vec<(String, i64)> {
+    let mut out = Vec::new();
+    for t in std::fs::read_dir(format!("/proc/{pid}/task")).unwrap() {
+        let Ok(stat) = std::fs::read_to_string(t.unwrap().path().join("stat")) else {
+            continue; // a thread that ended meanwhile
+        };
+        let (head, rest) = stat.rsplit_once(')').unwrap();
+        let name = head.split_once('(').unwrap().1.to_owned();
+        // After the name: state is field 3, policy field 41.
+        let policy = rest.split_whitespace().nth(38).unwrap().parse().unwrap();
+        out.push((name, policy));
+    }
+    out
+}
+
+#[cfg(target_os = "linux")]
+#[tokio::test]
+async fn critical_realtime_puts_the_control_listeners_threads_only_in_the_fifo_class() {
+    // Without the privilege the server refuses to start; that case is
+    // `a_critical_realtime_priority_that_cannot_be_set_stops_the_server`.
+    if recal::sched::check_realtime(3).is_err() {
+        eprintln!("skipped: this process may not use SCHED_FIFO (the refusal is tested instead)");
+        return;
+    }
+    let srv = Server::start_with(&[
+        "--control-listen",
+        "127.0.0.1:0",
+        "--critical-realtime",
+        "3",
+    ]);
+    let control = srv.control.clone().unwrap();
+    let z = reference("zebra_zero.json");
+    let id = srv
+        .create_session(&json!({"robot": "zebra-zero", "method": "internal", "grid": z["grid"]}))
+        .await;
+    let labels: Vec<i64> = (0..18).collect();
+    for (frame, key) in [
+        ("original", "joints_original"),
+        ("current", "joints_current"),
+    ] {
+        let r = srv
+            .client
+            .post(format!("{control}/v1/sessions/{id}/measurements"))
+            .json(&joint_batch(frame, &z[key], &labels))
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(r.status(), 201);
+    }
+    let r = srv
+        .client
+        .post(format!("{control}/v1/sessions/{id}/estimate"))
+        .json(&json!({}))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 200, "{}", r.text().await.unwrap());
+    let threads = thread_policy(srv.pid());
+    let named = |name: &str| -> Vec<i64> {
+        threads
+            .iter()
+            .filter(|(n, _)| n == name)
+            .map(|(_, v)| *v)
+            .collect()
+    };
+    assert_eq!(named("recal-control"), [1], "{threads:?}");
+    let cpu = named("recal-ctl-cpu");
+    assert!(
+        !cpu.is_empty() && cpu.iter().all(|v| *v == 1),
+        "{threads:?}"
+    );
+    // Everything else stays ordinary: the writer and its sync thread, the
+    // main runtime's workers, and the threads the control ones started
+    // (SCHED_RESET_ON_FORK), such as a reader connection's opened for the
+    // control listener's estimate.
+    let others: Vec<_> = threads
+        .iter()
+        .filter(|(n, _)| n != "recal-control" && n != "recal-ctl-cpu")
+        .collect();
+    assert!(
+        others.iter().any(|(n, _)| n == "tokio-rt-worker"),
+        "{threads:?}"
+    );
+    if srv.store().engine() == "sqlite" {
+        assert!(
+            others.iter().any(|(n, _)| n == "recal-writer"),
+            "{threads:?}"
+        );
+    }
+    assert!(others.iter().all(|(_, p)| *p == 0), "{threads:?}");
+}
+
 #[cfg(target_os = "linux")]
 #[tokio::test]
 async fn critical_nice_reaches_the_writer_the_sync_and_the_control_threads_only() {
