@@ -14,9 +14,10 @@
 //! - `GET /v1/sessions/{id}` (the 50,000-sample session, with an estimate
 //!   and a replan) against `GET /health`, 64 clients;
 //! - upload → estimate → replan (a 200-sample joint trajectory) round trips
-//!   of one cell while 63 other clients upload: at the default urgency,
-//!   with `Priority: u=1`, and on the control listener (`--control-listen`,
-//!   skipped for a build without one);
+//!   of one cell, first on the idle server, then while 63 other clients
+//!   upload: at the default urgency, with `Priority: u=1`, and on the
+//!   control listener (`--control-listen`, skipped for a build without
+//!   one);
 //!
 //! and prints each figure with the ratios the issue sets as targets, and
 //! for each phase the share of the machine's CPU time the hypervisor gave
@@ -26,8 +27,14 @@
 //! `LOAD_TOKENS=1` runs the server with an admin token and the clients with
 //! a cell's write token (each request then checks the token and the
 //! session's owner), instead of open.
-//! With `RECAL_CRITICAL_NICE` (passed on to the server) the cell's client
-//! thread takes that nice value too, unless `LOAD_CELL_NICE=0`.
+//! With `RECAL_CRITICAL_NICE` or `RECAL_CRITICAL_REALTIME` (passed on to
+//! the server) the cell's client thread takes that nice value or real-time
+//! priority too, as a control loop on the cell's computer would run,
+//! unless `LOAD_CELL_NICE=0`. The round trips run first on the idle
+//! server, and the ratio of each loaded phase's p99 to the idle one is
+//! printed (issue 31: at most 2 on the control listener).
+//! `LOAD_BACKGROUND=reads` makes the 63 other clients of the round-trip
+//! phases read `GET /health` instead of uploading.
 //! `LOAD_SECONDS` scales the length of each phase (default 5 s; one full
 //! run takes about a minute and a half). The load generator runs in this
 //! process, on the same cores as the server.
@@ -81,6 +88,19 @@ impl Server {
         let f: Vec<&str> = rest.split_whitespace().collect();
         let ticks = |i: usize| f.get(i).and_then(|x| x.parse::<f64>().ok()).unwrap_or(0.0);
         (ticks(11) + ticks(12)) / 100.0
+    }
+
+    /// Bytes the server has caused to be written to storage so far
+    /// (`write_bytes` of `/proc/<pid>/io`: the WAL's and the database
+    /// file's pages as they are dirtied; 0 where there is none, or on a
+    /// file system without a disk behind it, such as tmpfs).
+    fn written_bytes(&self) -> f64 {
+        std::fs::read_to_string(format!("/proc/{}/io", self.child.id()))
+            .unwrap_or_default()
+            .lines()
+            .find_map(|l| l.strip_prefix("write_bytes:"))
+            .and_then(|v| v.trim().parse().ok())
+            .unwrap_or(0.0)
     }
 }
 
@@ -375,9 +395,16 @@ async fn drive(clients: usize, secs: f64, step: Step) -> Stats {
 
 /// [`drive`], with the server CPU used during the phase.
 async fn drive_on(server: &Server, clients: usize, secs: f64, step: Step) -> Stats {
-    let before = server.cpu_seconds();
+    let (before, written) = (server.cpu_seconds(), server.written_bytes());
     let mut stats = drive(clients, secs, step).await;
     stats.cpu = Some(server.cpu_seconds() - before);
+    let written = server.written_bytes() - written;
+    if written > 0.0 && stats.count() > 0 {
+        stats.extra += &format!(
+            ", server wrote {:.1} kB/req",
+            written / 1e3 / stats.count() as f64
+        );
+    }
     stats
 }
 
@@ -458,11 +485,26 @@ async fn upload(ctx: &Ctx, sid: &str, body: &bytes::Bytes, key: String) -> bool 
     }
 }
 
+/// Round trips a cell makes in one session before it starts the next
+/// (see [`round_trips`]).
+const TRIPS_PER_SESSION: u64 = 20;
+
+/// Sessions made for one phase of round trips: more than a phase uses at
+/// 600 trips/s (this machine's idle rate was 330-460 /s on 25 Dec), so
+/// that no session is used twice.
+fn sessions_for_trips(secs: f64) -> usize {
+    ((secs * 1.6 * 600.0) as u64).div_ceil(TRIPS_PER_SESSION) as usize
+}
+
 /// Upload → estimate → replan round trips of one cell for `length`, on a
-/// connection of its own; each trip's time and its legs' (µs).
+/// connection of its own, one after the other; each trip's time and its
+/// legs' (µs). A new session (of `cells`, in turn) every
+/// [`TRIPS_PER_SESSION`] trips, so that a phase's estimates run over
+/// sessions of 18 to 360 samples however many trips it makes, and an
+/// idle phase (more trips) and a loaded one estimate over the same sizes.
 async fn round_trips(
     base: String,
-    cell: String,
+    cells: Vec<String>,
     body: bytes::Bytes,
     replan: Value,
     urgency: Option<u8>,
@@ -502,6 +544,7 @@ async fn round_trips(
         let t = Instant::now();
         let mut times = [0u64; 3];
         let mut ok = true;
+        let cell = &cells[((n - 1) / TRIPS_PER_SESSION) as usize % cells.len()];
         for (k, (path, body, key, want)) in [
             ("measurements", body.clone(), Some(format!("rt-{n}")), 201),
             ("estimate", empty.clone(), None, 200),
@@ -672,10 +715,6 @@ async fn bench() {
         })
         .collect();
     let replan = json!({"trajectory": {"dt": 0.01, "joints": trajectory}});
-    // Three times: at the default urgency, marked `Priority: u=1` as a
-    // control loop would mark its requests (RFC 9218), and on the control
-    // listener (urgent there by default), all while 63 clients upload to
-    // the main one.
     // The cell's thread runs at the server's critical nice value when one
     // is given (`RECAL_CRITICAL_NICE`), as a control loop on the cell's
     // computer would run ahead of other programs; `LOAD_CELL_NICE=0`
@@ -685,13 +724,86 @@ async fn bench() {
         .ok()
         .and_then(|v| v.parse().ok())
         .filter(|_| std::env::var("LOAD_CELL_NICE").map_or(true, |v| v != "0"));
+    let cell_realtime: Option<i32> = std::env::var("RECAL_CRITICAL_REALTIME")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .filter(|_| std::env::var("LOAD_CELL_NICE").map_or(true, |v| v != "0"));
     say(
         &mut out,
         format!(
-            "the cell's client thread: nice {}",
-            cell_nice.map_or("0 (default)".to_string(), |n| n.to_string())
+            "the cell's client thread: nice {}{}",
+            cell_nice.map_or("0 (default)".to_string(), |n| n.to_string()),
+            cell_realtime.map_or(String::new(), |p| format!(", SCHED_FIFO {p}"))
         ),
     );
+    // One phase of round trips of the cell, on `base`, at `urgency`; the
+    // cell is a client of its own (its own thread, runtime and
+    // connection), as a control loop is another process than the 63 other
+    // clients, and starts 200 ms into the phase (once they are uploading).
+    let length = Duration::from_secs_f64(secs * 1.6);
+    let cell_phase = |base: String, cells: Vec<String>, urgency: Option<u8>| {
+        let (body2, replan2, token2) = (body.clone(), replan.clone(), token.clone());
+        std::thread::spawn(move || {
+            if let Some(nice) = cell_nice {
+                recal::sched::set_current_thread_nice(nice).expect("the cell's nice value");
+            }
+            if let Some(priority) = cell_realtime {
+                recal::sched::set_current_thread_realtime(priority)
+                    .expect("the cell's real-time priority");
+            }
+            std::thread::sleep(Duration::from_millis(200));
+            tokio::runtime::Builder::new_current_thread()
+                .enable_all()
+                .build()
+                .expect("runtime")
+                .block_on(round_trips(
+                    base, cells, body2, replan2, urgency, length, token2,
+                ))
+        })
+    };
+    let cell_sessions = {
+        let ctx = ctx.clone();
+        let cell = cell.clone();
+        move || {
+            let ctx = ctx.clone();
+            let cell = cell.clone();
+            async move {
+                let mut ids = Vec::new();
+                for _ in 0..sessions_for_trips(secs) {
+                    ids.push(ctx.session(&cell).await);
+                }
+                ids
+            }
+        }
+    };
+    // The same round trips on the idle server first (nothing else
+    // running), on the listener the control loop uses: what the loaded
+    // phases are held against.
+    let idle_base = server.control.clone().unwrap_or_else(|| ctx.base.clone());
+    let idle_tag = if server.control.is_some() {
+        "control listener"
+    } else {
+        "main listener"
+    };
+    let cells = cell_sessions().await;
+    let idle_ticks = CpuTicks::now();
+    let (idle, idle_legs) = cell_phase(idle_base, cells, None)
+        .join()
+        .expect("round trips");
+    let idle_steal = idle_ticks.and_then(|t| t.steal_until(CpuTicks::now()));
+    say(
+        &mut out,
+        idle.line(&format!(
+            "upload->estimate->replan(200), 1 cell, idle server, {idle_tag}"
+        )) + &stolen(idle_steal),
+    );
+    for (what, l) in ["upload", "estimate", "replan(200)"].iter().zip(&idle_legs) {
+        say(&mut out, l.line(&format!("  of which {what}")));
+    }
+    // `LOAD_BACKGROUND=reads`: the 63 other clients read `GET /health`
+    // instead of uploading (CPU and connections without the writer and
+    // the disk), to tell which of them a round trip waits for.
+    let background_reads = std::env::var("LOAD_BACKGROUND").is_ok_and(|v| v == "reads");
     let mut trips = Vec::new();
     let ways = [
         (None, None),
@@ -704,36 +816,33 @@ async fn bench() {
             break;
         }
         let on_control = control.is_some();
-        let cell = ctx.session(&cell).await;
+        let cells = cell_sessions().await;
         let base = control.unwrap_or_else(|| ctx.base.clone());
-        let (body2, replan2, token2) = (body.clone(), replan.clone(), token.clone());
-        let length = Duration::from_secs_f64(secs * 1.6);
-        // The cell is a client of its own (its own thread, runtime and
-        // connection), as a control loop is another process than the 63
-        // other clients; it starts once they are all uploading.
-        let cell_loop = std::thread::spawn(move || {
-            if let Some(nice) = cell_nice {
-                recal::sched::set_current_thread_nice(nice).expect("the cell's nice value");
-            }
-            std::thread::sleep(Duration::from_millis(200));
-            tokio::runtime::Builder::new_current_thread()
-                .enable_all()
-                .build()
-                .expect("runtime")
-                .block_on(round_trips(
-                    base, cell, body2, replan2, urgency, length, token2,
-                ))
-        });
-        let bg = drive(
-            63,
-            secs * 1.6 + 0.4,
+        // Three times: at the default urgency, marked `Priority: u=1` as a
+        // control loop would mark its requests (RFC 9218), and on the
+        // control listener (urgent there by default), all while 63
+        // clients upload to the main one.
+        let cell_loop = cell_phase(base, cells, urgency);
+        let background = if background_reads {
+            let ctx = ctx.clone();
+            Arc::new(move |_, _| {
+                let ctx = ctx.clone();
+                Box::pin(async move { get_ok(&ctx, "/health").await })
+                    as futures_util::future::BoxFuture<'static, bool>
+            }) as Step
+        } else {
             uploads(
                 Arc::new(fresh[1..].to_vec()),
                 ["bg2", "bg3", "bg4"][trips.len()],
-            ),
-        )
-        .await;
+            )
+        };
+        let bg = drive(63, secs * 1.6 + 0.4, background).await;
         let (rt, legs) = cell_loop.join().expect("round trips");
+        let what_bg = if background_reads {
+            "GET /health"
+        } else {
+            "background uploads"
+        };
         let tag = match (urgency, on_control) {
             (_, true) => "control listener".to_string(),
             (None, false) => "default urgency".to_string(),
@@ -741,9 +850,7 @@ async fn bench() {
         };
         say(
             &mut out,
-            bg.line(&format!(
-                "  background uploads meanwhile, 63 clients ({tag})"
-            )),
+            bg.line(&format!("  {what_bg} meanwhile, 63 clients ({tag})")),
         );
         say(
             &mut out,
@@ -845,6 +952,19 @@ async fn bench() {
                 p < 20.0,
             ) + &stolen(*steal),
         );
+    }
+    // Issue 31: the control loop's p99 under load against the same round
+    // trip on the idle server, measured above in this run.
+    let idle_p99 = idle.pct(0.99);
+    for (tag, rt, steal) in &trips {
+        let r = rt.pct(0.99) / idle_p99;
+        let what = format!("round trip p99 under load / idle ({idle_p99:.2} ms), {tag}");
+        let line = if tag == "control listener" {
+            ratio(&what, r, "<= 2", r <= 2.0)
+        } else {
+            format!("{what:<58} {r:>9.2}   (no target)")
+        };
+        say(&mut out, line + &stolen(*steal));
     }
     drop(server);
     let _ = std::fs::remove_dir_all(&dir);
