@@ -102,7 +102,8 @@ st() {
 # varied from run to run with the same seed (7 to 27 in CI's runs of 24-25
 # Dec, and none in a clean-clone run of 25 Dec). Here it starts from the
 # same empty database every time, and the same seed makes the same walks
-# (six runs of seed 20261215: 14 replans each, with one worker or two).
+# (three runs of seed 20261215 on 25 Dec: 64 estimates and 53 replans
+# answered 200 in each).
 st --phases stateful --workers 1 \
   --include-name 'GET /v1/robots' --include-name 'POST /v1/sessions' \
   --include-name 'GET /v1/sessions/{id}' \
