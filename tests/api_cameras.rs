@@ -260,8 +260,19 @@ async fn bad_cameras_and_points_are_refused_naming_the_field() {
     expect_problem_field(&r, 422, "invalid_input", "camera.pose");
     // a camera whose numbers overflow: no ray of nulls, no image of NaN
     // (Schemathesis found both as a 200)
+    // (Its pose, as Schemathesis sent it, is now refused first: a
+    // translation is limited to 1e9 mm per coordinate.)
+    let far = json!({"focal_length": 4.4e16, "scale": [5e-324, 5e-324],
+                     "pose": {"position": [0.0, 4.4e16, 0.0]}});
+    let r = srv
+        .post(
+            "/v1/cameras/unproject",
+            &json!({"camera": far, "image": [[0.0, 0.0]]}),
+        )
+        .await;
+    expect_problem_field(&r, 422, "invalid_input", "camera.pose.position");
     let tiny = json!({"focal_length": 4.4e16, "scale": [5e-324, 5e-324],
-                      "pose": {"position": [0.0, 4.4e16, 0.0]}});
+                      "pose": {"position": [0.0, 1e6, 0.0]}});
     let r = srv
         .post(
             "/v1/cameras/unproject",
