@@ -101,9 +101,10 @@ st() {
 # changes what the links offer, so how many walks got through to a replan
 # varied from run to run with the same seed (7 to 27 in CI's runs of 24-25
 # Dec, and none in a clean-clone run of 25 Dec). Here it starts from the
-# same empty database every time, and the same seed makes the same walks
-# (three runs of seed 20261215 on 25 Dec: 64 estimates and 53 replans
-# answered 200 in each).
+# same empty database every time: three runs of seed 20261215 here on 25
+# Dec made the same walks (64 estimates and 53 replans answered 200 in
+# each); CI's run of the same day, on its build, generated 1567 cases
+# against these 1547, and the two runs together got 61 replans.
 st --phases stateful --workers 1 \
   --include-name 'GET /v1/robots' --include-name 'POST /v1/sessions' \
   --include-name 'GET /v1/sessions/{id}' \
