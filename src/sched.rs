@@ -27,9 +27,11 @@
 //! the real-time class (by default 950 ms in every second) keeps the rest
 //! of the machine running even if one of them were to spin.
 //!
-//! The writer and the sync thread are left to `--critical-nice`: in the
-//! real-time class too, the writer ran each group as soon as its first job
-//! arrived, the groups got smaller, and fresh uploads at 64 clients fell
+//! The writer and the sync thread are left to `--critical-nice`: with them
+//! in the real-time class too (likely because the writer then runs each
+//! group as soon as its first job arrives, in smaller groups: the server
+//! wrote 35–37 kB per upload instead of 28, the group sizes themselves
+//! were not counted), fresh uploads at 64 clients fell
 //! from 5,786–5,905 /s to 3,968–4,532 /s, at 316–342 µs of server CPU per
 //! upload instead of 240–247 µs (load bench, 25 Dec, two alternating
 //! pairs of runs; 8–10% of the CPU stolen by the hypervisor in the
@@ -40,7 +42,8 @@ use std::sync::OnceLock;
 
 /// The nice value for the critical threads, set once by `serve`.
 static CRITICAL_NICE: OnceLock<i32> = OnceLock::new();
-/// The real-time priority for the critical threads, set once by `serve`.
+/// The real-time priority for the control listener's threads, set once by
+/// `serve`.
 static CRITICAL_REALTIME: OnceLock<i32> = OnceLock::new();
 
 /// Why a nice value could not be set.
@@ -94,13 +97,21 @@ pub fn set_current_thread_realtime(_priority: i32) -> Result<(), NiceError> {
 /// Whether the real-time class at `priority` can be given to a thread of
 /// this process (tried on a thread made for it, as [`check`]).
 pub fn check_realtime(priority: i32) -> Result<(), NiceError> {
-    std::thread::spawn(move || set_current_thread_realtime(priority))
+    on_a_thread_of_its_own(move || set_current_thread_realtime(priority))
+}
+
+/// Runs `set` on a thread made for it, which then ends, so no other
+/// thread is touched.
+fn on_a_thread_of_its_own(
+    set: impl FnOnce() -> Result<(), NiceError> + Send + 'static,
+) -> Result<(), NiceError> {
+    std::thread::spawn(set)
         .join()
         .unwrap_or_else(|panic| std::panic::resume_unwind(panic))
 }
 
-/// Records the real-time `priority` for the critical threads started from
-/// now on (once per process; a second call is ignored).
+/// Records the real-time `priority` for the control listener's threads
+/// started from now on (once per process; a second call is ignored).
 pub fn set_critical_realtime(priority: i32) {
     let _ = CRITICAL_REALTIME.set(priority);
 }
@@ -133,9 +144,7 @@ pub fn set_current_thread_nice(_nice: i32) -> Result<(), NiceError> {
 /// Whether `nice` can be given to a thread of this process: tried on a
 /// thread made for it, which then ends, so no other thread is touched.
 pub fn check(nice: i32) -> Result<(), NiceError> {
-    std::thread::spawn(move || set_current_thread_nice(nice))
-        .join()
-        .unwrap_or_else(|panic| std::panic::resume_unwind(panic))
+    on_a_thread_of_its_own(move || set_current_thread_nice(nice))
 }
 
 /// Records `nice` for the critical threads started from now on (once per

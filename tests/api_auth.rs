@@ -594,30 +594,44 @@ fn a_critical_nice_value_that_cannot_be_set_stops_the_server() {
         "{msg}"
     );
     assert!(!db_made);
-    // Without CAP_SYS_NICE, lowering it is refused by the OS: as root the
-    // capability is dropped from the bounding set (util-linux's setpriv).
+    // Without CAP_SYS_NICE, lowering it is refused by the OS.
+    let Some(wrapper) = without_cap_sys_nice() else {
+        eprintln!("skipped the refusal by the OS: root, and setpriv cannot drop CAP_SYS_NICE");
+        return;
+    };
+    refused_by_the_os(wrapper, &["--critical-nice", "-5"], "RECAL_CRITICAL_NICE");
+}
+
+/// The command prefix that runs the server without CAP_SYS_NICE: none for
+/// a user other than root; for root, util-linux's setpriv dropping it
+/// from the bounding set, or `None` where setpriv cannot.
+fn without_cap_sys_nice() -> Option<&'static [&'static str]> {
     let root = Command::new("id")
         .arg("-u")
         .output()
         .is_ok_and(|o| String::from_utf8_lossy(&o.stdout).trim() == "0");
-    let drop_cap: &[&str] = &["setpriv", "--bounding-set", "-sys_nice", "--"];
-    let wrapper: &[&str] = if !root {
-        &[]
+    let drop_cap: &'static [&'static str] = &["setpriv", "--bounding-set", "-sys_nice", "--"];
+    if !root {
+        Some(&[])
     } else if Command::new(drop_cap[0])
         .args(&drop_cap[1..])
         .arg("true")
         .status()
         .is_ok_and(|s| s.success())
     {
-        drop_cap
+        Some(drop_cap)
     } else {
-        eprintln!("skipped the refusal by the OS: root, and setpriv cannot drop CAP_SYS_NICE");
-        return;
-    };
-    let (code, msg, db_made) = run_serve_via(wrapper, &["--critical-nice", "-5"], &[]);
+        None
+    }
+}
+
+/// `args`, run under `wrapper`, make the server exit 2 before it listens
+/// or opens its database, naming `setting` and CAP_SYS_NICE.
+fn refused_by_the_os(wrapper: &[&str], args: &[&str], setting: &str) {
+    let (code, msg, db_made) = run_serve_via(wrapper, args, &[]);
     assert_eq!(code, Some(2), "{msg}");
     assert!(
-        msg.contains("RECAL_CRITICAL_NICE") && msg.contains("CAP_SYS_NICE"),
+        msg.contains(setting) && msg.contains("CAP_SYS_NICE"),
         "names the setting and the fix: {msg}"
     );
     assert!(!msg.contains("listening on"), "{msg}");
@@ -636,36 +650,19 @@ fn a_critical_realtime_priority_that_cannot_be_set_stops_the_server() {
     assert!(!db_made);
     // Refused by the OS: as root without CAP_SYS_NICE in the bounding set;
     // as another user, refused anyway unless an rlimit allows it.
-    let root = Command::new("id")
-        .arg("-u")
-        .output()
-        .is_ok_and(|o| String::from_utf8_lossy(&o.stdout).trim() == "0");
-    let drop_cap: &[&str] = &["setpriv", "--bounding-set", "-sys_nice", "--"];
-    let wrapper: &[&str] = if !root {
-        if recal::sched::check_realtime(5).is_ok() {
-            eprintln!("skipped the refusal by the OS: this user may use SCHED_FIFO");
-            return;
-        }
-        &[]
-    } else if Command::new(drop_cap[0])
-        .args(&drop_cap[1..])
-        .arg("true")
-        .status()
-        .is_ok_and(|s| s.success())
-    {
-        drop_cap
-    } else {
+    let Some(wrapper) = without_cap_sys_nice() else {
         eprintln!("skipped the refusal by the OS: root, and setpriv cannot drop CAP_SYS_NICE");
         return;
     };
-    let (code, msg, db_made) = run_serve_via(wrapper, &["--critical-realtime", "5"], &[]);
-    assert_eq!(code, Some(2), "{msg}");
-    assert!(
-        msg.contains("RECAL_CRITICAL_REALTIME") && msg.contains("CAP_SYS_NICE"),
-        "names the setting and the fix: {msg}"
+    if wrapper.is_empty() && recal::sched::check_realtime(5).is_ok() {
+        eprintln!("skipped the refusal by the OS: this user may use SCHED_FIFO");
+        return;
+    }
+    refused_by_the_os(
+        wrapper,
+        &["--critical-realtime", "5"],
+        "RECAL_CRITICAL_REALTIME",
     );
-    assert!(!msg.contains("listening on"), "{msg}");
-    assert!(!db_made, "refused before opening the database");
 }
 
 #[tokio::test]

@@ -388,57 +388,56 @@ async fn the_control_listener_serves_the_same_api_and_stops_with_the_server() {
     assert!(!log.contains("control listener"), "{log}");
 }
 
-/// The nice value of each of the server's threads, by thread name, from
-/// `/proc/<pid>/task/*/stat` (Linux).
+/// Field `field` (numbered as in proc(5)) of each of the server's
+/// threads' `/proc/<pid>/task/*/stat`, by thread name (Linux).
+#[cfg(target_os = "linux")]
+fn thread_stat(pid: u32, field: usize) -> Vec<(String, i64)> {
+    let mut out = Vec::new();
+    for t in std::fs::read_dir(format!("/proc/{pid}/task")).unwrap() {
+        let Ok(stat) = std::fs::read_to_string(t.unwrap().path().join("stat")) else {
+            continue; // a thread that ended meanwhile
+        };
+        let (head, rest) = stat.rsplit_once(')').unwrap();
+        let name = head.split_once('(').unwrap().1.to_owned();
+        // After the name comes the state, field 3.
+        let value = rest
+            .split_whitespace()
+            .nth(field - 3)
+            .unwrap()
+            .parse()
+            .unwrap();
+        out.push((name, value));
+    }
+    out
+}
+
+/// The nice value of each of the server's threads (field 19).
 #[cfg(target_os = "linux")]
 fn thread_nice(pid: u32) -> Vec<(String, i64)> {
-    let mut out = Vec::new();
-    for t in std::fs::read_dir(format!("/proc/{pid}/task")).unwrap() {
-        let Ok(stat) = std::fs::read_to_string(t.unwrap().path().join("stat")) else {
-            continue; // a thread that ended meanwhile
-        };
-        let (head, rest) = stat.rsplit_once(')').unwrap();
-        let name = head.split_once('(').unwrap().1.to_owned();
-        // After the name: state is field 3 of proc(5), nice field 19.
-        let nice = rest.split_whitespace().nth(16).unwrap().parse().unwrap();
-        out.push((name, nice));
-    }
-    out
+    thread_stat(pid, 19)
 }
 
-/// Each thread of process `pid`: its name and scheduling policy (0
-/// `SCHED_OTHER`, 1 `SCHED_FIFO`, field 41 of proc(5)).
+/// The scheduling policy of each of the server's threads (field 41: 0
+/// `SCHED_OTHER`, 1 `SCHED_FIFO`).
 #[cfg(target_os = "linux")]
 fn thread_policy(pid: u32) -> Vec<(String, i64)> {
-    let mut out = Vec::new();
-    for t in std::fs::read_dir(format!("/proc/{pid}/task")).unwrap() {
-        let Ok(stat) = std::fs::read_to_string(t.unwrap().path().join("stat")) else {
-            continue; // a thread that ended meanwhile
-        };
-        let (head, rest) = stat.rsplit_once(')').unwrap();
-        let name = head.split_once('(').unwrap().1.to_owned();
-        // After the name: state is field 3, policy field 41.
-        let policy = rest.split_whitespace().nth(38).unwrap().parse().unwrap();
-        out.push((name, policy));
-    }
-    out
+    thread_stat(pid, 41)
 }
 
+/// The values of the threads named `name`.
 #[cfg(target_os = "linux")]
-#[tokio::test]
-async fn critical_realtime_puts_the_control_listeners_threads_only_in_the_fifo_class() {
-    // Without the privilege the server refuses to start; that case is
-    // `a_critical_realtime_priority_that_cannot_be_set_stops_the_server`.
-    if recal::sched::check_realtime(3).is_err() {
-        eprintln!("skipped: this process may not use SCHED_FIFO (the refusal is tested instead)");
-        return;
-    }
-    let srv = Server::start_with(&[
-        "--control-listen",
-        "127.0.0.1:0",
-        "--critical-realtime",
-        "3",
-    ]);
+fn named(threads: &[(String, i64)], name: &str) -> Vec<i64> {
+    threads
+        .iter()
+        .filter(|(n, _)| n == name)
+        .map(|(_, v)| *v)
+        .collect()
+}
+
+/// A session on the thesis grid, both frames uploaded and estimated on
+/// the control listener (which starts its blocking threads).
+#[cfg(target_os = "linux")]
+async fn estimate_on_the_control_listener(srv: &Server) {
     let control = srv.control.clone().unwrap();
     let z = reference("zebra_zero.json");
     let id = srv
@@ -466,14 +465,26 @@ async fn critical_realtime_puts_the_control_listeners_threads_only_in_the_fifo_c
         .await
         .unwrap();
     assert_eq!(r.status(), 200, "{}", r.text().await.unwrap());
+}
+
+#[cfg(target_os = "linux")]
+#[tokio::test]
+async fn critical_realtime_puts_the_control_listeners_threads_only_in_the_fifo_class() {
+    // Without the privilege the server refuses to start; that case is
+    // `a_critical_realtime_priority_that_cannot_be_set_stops_the_server`.
+    if recal::sched::check_realtime(3).is_err() {
+        eprintln!("skipped: this process may not use SCHED_FIFO (the refusal is tested instead)");
+        return;
+    }
+    let srv = Server::start_with(&[
+        "--control-listen",
+        "127.0.0.1:0",
+        "--critical-realtime",
+        "3",
+    ]);
+    estimate_on_the_control_listener(&srv).await;
     let threads = thread_policy(srv.pid());
-    let named = |name: &str| -> Vec<i64> {
-        threads
-            .iter()
-            .filter(|(n, _)| n == name)
-            .map(|(_, v)| *v)
-            .collect()
-    };
+    let named = |name: &str| named(&threads, name);
     assert_eq!(named("recal-control"), [1], "{threads:?}");
     let cpu = named("recal-ctl-cpu");
     assert!(
@@ -507,43 +518,11 @@ async fn critical_nice_reaches_the_writer_the_sync_and_the_control_threads_only(
     // Raising a nice value needs no privilege, so the test runs anywhere.
     let srv = Server::start_with(&["--control-listen", "127.0.0.1:0", "--critical-nice", "7"]);
     // An estimate on the control listener starts its blocking threads.
-    let control = srv.control.clone().unwrap();
-    let z = reference("zebra_zero.json");
-    let id = srv
-        .create_session(&json!({"robot": "zebra-zero", "method": "internal", "grid": z["grid"]}))
-        .await;
-    let labels: Vec<i64> = (0..18).collect();
-    for (frame, key) in [
-        ("original", "joints_original"),
-        ("current", "joints_current"),
-    ] {
-        let r = srv
-            .client
-            .post(format!("{control}/v1/sessions/{id}/measurements"))
-            .json(&joint_batch(frame, &z[key], &labels))
-            .send()
-            .await
-            .unwrap();
-        assert_eq!(r.status(), 201);
-    }
-    let r = srv
-        .client
-        .post(format!("{control}/v1/sessions/{id}/estimate"))
-        .json(&json!({}))
-        .send()
-        .await
-        .unwrap();
-    assert_eq!(r.status(), 200, "{}", r.text().await.unwrap());
+    estimate_on_the_control_listener(&srv).await;
     let threads = thread_nice(srv.pid());
     let main = threads.iter().find(|(n, _)| n == "recal").unwrap().1;
     assert_ne!(main, 7, "the test needs a parent nice other than 7");
-    let named = |name: &str| -> Vec<i64> {
-        threads
-            .iter()
-            .filter(|(n, _)| n == name)
-            .map(|(_, v)| *v)
-            .collect()
-    };
+    let named = |name: &str| named(&threads, name);
     // The writer and its sync thread are SQLite's (on PostgreSQL durable
     // writes are the database server's, and there are none).
     let critical: &[&str] = if srv.store().engine() == "sqlite" {

@@ -366,9 +366,13 @@ fn insert(w: &Writer, x: i64) -> impl std::future::Future<Output = Result<()>> +
     })
 }
 
-#[tokio::test]
-async fn a_write_is_answered_only_after_its_group_is_synced() {
-    let dir = tempfile::tempdir().unwrap();
+/// A sync that counts its calls and returns only when the gate (the
+/// sender) lets it, once per message.
+fn gated_sync() -> (
+    std::sync::mpsc::Sender<()>,
+    Arc<std::sync::atomic::AtomicUsize>,
+    writer::SyncFn,
+) {
     let (gate, gate_rx) = std::sync::mpsc::channel::<()>();
     let syncs = Arc::new(std::sync::atomic::AtomicUsize::new(0));
     let counted = syncs.clone();
@@ -378,6 +382,32 @@ async fn a_write_is_answered_only_after_its_group_is_synced() {
             .recv()
             .map_err(|_| std::io::Error::other("gate closed"))
     });
+    (gate, syncs, sync)
+}
+
+/// Rows of `t` (holding `x`, if given), read by a reader.
+async fn rows_of(readers: &SqlitePool, x: Option<i64>) -> i64 {
+    sqlx::query_scalar::<_, i64>("SELECT COUNT(*) FROM t WHERE ?1 IS NULL OR x = ?1")
+        .bind(x)
+        .fetch_one(readers)
+        .await
+        .unwrap()
+}
+
+/// Polls `done` every 5 ms for up to 2 s (the caller asserts after).
+async fn for_a_while<F: std::future::Future<Output = bool>>(mut done: impl FnMut() -> F) {
+    for _ in 0..400 {
+        if done().await {
+            return;
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(5)).await;
+    }
+}
+
+#[tokio::test]
+async fn a_write_is_answered_only_after_its_group_is_synced() {
+    let dir = tempfile::tempdir().unwrap();
+    let (gate, syncs, sync) = gated_sync();
     let (w, readers) = writer_with(dir.path(), sync).await;
     let w2 = w.clone();
     let mut first = tokio::spawn(async move { insert(&w2, 1).await });
@@ -549,35 +579,16 @@ async fn a_short_write_cuts_a_long_group_of_batches() {
 #[tokio::test]
 async fn batches_wait_for_the_sync_of_a_short_write_committed_before_them() {
     let dir = tempfile::tempdir().unwrap();
-    let (gate, gate_rx) = std::sync::mpsc::channel::<()>();
-    let syncs = Arc::new(std::sync::atomic::AtomicUsize::new(0));
-    let counted = syncs.clone();
-    let sync: writer::SyncFn = Box::new(move || {
-        counted.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
-        gate_rx
-            .recv()
-            .map_err(|_| std::io::Error::other("gate closed"))
-    });
+    let (gate, syncs, sync) = gated_sync();
     let (w, readers) = writer_with(dir.path(), sync).await;
-    let count = |x: i64| {
-        let readers = readers.clone();
-        async move {
-            sqlx::query_scalar::<_, i64>("SELECT COUNT(*) FROM t WHERE x = ?")
-                .bind(x)
-                .fetch_one(&readers)
-                .await
-                .unwrap()
-        }
-    };
+    let count = |x: i64| rows_of(&readers, Some(x));
     // A short write, committed and held in its sync.
     let w1 = w.clone();
     let short = tokio::spawn(async move { insert(&w1, 1).await });
-    for _ in 0..400 {
-        if count(1).await == 1 && syncs.load(std::sync::atomic::Ordering::SeqCst) == 1 {
-            break;
-        }
-        tokio::time::sleep(std::time::Duration::from_millis(5)).await;
-    }
+    for_a_while(|| async {
+        count(1).await == 1 && syncs.load(std::sync::atomic::Ordering::SeqCst) == 1
+    })
+    .await;
     assert_eq!(count(1).await, 1, "the short write is committed");
     // A batch sent now is not committed while that sync runs.
     let w2 = w.clone();
@@ -593,12 +604,7 @@ async fn batches_wait_for_the_sync_of_a_short_write_committed_before_them() {
     // batch) while the first sync still runs.
     let w3 = w.clone();
     let second = tokio::spawn(async move { insert(&w3, 3).await });
-    for _ in 0..400 {
-        if count(3).await == 1 {
-            break;
-        }
-        tokio::time::sleep(std::time::Duration::from_millis(5)).await;
-    }
+    for_a_while(|| async { count(3).await == 1 }).await;
     assert_eq!(count(3).await, 1, "a short write is not held");
     assert_eq!(count(2).await, 1, "the batch went with it");
     assert_eq!(syncs.load(std::sync::atomic::Ordering::SeqCst), 1);
@@ -615,32 +621,14 @@ async fn batches_wait_for_the_sync_of_a_short_write_committed_before_them() {
 #[tokio::test]
 async fn batches_held_for_a_short_write_go_once_it_is_synced() {
     let dir = tempfile::tempdir().unwrap();
-    let (gate, gate_rx) = std::sync::mpsc::channel::<()>();
-    let sync: writer::SyncFn = Box::new(move || {
-        gate_rx
-            .recv()
-            .map_err(|_| std::io::Error::other("gate closed"))
-    });
+    let (gate, _syncs, sync) = gated_sync();
     let (w, readers) = writer_with(dir.path(), sync).await;
-    let rows = || {
-        let readers = readers.clone();
-        async move {
-            sqlx::query_scalar::<_, i64>("SELECT COUNT(*) FROM t")
-                .fetch_one(&readers)
-                .await
-                .unwrap()
-        }
-    };
+    let rows = || rows_of(&readers, None);
     let w1 = w.clone();
     let short = tokio::spawn(async move { insert(&w1, 1).await });
     // Committed (its sync held) before the batch is sent, so that the
     // batch cannot join its group.
-    for _ in 0..400 {
-        if rows().await == 1 {
-            break;
-        }
-        tokio::time::sleep(std::time::Duration::from_millis(5)).await;
-    }
+    for_a_while(|| async { rows().await == 1 }).await;
     assert_eq!(rows().await, 1, "the short write is committed");
     let w2 = w.clone();
     let batch = tokio::spawn(async move { insert_direct(&w2, Lane::Bulk, 2, None, None).await });
@@ -650,15 +638,12 @@ async fn batches_held_for_a_short_write_go_once_it_is_synced() {
     gate.send(()).unwrap();
     short.await.unwrap().unwrap();
     // Synced: the batch is committed without anything else arriving.
-    let mut seen = 0;
-    for _ in 0..400 {
-        seen = rows().await;
-        if seen == 2 {
-            break;
-        }
-        tokio::time::sleep(std::time::Duration::from_millis(5)).await;
-    }
-    assert_eq!(seen, 2, "the batch goes once the short write is synced");
+    for_a_while(|| async { rows().await == 2 }).await;
+    assert_eq!(
+        rows().await,
+        2,
+        "the batch goes once the short write is synced"
+    );
     gate.send(()).unwrap();
     batch.await.unwrap().unwrap();
 }
