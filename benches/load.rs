@@ -490,7 +490,7 @@ async fn upload(ctx: &Ctx, sid: &str, body: &bytes::Bytes, key: String) -> bool 
 const TRIPS_PER_SESSION: u64 = 20;
 
 /// Sessions made for one phase of round trips: more than a phase uses at
-/// 600 trips/s (this machine's idle rate was 330-460 /s on 25 Dec), so
+/// 600 trips/s (this machine's idle rate was 260-460 /s on 25 Dec), so
 /// that no session is used twice.
 fn sessions_for_trips(secs: f64) -> usize {
     ((secs * 1.6 * 600.0) as u64).div_ceil(TRIPS_PER_SESSION) as usize

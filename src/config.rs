@@ -37,8 +37,7 @@ pub struct Config {
     /// `SCHED_FIFO` class, so one that wakes takes a core at once from the
     /// request handlers and other programs, as a robot's control software
     /// runs. The writer and the WAL's sync thread keep `--critical-nice`.
-    /// Needs
-    /// CAP_SYS_NICE and a real-time budget (a container's
+    /// Needs CAP_SYS_NICE and a real-time budget (a container's
     /// `--cpu-rt-runtime` where the host limits it); the server refuses to
     /// start (exit 2) when it cannot be set. Unset: the threads keep the
     /// process's class.
