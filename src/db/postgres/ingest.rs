@@ -1,7 +1,11 @@
 //! Storing a measurement batch on PostgreSQL, with any number of
 //! instances storing into the same sessions at once.
 //!
-//! A batch is read, computed and written in two round trips:
+//! Batches of the bulk lane are stored in groups ([`super::group`]); this
+//! is how one batch is stored alone: a batch of the short lane, or one
+//! whose group found its session changed by another instance.
+//!
+//! A batch alone is read, computed and written in two round trips:
 //!
 //! 1. [`READ`]: in one statement (one snapshot), the batch stored under
 //!    the key if any (its fingerprint and answer), the session's counters
@@ -11,11 +15,12 @@
 //!    ([`NewBatch::apply`]) with its answer, and [`WRITE`] stores them in
 //!    one statement, so in one transaction: it updates the counters only
 //!    where they still hold the batch count read in step 1 (taking the
-//!    counters' row lock), inserts the batch and upserts its points only
-//!    if that update took place. Another instance's batch into the same
+//!    counters' row lock), inserts the batch (with its points' labels, by
+//!    which its latest samples are found: migration 0003) and upserts the
+//!    points whose state changes, only if that update took place. Another instance's batch into the same
 //!    session committed in between leaves the update with no row: nothing
 //!    is written and the batch is computed again, now holding the lock
-//!    ([`LOCKED_READ`] in a transaction), so the second try cannot lose.
+//!    ([`LOCK`], then [`READ`], in a transaction), so the second try cannot lose.
 //!
 //! The idempotency key is unique per session in the schema
 //! (`batches_session_key`): were two instances to insert the same key at
@@ -30,12 +35,13 @@
 
 use std::collections::BTreeMap;
 
-use sqlx::postgres::PgRow;
+use sqlx::postgres::{PgPool, PgRow};
 use sqlx::{Executor, Postgres};
 
 use super::{classify, sqlstate, PgStore};
 use crate::db::ingest::{NewBatch, PointState};
 use crate::db::rows::Columns;
+use crate::db::Lane;
 use crate::db::{new_id, now_ms, BatchOutcome, Counts, Result};
 
 /// What a batch depends on, in one statement: the batch stored under the
@@ -56,9 +62,9 @@ const READ: &str = "SELECT c.batches, c.original, c.current, c.pairs,
 /// [`READ`] after the counters' row lock is taken (in a transaction).
 const LOCK: &str = "SELECT 1 FROM session_counters WHERE session_id = $1 FOR UPDATE";
 
-/// The batch, the counters and the points in one statement, if the
-/// counters still hold `$2` batches. Returns the batch's number, or no
-/// row when the counters had changed (nothing written).
+/// The batch, the counters and the points whose state changes in one
+/// statement, if the counters still hold `$2` batches. Returns the batch's
+/// number, or no row when the counters had changed (nothing written).
 const WRITE: &str = "WITH counters AS (
          UPDATE session_counters
          SET batches = $2 + 1, original = $3, current = $4, pairs = $5
@@ -66,26 +72,18 @@ const WRITE: &str = "WITH counters AS (
          RETURNING session_id
      ), batch AS (
          INSERT INTO batches (id, session_id, frame, idempotency_key, fingerprint, response,
-                              created_at, created_by, samples)
-         SELECT $6, session_id, $7, $8, $9, $10, $11, $12, $13 FROM counters
+                              created_at, created_by, samples, points)
+         SELECT $6, session_id, $7, $8, $9, $10, $11, $12, $13, $14 FROM counters
          RETURNING seq
      ), points AS (
-         INSERT INTO session_points (session_id, point, original, current, current_image,
-                                     original_seq, original_idx, current_seq, current_idx)
-         SELECT $1, p.point, p.original, p.current, p.current_image,
-                CASE WHEN p.original_idx IS NULL THEN NULL ELSE batch.seq END, p.original_idx,
-                CASE WHEN p.current_idx IS NULL THEN NULL ELSE batch.seq END, p.current_idx
-         FROM batch, unnest($14::bigint[], $15::boolean[], $16::boolean[], $17::boolean[],
-                            $18::bigint[], $19::bigint[])
-                     AS p(point, original, current, current_image, original_idx, current_idx)
+         INSERT INTO session_points (session_id, point, original, current, current_image)
+         SELECT $1, p.point, p.original, p.current, p.current_image
+         FROM batch, unnest($15::bigint[], $16::boolean[], $17::boolean[], $18::boolean[])
+                     AS p(point, original, current, current_image)
          ON CONFLICT (session_id, point) DO UPDATE SET
              original = excluded.original,
              current = excluded.current,
-             current_image = excluded.current_image,
-             original_seq = coalesce(excluded.original_seq, session_points.original_seq),
-             original_idx = coalesce(excluded.original_idx, session_points.original_idx),
-             current_seq = coalesce(excluded.current_seq, session_points.current_seq),
-             current_idx = coalesce(excluded.current_idx, session_points.current_idx)
+             current_image = excluded.current_image
          RETURNING 1
      )
      SELECT seq FROM batch";
@@ -138,35 +136,44 @@ enum Try {
 }
 
 impl PgStore {
-    /// Stores a batch (all of it or nothing) with its idempotency record.
+    /// Stores a batch (all of it or nothing) with its idempotency record:
+    /// a batch of the short lane alone at once, any other in the next
+    /// group of this instance ([`super::group`]).
     pub async fn store_batch(&self, batch: NewBatch) -> Result<BatchOutcome> {
         self.bounded(async {
-            // Unguarded first; then under the counters' lock, which cannot
-            // be overtaken (a third try is only for a key inserted at the
-            // same moment, read back by it).
-            for locked in [false, true, true] {
-                let done = if locked {
-                    let mut tx = self.pool.begin().await?;
-                    tx.execute(sqlx::query(LOCK).bind(&batch.session_id))
-                        .await?;
-                    let t = try_once(&mut tx, &batch).await?;
-                    tx.commit().await?;
-                    t
-                } else {
-                    let mut c = self.pool.acquire().await?;
-                    try_once(&mut c, &batch).await?
-                };
-                if let Try::Done(outcome) = done {
-                    return Ok(outcome);
-                }
+            match batch.lane {
+                Lane::Short => store_alone(&self.pool, &batch).await,
+                Lane::Bulk => self.groups.send(batch).await,
             }
-            Err(sqlx::Error::Protocol(format!(
-                "the batch for session {} could not be stored in three tries",
-                batch.session_id
-            )))
         })
         .await
     }
+}
+
+/// Stores a batch alone: read, compute and write unguarded first; then
+/// under the counters' lock, which cannot be overtaken (a third try is
+/// only for a key inserted at the same moment, read back by it).
+pub(super) async fn store_alone(pool: &PgPool, batch: &NewBatch) -> Result<BatchOutcome> {
+    for locked in [false, true, true] {
+        let done = if locked {
+            let mut tx = pool.begin().await?;
+            tx.execute(sqlx::query(LOCK).bind(&batch.session_id))
+                .await?;
+            let t = try_once(&mut tx, batch).await?;
+            tx.commit().await?;
+            t
+        } else {
+            let mut c = pool.acquire().await?;
+            try_once(&mut c, batch).await?
+        };
+        if let Try::Done(outcome) = done {
+            return Ok(outcome);
+        }
+    }
+    Err(sqlx::Error::Protocol(format!(
+        "the batch for session {} could not be stored in three tries",
+        batch.session_id
+    )))
 }
 
 /// One read, compute and write of the batch on `c` (a connection, or a
@@ -195,21 +202,14 @@ async fn try_once(c: &mut sqlx::PgConnection, b: &NewBatch) -> Result<Try> {
     let (counts, after) = b.apply(before, &known);
     let batch_id = new_id("bat");
     let response = (b.respond)(&batch_id, counts);
-    let n = after.len();
-    let (mut points, mut originals, mut currents, mut images) = (
-        Vec::with_capacity(n),
-        Vec::with_capacity(n),
-        Vec::with_capacity(n),
-        Vec::with_capacity(n),
-    );
-    let (mut original_idx, mut current_idx) = (Vec::with_capacity(n), Vec::with_capacity(n));
-    for (p, state, bp) in &after {
+    let (mut points, mut originals, mut currents, mut images) =
+        (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    // Only the points whose state changes.
+    for (p, state, _) in after.iter().filter(|(p, s, _)| known.get(p) != Some(s)) {
         points.push(*p);
         originals.push(state.original);
         currents.push(state.current);
         images.push(state.current_image);
-        original_idx.push(bp.original_idx);
-        current_idx.push(bp.current_idx);
     }
     let written = sqlx::query_scalar::<Postgres, i64>(WRITE)
         .bind(&b.session_id)
@@ -225,12 +225,11 @@ async fn try_once(c: &mut sqlx::PgConnection, b: &NewBatch) -> Result<Try> {
         .bind(now_ms())
         .bind(&b.created_by)
         .bind(&b.samples)
+        .bind(&labels)
         .bind(&points)
         .bind(&originals)
         .bind(&currents)
         .bind(&images)
-        .bind(&original_idx)
-        .bind(&current_idx)
         .fetch_optional(&mut *c)
         .await;
     match written {

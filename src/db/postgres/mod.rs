@@ -10,7 +10,11 @@
 //!   the session's counters and points, guarded by the counters it was
 //!   computed from; two instances storing into one session at once are
 //!   ordered by the counters' row lock, and the one that computed from
-//!   counters that changed meanwhile computes again (see [`ingest`]);
+//!   counters that changed meanwhile computes again (see [`ingest`]). An
+//!   instance stores the batches waiting at it in groups, one statement
+//!   and one commit for all of them, under the same guard per session
+//!   ([`group`]); its queue holds batches not yet answered, never state
+//!   read from the database between groups;
 //! - token rows are read on every request (no cache may outlive a
 //!   revocation made through another instance);
 //! - ids are UUID v7 with 74 random bits, unique across instances without
@@ -53,6 +57,7 @@ use crate::session::Sample;
 
 mod cells;
 mod estimates;
+mod group;
 mod ingest;
 
 /// How long an operation may take once it has its connection before it is
@@ -69,6 +74,8 @@ pub struct PgStore {
     pool: PgPool,
     /// Longest an operation may take, its wait for a connection included.
     deadline: Duration,
+    /// This instance's queue of measurement batches for group commit.
+    groups: group::Groups,
 }
 
 super::port::storage_by_inherent_methods!(PgStore, "postgres");
@@ -138,12 +145,14 @@ const SESSION_VIEW: &str = "SELECT s.id, s.method, s.label, s.robot_id, s.robot,
 type ReplanSummaryJson = (String, String, String, i64, f64, i64, f64, f64);
 
 /// The batches holding a session's latest sample of some point and frame,
-/// in order.
+/// in order: for each frame and point, the session's last batch of that
+/// frame naming the point (a batch's samples are all of its frame), found
+/// in the index `batches_by_session` (migration 0003).
 const LATEST_BATCHES: &str = "SELECT samples FROM batches
      WHERE session_id = $1 AND seq IN (
-         SELECT original_seq FROM session_points WHERE session_id = $1
-         UNION
-         SELECT current_seq FROM session_points WHERE session_id = $1)
+         SELECT max(b.seq) FROM batches b CROSS JOIN LATERAL unnest(b.points) AS p(point)
+         WHERE b.session_id = $1
+         GROUP BY b.frame, p.point)
      ORDER BY seq";
 
 impl PgStore {
@@ -171,6 +180,7 @@ impl PgStore {
             .map_err(classify)?;
         sqlx::migrate!("./migrations/postgres").run(&pool).await?;
         Ok(PgStore {
+            groups: group::Groups::start(pool.clone()),
             pool,
             deadline: options.timeout + STATEMENT_TIME,
         })
@@ -200,6 +210,7 @@ impl PgStore {
     }
 
     pub async fn close(&self) {
+        self.groups.close().await;
         self.pool.close().await;
     }
 
