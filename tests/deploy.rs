@@ -1,9 +1,10 @@
 //! deploy/ (the fleet behind nginx) stays in step with the server: every
 //! setting its instances get is one `recal serve` reads, the proxy's
 //! upstreams are the compose file's instances, and the secrets it names
-//! are files git keeps out. (Running the fleet needs Docker; what it runs
-//! is `recal serve` on PostgreSQL, which tests/fleet.rs runs three at a
-//! time.)
+//! are files git keeps out. (Running the compose file needs Docker; what
+//! it runs is `recal serve` on PostgreSQL, which tests/fleet.rs runs three
+//! at a time, behind deploy/nginx.conf, which tests/proxy.rs runs with
+//! nginx in front of three instances.)
 
 use std::path::PathBuf;
 use std::process::Command;
