@@ -261,8 +261,8 @@ pub type Respond = Box<dyn Fn(&str, Counts) -> String + Send + Sync>;
 /// A batch to store, as the adapters receive it.
 pub struct NewBatch {
     /// Whether it waits with the other batches or ahead of them (the
-    /// SQLite writer's lanes; PostgreSQL has no single writer to queue
-    /// for and ignores it).
+    /// SQLite writer's lanes; on PostgreSQL a short one is stored alone at
+    /// once, the others in the instance's next group).
     pub lane: Lane,
     pub session_id: String,
     pub key: Option<String>,

@@ -55,7 +55,8 @@ pub type Result<T> = std::result::Result<T, sqlx::Error>;
 
 /// Which line a write waits in on the SQLite adapter's single writer:
 /// with the measurement batches, or ahead of them. PostgreSQL has no
-/// single writer; there every write is sent at once.
+/// single writer: there a short batch is stored alone at once, the others
+/// in the instance's next group, and every other write is sent at once.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Lane {
     /// With the measurement batches, in order; groups as large as what

@@ -17,10 +17,11 @@
 //!    where they still hold the batch count read in step 1 (taking the
 //!    counters' row lock), inserts the batch (with its points' labels, by
 //!    which its latest samples are found: migration 0003) and upserts the
-//!    points whose state changes, only if that update took place. Another instance's batch into the same
-//!    session committed in between leaves the update with no row: nothing
-//!    is written and the batch is computed again, now holding the lock
-//!    ([`LOCK`], then [`READ`], in a transaction), so the second try cannot lose.
+//!    points whose state changes, only if that update took place. Another
+//!    instance's batch into the same session committed in between leaves
+//!    the update with no row: nothing is written and the batch is computed
+//!    again, now holding the lock ([`LOCK`], then [`READ`], in a
+//!    transaction), so the second try cannot lose.
 //!
 //! The idempotency key is unique per session in the schema
 //! (`batches_session_key`): were two instances to insert the same key at
