@@ -147,7 +147,7 @@ type ReplanSummaryJson = (String, String, String, i64, f64, i64, f64, f64);
 /// The batches holding a session's latest sample of some point and frame,
 /// in order: for each frame and point, the session's last batch of that
 /// frame naming the point (a batch's samples are all of its frame), found
-/// in the index `batches_by_session` (migration 0003).
+/// from the `points` of the session's batches (migration 0003).
 const LATEST_BATCHES: &str = "SELECT samples FROM batches
      WHERE session_id = $1 AND seq IN (
          SELECT max(b.seq) FROM batches b CROSS JOIN LATERAL unnest(b.points) AS p(point)

@@ -1167,3 +1167,47 @@ async fn a_batch_s_samples_are_read_back_exactly() {
     }
     assert_eq!(db.samples("s").await.unwrap(), all);
 }
+
+#[tokio::test]
+async fn a_session_s_batches_are_found_by_one_index_and_each_batch_enters_two() {
+    let (_d, db) = open().await;
+    // Reading a session's batches in order searches the index of the
+    // idempotency keys (which begins with the session) and sorts by seq;
+    // no scan of the table.
+    for q in [
+        "SELECT samples FROM batches WHERE session_id = 'a' ORDER BY seq",
+        LATEST_BATCHES,
+    ] {
+        let plan: Vec<(i64, i64, i64, String)> =
+            sqlx::query_as(&format!("EXPLAIN QUERY PLAN {q}"))
+                .bind("a")
+                .fetch_all(&db.pool)
+                .await
+                .unwrap();
+        let details: Vec<&str> = plan.iter().map(|r| r.3.as_str()).collect();
+        assert!(
+            details
+                .iter()
+                .any(|d| d.contains("SEARCH batches USING INDEX sqlite_autoindex_batches_2")
+                    || d.contains("SEARCH batches USING INTEGER PRIMARY KEY")),
+            "{q}: {details:?}"
+        );
+        assert!(
+            !details.iter().any(|d| d.starts_with("SCAN batches")),
+            "{q}: {details:?}"
+        );
+    }
+    // A batch row enters the unique indexes of its id and of its session's
+    // key, and nothing else (migration 0009).
+    let indexes: Vec<(String,)> = sqlx::query_as(
+        "SELECT name FROM sqlite_master WHERE type = 'index' AND tbl_name = 'batches' ORDER BY name",
+    )
+    .fetch_all(&db.pool)
+    .await
+    .unwrap();
+    let names: Vec<&str> = indexes.iter().map(|(n,)| n.as_str()).collect();
+    assert_eq!(
+        names,
+        ["sqlite_autoindex_batches_1", "sqlite_autoindex_batches_2"]
+    );
+}
