@@ -1178,18 +1178,16 @@ async fn a_session_s_batches_are_found_by_one_index_and_each_batch_enters_two() 
         "SELECT samples FROM batches WHERE session_id = 'a' ORDER BY seq",
         LATEST_BATCHES,
     ] {
-        let plan: Vec<(i64, i64, i64, String)> =
-            sqlx::query_as(&format!("EXPLAIN QUERY PLAN {q}"))
-                .bind("a")
-                .fetch_all(&db.pool)
-                .await
-                .unwrap();
+        let plan: Vec<(i64, i64, i64, String)> = sqlx::query_as(&format!("EXPLAIN QUERY PLAN {q}"))
+            .bind("a")
+            .fetch_all(&db.pool)
+            .await
+            .unwrap();
         let details: Vec<&str> = plan.iter().map(|r| r.3.as_str()).collect();
         assert!(
-            details
-                .iter()
-                .any(|d| d.contains("SEARCH batches USING INDEX sqlite_autoindex_batches_2")
-                    || d.contains("SEARCH batches USING INTEGER PRIMARY KEY")),
+            details.iter().any(|d| d
+                .contains("SEARCH batches USING INDEX sqlite_autoindex_batches_2")
+                || d.contains("SEARCH batches USING INTEGER PRIMARY KEY")),
             "{q}: {details:?}"
         );
         assert!(
