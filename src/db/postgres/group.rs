@@ -56,6 +56,7 @@ use sqlx::Row;
 use tokio::sync::{mpsc, oneshot, Semaphore};
 
 use super::ingest::store_alone;
+use super::{classify, sqlstate};
 use crate::db::ingest::{NewBatch, PointState};
 use crate::db::{new_id, now_ms, BatchOutcome, Counts, Result};
 
@@ -241,32 +242,27 @@ async fn dispatch(pool: PgPool, mut rx: mpsc::Receiver<Job>) {
     let _ = slots.acquire_many(GROUPS as u32).await;
 }
 
-/// Whether a group's failure is the database's absence (every batch of
-/// the group is answered so) rather than something a batch stored alone
-/// may pass (a key inserted by another instance at the same moment, a
-/// deadlock, a serialization failure, an error of one batch).
-fn absent(e: &sqlx::Error) -> bool {
-    match e {
-        sqlx::Error::Database(db) => {
-            let code = db.code().map(|c| c.to_string()).unwrap_or_default();
-            super::unavailable_code(&code) && !matches!(code.as_str(), "40P01" | "40001")
-        }
-        sqlx::Error::Io(_)
-        | sqlx::Error::Tls(_)
-        | sqlx::Error::PoolTimedOut
-        | sqlx::Error::PoolClosed
-        | sqlx::Error::WorkerCrashed => true,
-        _ => false,
+/// A group's failure as every batch of the group is answered it when the
+/// database is not there (`Some`), or `None` when its batches are to be
+/// stored alone: a key inserted by another instance at the same moment, a
+/// deadlock or a serialization failure (which [`classify`] would answer as
+/// unavailable), an error of one batch.
+fn unavailable(e: sqlx::Error) -> Option<sqlx::Error> {
+    if matches!(sqlstate(&e).as_deref(), Some("23505" | "40P01" | "40001")) {
+        return None;
+    }
+    match classify(e) {
+        e @ (sqlx::Error::PoolTimedOut | sqlx::Error::PoolClosed | sqlx::Error::Io(_)) => Some(e),
+        _ => None,
     }
 }
 
-/// The database's absence (see [`absent`]) as each batch of the group is
-/// answered it.
-fn unavailable(e: &sqlx::Error) -> sqlx::Error {
+/// The same unavailability again, for another batch of the group.
+fn again(e: &sqlx::Error) -> sqlx::Error {
     match e {
         sqlx::Error::PoolTimedOut => sqlx::Error::PoolTimedOut,
         sqlx::Error::PoolClosed => sqlx::Error::PoolClosed,
-        other => sqlx::Error::Io(std::io::Error::other(format!("postgres: {other}"))),
+        other => sqlx::Error::Io(std::io::Error::other(other.to_string())),
     }
 }
 
@@ -279,16 +275,17 @@ async fn run(pool: &PgPool, jobs: Vec<Job>, sent: oneshot::Sender<()>) {
     };
     let planned = match tried {
         Ok(p) => p,
-        Err(e) if absent(&e) => {
-            // The database is not there: every batch gets the answer now
-            // (a client retries with its key).
-            for j in jobs {
-                let _ = j.reply.send(Err(unavailable(&e)));
-            }
-            return;
-        }
         Err(e) => {
-            tracing::debug!(error = %e, batches = jobs.len(), "a group failed; its batches go alone");
+            let what = e.to_string();
+            if let Some(e) = unavailable(e) {
+                // The database is not there: every batch gets the answer
+                // now (a client retries with its key).
+                for j in jobs {
+                    let _ = j.reply.send(Err(again(&e)));
+                }
+                return;
+            }
+            tracing::debug!(error = %what, batches = jobs.len(), "a group failed; its batches go alone");
             jobs.iter().map(|_| None).collect()
         }
     };
@@ -307,7 +304,7 @@ async fn run(pool: &PgPool, jobs: Vec<Job>, sent: oneshot::Sender<()>) {
         }
     }
     let tasks = alone.into_iter().map(|job| async move {
-        let r = store_alone(pool, &job.batch).await.map_err(super::classify);
+        let r = store_alone(pool, &job.batch).await.map_err(classify);
         let _ = job.reply.send(r);
     });
     futures_util::future::join_all(tasks).await;
