@@ -86,19 +86,6 @@ async fn send(
     Ok((status, headers, text))
 }
 
-/// Batch `k` of client `c`: 18 positions, different for every (c, k).
-fn batch(c: usize, k: usize) -> Value {
-    let samples: Vec<Value> = (0..18)
-        .map(|p| {
-            json!({"point": p, "position": [
-                100.0 + p as f64 * 10.0 + c as f64 * 1e-3,
-                -50.0 + (p % 5) as f64 * 20.0 + k as f64 * 1e-3,
-                30.0 + (p % 3) as f64 * 15.0]})
-        })
-        .collect();
-    json!({"frame": "current", "samples": samples})
-}
-
 /// What the clients saw.
 #[derive(Default)]
 struct Seen {
@@ -124,7 +111,7 @@ async fn store_batch(
     killed: &Mutex<Option<usize>>,
 ) -> Result<String, String> {
     let key = format!("\"c{c}-b{k}\"");
-    let body = batch(c, k);
+    let body = batch18(c, k);
     let path = format!("/v1/sessions/{sid}/measurements");
     let t0 = Instant::now();
     let mut attempt = 0usize;
@@ -295,15 +282,7 @@ async fn every_acknowledged_batch_is_stored_once_through_kill9_and_duplicates() 
     let token = tok["token"].as_str().unwrap().to_string();
     let token_id = tok["id"].as_str().unwrap().to_string();
     // The grid where the batches' points are (not collinear).
-    let grid: Vec<[f64; 3]> = (0..18)
-        .map(|p| {
-            [
-                100.0 + p as f64 * 10.0,
-                -50.0 + (p % 5) as f64 * 20.0,
-                30.0 + (p % 3) as f64 * 15.0,
-            ]
-        })
-        .collect();
+    let grid = grid18();
     let mut sessions = Vec::new();
     for c in 0..CLIENTS {
         let base = fleet.base(c).unwrap();
@@ -448,7 +427,7 @@ async fn every_acknowledged_batch_is_stored_once_through_kill9_and_duplicates() 
             reqwest::Method::POST,
             &path,
             &token,
-            Some(&batch(c, k)),
+            Some(&batch18(c, k)),
             Some(key),
         )
         .await
@@ -469,7 +448,7 @@ async fn every_acknowledged_batch_is_stored_once_through_kill9_and_duplicates() 
                     reqwest::Method::POST,
                     &path,
                     &token,
-                    Some(&batch(c, k + 1000)),
+                    Some(&batch18(c, k + 1000)),
                     Some(key),
                 )
                 .await

@@ -64,17 +64,14 @@ async fn a_database_written_before_0003_reads_back_the_same_latest_samples() {
     let b1: Vec<Sample> = (0..3).map(|p| sample(Frame::Original, p, 1.0)).collect();
     let b2: Vec<Sample> = (0..3).map(|p| sample(Frame::Current, p, 2.0)).collect();
     let b3: Vec<Sample> = (1..4).map(|p| sample(Frame::Current, p, 3.0)).collect();
-    let statements = [
+    for statement in [
         "INSERT INTO sessions (id, method, robot, grid, created_at)
          VALUES ('ses_old', 'internal', '{\"name\":\"r\",\"convention\":\"standard\",\"joints\":[]}',
-                 '[[0,0,0],[0,0,0],[0,0,0],[0,0,0]]', 1)"
-            .to_string(),
+                 '[[0,0,0],[0,0,0],[0,0,0],[0,0,0]]', 1)",
         "INSERT INTO session_counters (session_id, batches, original, current, pairs)
-         VALUES ('ses_old', 3, 3, 6, 4)"
-            .to_string(),
-    ];
-    for s in &statements {
-        sqlx::query(s).execute(&pool).await.unwrap();
+         VALUES ('ses_old', 3, 3, 6, 4)",
+    ] {
+        sqlx::query(statement).execute(&pool).await.unwrap();
     }
     for (id, frame, s) in [
         ("bat_1", "original", &b1),

@@ -165,16 +165,11 @@ async fn call(
     (status, r.text().await.unwrap())
 }
 
-fn batch(k: usize) -> Value {
-    let samples: Vec<Value> = (0..18)
-        .map(|p| {
-            json!({"point": p, "position": [
-                100.0 + p as f64 * 10.0,
-                -50.0 + (p % 5) as f64 * 20.0 + k as f64 * 1e-3,
-                30.0 + (p % 3) as f64 * 15.0]})
-        })
-        .collect();
-    json!({"frame": "current", "samples": samples})
+/// `call` answered `want`: its JSON.
+fn json_of(want: u16, answer: (u16, String)) -> Value {
+    let (status, text) = answer;
+    assert_eq!(status, want, "{text}");
+    serde_json::from_str(&text).unwrap()
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 4)]
@@ -225,51 +220,57 @@ async fn the_compose_proxy_spreads_requests_and_routes_around_a_killed_instance(
     }
 
     // Through the proxy: a cell, its write token, a session.
-    let (status, text) = call(
-        &client,
-        reqwest::Method::POST,
-        &format!("{proxy}/v1/cells"),
-        ADMIN,
-        Some(&json!({"name": "proxied"})),
-        None,
+    let post = |url: String, token: String, body: Value| {
+        let client = client.clone();
+        async move {
+            json_of(
+                201,
+                call(
+                    &client,
+                    reqwest::Method::POST,
+                    &url,
+                    &token,
+                    Some(&body),
+                    None,
+                )
+                .await,
+            )
+        }
+    };
+    let cell = post(
+        format!("{proxy}/v1/cells"),
+        ADMIN.into(),
+        json!({"name": "proxied"}),
     )
     .await;
-    assert_eq!(status, 201, "{text}");
-    let cell: Value = serde_json::from_str(&text).unwrap();
-    let (status, text) = call(
-        &client,
-        reqwest::Method::POST,
-        &format!("{proxy}/v1/cells/{}/tokens", cell["id"].as_str().unwrap()),
-        ADMIN,
-        Some(&json!({"scope": "write", "label": "proxied"})),
-        None,
+    let token = post(
+        format!("{proxy}/v1/cells/{}/tokens", cell["id"].as_str().unwrap()),
+        ADMIN.into(),
+        json!({"scope": "write", "label": "proxied"}),
     )
     .await;
-    assert_eq!(status, 201, "{text}");
-    let token: Value = serde_json::from_str(&text).unwrap();
     let token = token["token"].as_str().unwrap().to_string();
-    let grid: Vec<[f64; 3]> = (0..18)
-        .map(|p| {
-            [
-                100.0 + p as f64 * 10.0,
-                -50.0 + (p % 5) as f64 * 20.0,
-                30.0 + (p % 3) as f64 * 15.0,
-            ]
-        })
-        .collect();
-    let (status, text) = call(
-        &client,
-        reqwest::Method::POST,
-        &format!("{proxy}/v1/sessions"),
-        &token,
-        Some(&json!({"robot": "zebra-zero", "method": "internal", "grid": grid})),
-        None,
+    let session = post(
+        format!("{proxy}/v1/sessions"),
+        token.clone(),
+        json!({"robot": "zebra-zero", "method": "internal", "grid": grid18()}),
     )
     .await;
-    assert_eq!(status, 201, "{text}");
-    let session: Value = serde_json::from_str(&text).unwrap();
     let sid = session["id"].as_str().unwrap().to_string();
     let measurements = format!("{proxy}/v1/sessions/{sid}/measurements");
+    let get_session = || {
+        let (client, url, token) = (
+            client.clone(),
+            format!("{proxy}/v1/sessions/{sid}"),
+            token.clone(),
+        );
+        async move {
+            json_of(
+                200,
+                call(&client, reqwest::Method::GET, &url, &token, None, None).await,
+            )
+        }
+    };
 
     // Batches through the proxy; a POST it could not deliver (502, 504) is
     // sent again with its key, as a client does.
@@ -286,7 +287,7 @@ async fn the_compose_proxy_spreads_requests_and_routes_around_a_killed_instance(
                     reqwest::Method::POST,
                     &measurements,
                     &token,
-                    Some(&batch(k)),
+                    Some(&batch18(0, k)),
                     Some(&key),
                 )
                 .await;
@@ -327,16 +328,7 @@ async fn the_compose_proxy_spreads_requests_and_routes_around_a_killed_instance(
         answers.insert(k, text);
     }
     for _ in 0..10 {
-        let (status, text) = call(
-            &client,
-            reqwest::Method::GET,
-            &format!("{proxy}/v1/sessions/{sid}"),
-            &token,
-            None,
-            None,
-        )
-        .await;
-        assert_eq!(status, 200, "{text}");
+        get_session().await;
     }
     let after: Vec<_> = access_log(dir.path()).split_off(before);
     for (m, p, s, u) in &after {
@@ -357,25 +349,15 @@ async fn the_compose_proxy_spreads_requests_and_routes_around_a_killed_instance(
 
     // Every batch once: the counts, and a resent key answers its first
     // answer.
-    let (status, text) = call(
-        &client,
-        reqwest::Method::GET,
-        &format!("{proxy}/v1/sessions/{sid}"),
-        &token,
-        None,
-        None,
-    )
-    .await;
-    assert_eq!(status, 200, "{text}");
-    let v: Value = serde_json::from_str(&text).unwrap();
-    assert_eq!(v["measurements"]["batches"], 60, "{text}");
+    let v = get_session().await;
+    assert_eq!(v["measurements"]["batches"], 60, "{v}");
     for k in [0, 29, 30, 59] {
         let (status, text) = call(
             &client,
             reqwest::Method::POST,
             &measurements,
             &token,
-            Some(&batch(k)),
+            Some(&batch18(0, k)),
             Some(&format!("\"p{k}\"")),
         )
         .await;

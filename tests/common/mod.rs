@@ -842,3 +842,32 @@ pub fn m3_of(matrix: &Value) -> M3 {
     }
     r
 }
+
+/// The fleet tests' grid: 18 points, not collinear (mm).
+pub fn grid18() -> Vec<[f64; 3]> {
+    (0..18)
+        .map(|p| {
+            [
+                100.0 + p as f64 * 10.0,
+                -50.0 + (p % 5) as f64 * 20.0,
+                30.0 + (p % 3) as f64 * 15.0,
+            ]
+        })
+        .collect()
+}
+
+/// Batch `k` of client `c` on [`grid18`]'s points: 18 positions of frame
+/// `current`, different for every (c, k).
+pub fn batch18(c: usize, k: usize) -> Value {
+    let samples: Vec<Value> = grid18()
+        .iter()
+        .enumerate()
+        .map(|(p, g)| {
+            serde_json::json!({"point": p, "position": [
+                g[0] + c as f64 * 1e-3,
+                g[1] + k as f64 * 1e-3,
+                g[2]]})
+        })
+        .collect();
+    serde_json::json!({"frame": "current", "samples": samples})
+}
