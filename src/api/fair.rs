@@ -28,6 +28,18 @@
 //!    start-time fair queueing (SIGCOMM 1996);
 //! 3. then arrival.
 //!
+//! # Turns kept for urgent uploads
+//!
+//! Beyond the `limit`, [`FairGate::with_reserve`] keeps a few turns that
+//! only an upload more urgent than the default ([`is_urgent`]: a control
+//! loop's) may take. Without them an urgent upload goes first in the line
+//! but still waits for one of the `limit` uploads in work to be answered,
+//! and those are answered only when the writer's sync that covers them
+//! returns: under load, a wait of up to one sync (several milliseconds
+//! when the disk is slow) that the same upload on an idle server never
+//! has. The other uploads never use these turns: a default upload is let
+//! in only while fewer than `limit` are in work.
+//!
 //! A turn handed to a request whose client went away is passed on to the
 //! next; a dropped [`Turn`] (the answer sent, or the request timed out)
 //! lets the next one in. No turn is lost: a turn is a value, handed over
@@ -68,14 +80,28 @@ pub fn urgency_or(priority: Option<&str>, default: u8) -> u8 {
         .unwrap_or(default)
 }
 
+/// Turns kept beyond the limit for urgent uploads (see the module doc):
+/// a control loop has one upload in work at a time, so a few cover a few
+/// cells' control loops at once.
+pub const URGENT_RESERVE: usize = 4;
+
+/// Whether an upload of `urgency` is urgent: more urgent than the
+/// default, as a control loop's (it then also goes in the writer's short
+/// lane).
+pub fn is_urgent(urgency: u8) -> bool {
+    urgency < DEFAULT_URGENCY
+}
+
 /// The gate's answer when its waiting line is full.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct LineFull;
 
-/// At most `limit` holders of a [`Turn`] at once; see the module doc.
+/// At most `limit` holders of a [`Turn`] at once, and `reserve` more
+/// urgent ones; see the module doc.
 #[derive(Debug)]
 pub struct FairGate {
     limit: usize,
+    reserve: usize,
     max_waiting: usize,
     state: Mutex<State>,
 }
@@ -149,8 +175,15 @@ const FIRST_PRUNE: usize = 1024;
 impl FairGate {
     /// `limit` (at least 1) turns at once, at most `max_waiting` waiting.
     pub fn new(limit: usize, max_waiting: usize) -> Arc<Self> {
+        Self::with_reserve(limit, 0, max_waiting)
+    }
+
+    /// As [`FairGate::new`], with `reserve` more turns that only urgent
+    /// requests ([`is_urgent`]) may take.
+    pub fn with_reserve(limit: usize, reserve: usize, max_waiting: usize) -> Arc<Self> {
         Arc::new(FairGate {
             limit: limit.max(1),
+            reserve,
             max_waiting,
             state: Mutex::new(State {
                 prune_at: FIRST_PRUNE,
@@ -186,7 +219,15 @@ impl FairGate {
     ) -> Result<Turn, LineFull> {
         let rx = {
             let mut s = self.lock();
-            let free = s.running < self.limit && s.waiting.is_empty();
+            // A default request gets in while fewer than `limit` are in
+            // work and nobody waits; an urgent one also into the reserve,
+            // unless a request as urgent already waits.
+            let free = if is_urgent(urgency) {
+                let ahead = s.waiting.peek().is_some_and(|w| w.0.urgency <= urgency);
+                !ahead && s.running < self.limit + self.reserve
+            } else {
+                s.running < self.limit && s.waiting.is_empty()
+            };
             if !free && s.waiting.len() >= self.max_waiting {
                 return Err(LineFull);
             }
@@ -224,7 +265,14 @@ impl FairGate {
     /// free the place.
     fn pass_on(self: &Arc<Self>) {
         let mut s = self.lock();
+        // A place of the reserve (more than `limit` in work) goes only to
+        // an urgent waiter; the waiters are ordered by urgency first.
+        let over = s.running > self.limit;
         while let Some(Reverse(w)) = s.waiting.pop() {
+            if over && !is_urgent(w.urgency) {
+                s.waiting.push(Reverse(w));
+                break;
+            }
             s.virtual_start = s.virtual_start.max(w.start);
             let turn = Turn {
                 gate: self.clone(),
@@ -365,6 +413,54 @@ mod tests {
         drop(a);
         waiter.await.unwrap().unwrap();
         assert_eq!(gate.waiting(), 0);
+    }
+
+    #[tokio::test]
+    async fn urgent_requests_take_the_reserve_and_the_others_never_do() {
+        let gate = FairGate::with_reserve(2, 1, 100);
+        let a = gate.turn("a", 1, 3).await.unwrap();
+        let b = gate.turn("b", 1, 3).await.unwrap();
+        // At the limit: a default request waits.
+        let g = gate.clone();
+        let waits = tokio::spawn(async move { g.turn("c", 1, 3).await.map(drop) });
+        while gate.waiting() < 1 {
+            tokio::task::yield_now().await;
+        }
+        // An urgent one takes the reserve at once, ahead of it.
+        let urgent = tokio::time::timeout(Duration::from_secs(5), gate.turn("u", 1, 1))
+            .await
+            .expect("the reserve is free")
+            .unwrap();
+        // The reserve is full: the next urgent one waits too.
+        let g = gate.clone();
+        let urgent2 = tokio::spawn(async move { g.turn("v", 1, 1).await });
+        while gate.waiting() < 2 {
+            tokio::task::yield_now().await;
+        }
+        // The reserve's place comes back: it goes to the urgent waiter, not
+        // to the default one, which waits for one of the limit's.
+        drop(urgent);
+        let urgent2 = tokio::time::timeout(Duration::from_secs(5), urgent2)
+            .await
+            .expect("the reserve's place reaches the urgent waiter")
+            .unwrap()
+            .unwrap();
+        assert_eq!(gate.waiting(), 1, "the default request still waits");
+        drop(urgent2);
+        tokio::time::sleep(Duration::from_millis(20)).await;
+        assert!(
+            !waits.is_finished(),
+            "a default request never takes the reserve"
+        );
+        assert_eq!(gate.waiting(), 1);
+        drop(a);
+        tokio::time::timeout(Duration::from_secs(5), waits)
+            .await
+            .expect("a place of the limit reaches it")
+            .unwrap()
+            .unwrap();
+        drop(b);
+        assert_eq!(gate.lock().running, 0);
     }
 
     #[tokio::test]

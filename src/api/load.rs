@@ -115,7 +115,7 @@ impl IngestTurn {
     /// The writer's lane for the upload: ahead of the other batches when
     /// it is more urgent than the default.
     pub fn lane(&self) -> crate::db::writer::Lane {
-        if self.urgency < super::fair::DEFAULT_URGENCY {
+        if super::fair::is_urgent(self.urgency) {
             crate::db::writer::Lane::Short
         } else {
             crate::db::writer::Lane::Bulk

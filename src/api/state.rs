@@ -28,7 +28,11 @@ impl AppState {
             config.queue_len(),
             config.admin_token.as_ref().map(|s| s.0.as_str()),
         );
-        let ingest = fair::FairGate::new(config.ingest_concurrency, fair::INGEST_MAX_WAITING);
+        let ingest = fair::FairGate::with_reserve(
+            config.ingest_concurrency,
+            fair::URGENT_RESERVE,
+            fair::INGEST_MAX_WAITING,
+        );
         AppState {
             app,
             config: Arc::new(config),
