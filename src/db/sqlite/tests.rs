@@ -600,13 +600,15 @@ async fn batches_wait_for_the_sync_of_a_short_write_committed_before_them() {
         0,
         "the batch waits for the short write's sync"
     );
-    // Another short write is not held: it commits at once (with the
-    // batch) while the first sync still runs.
+    // Another short write is not held: it commits at once while the
+    // first sync still runs, in a group of its own (a group of short
+    // writes takes no batch); the batch, held once already, follows in
+    // the next group.
     let w3 = w.clone();
     let second = tokio::spawn(async move { insert(&w3, 3).await });
-    for_a_while(|| async { count(3).await == 1 }).await;
+    for_a_while(|| async { count(3).await == 1 && count(2).await == 1 }).await;
     assert_eq!(count(3).await, 1, "a short write is not held");
-    assert_eq!(count(2).await, 1, "the batch went with it");
+    assert_eq!(count(2).await, 1, "the batch follows it");
     assert_eq!(syncs.load(std::sync::atomic::Ordering::SeqCst), 1);
     // The first sync returns: the first write is answered; the next sync
     // answers the other two.
@@ -616,6 +618,30 @@ async fn batches_wait_for_the_sync_of_a_short_write_committed_before_them() {
     second.await.unwrap().unwrap();
     batch.await.unwrap().unwrap();
     assert_eq!(syncs.load(std::sync::atomic::Ordering::SeqCst), 2);
+    assert_eq!(
+        w.stats().groups,
+        3,
+        "the second short write and the batch each in a group of its own"
+    );
+}
+
+#[test]
+fn batches_go_in_every_other_group_under_a_stream_of_short_writes() {
+    // Short writes waiting whenever a group begins, and batches too.
+    let mut passed_over = false;
+    let mut taken = Vec::new();
+    for _ in 0..6 {
+        let take = writer::batch_room(true, passed_over).min(100);
+        passed_over = writer::passes_over(true, take, true);
+        taken.push(take);
+    }
+    let b = writer::BULK_WITH_SHORT;
+    assert_eq!(taken, [0, b, 0, b, 0, b]);
+    // No batch waiting: nothing is passed over.
+    assert!(!writer::passes_over(true, 0, false));
+    // A group of batches alone passes nothing over.
+    assert_eq!(writer::batch_room(false, true), writer::BULK_GROUP);
+    assert!(!writer::passes_over(false, 0, true));
 }
 
 #[tokio::test]

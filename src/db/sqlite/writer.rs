@@ -33,8 +33,9 @@
 //!
 //! Measurement batches ([`Writer::write_direct`] in [`Lane::Bulk`]) wait
 //! in a lane of their own: a group takes every short write waiting and,
-//! while there are any, only [`BULK_WITH_SHORT`] batches, so a short write
-//! never waits for a group of hundreds of uploads. Short writes are the
+//! while there are any, no batch (or, after such a group passed batches
+//! over, [`BULK_WITH_SHORT`]), so a short write never waits for a group
+//! of hundreds of uploads, nor for a batch's run. Short writes are the
 //! jobs of [`Writer::write`] (sessions, tokens, the rows of an estimate or
 //! a replan, ...) and the batches a control loop marks urgent
 //! ([`Lane::Short`]). A short write that arrives while a long group runs
@@ -114,8 +115,22 @@ pub const MAX_GROUP: usize = 512;
 /// Jobs that may wait for the writer before callers wait to enqueue (per
 /// channel).
 pub const QUEUE: usize = 4096;
-/// Most bulk jobs ([`Writer::write_direct`]) in a group that holds other
-/// jobs: while short writes wait, groups stay short.
+/// Most bulk jobs ([`Writer::write_direct`]) in a group that holds short
+/// writes, when the group before it held short writes and no batch while
+/// batches waited ([`batch_room`]); otherwise such a group takes none.
+///
+/// A short write is answered once its group is committed and synced, so
+/// every batch in its group adds that batch's run to the short write's
+/// wait: about 120 µs each with 63 clients uploading, and a group of a
+/// short write and four batches took 760 µs to commit against 490 µs
+/// for a short write alone (`p50`, a trace of the writer in the load
+/// bench, 25 Dec). Taking none (unless the group before took none while
+/// batches waited, so that batches still move under a stream of short
+/// writes) took the control listener's round trip p99 under load from
+/// 13.27, 14.27 and 12.04 ms to 11.44, 11.97 and 9.29 ms in three
+/// alternating pairs of the load bench (its ratio to the idle round trip
+/// from 2.33, 2.55, 2.51 to 1.96, 1.95, 1.87), with the background's
+/// uploads meanwhile at 3,728–5,131 /s against 3,329–4,158 /s.
 pub const BULK_WITH_SHORT: usize = 4;
 /// Most bulk jobs in a group of bulk jobs alone; the others wait for the
 /// next group, which begins at once. The sync thread still syncs every
@@ -155,6 +170,8 @@ pub fn sync_wal_of(db_path: &std::path::Path) -> SyncFn {
 }
 
 struct Job {
+    /// When it was sent (for the trace, see [`trace_clock`]).
+    sent: std::time::Instant,
     run: JobFn,
     reply: Reply,
     /// Sent in [`Lane::Short`].
@@ -235,6 +252,8 @@ impl Writer {
             short: short_rx,
             bulk: bulk_rx,
         };
+        // The trace's time base (see `trace_clock`).
+        trace_clock(std::time::Instant::now());
         let stats = Arc::new(Counters::default());
         let committed = stats.committed.clone();
         let counters = stats.clone();
@@ -310,7 +329,8 @@ impl Writer {
     /// connection's handle, inside the next group's transaction (see
     /// [`Writer::write`]). In [`Lane::Bulk`] (the measurement batches that
     /// make up the load) it waits with the other batches, and a group that
-    /// holds short writes takes at most [`BULK_WITH_SHORT`] of them; in
+    /// holds short writes takes none of them (at most [`BULK_WITH_SHORT`]
+    /// after one that passed them over); in
     /// [`Lane::Short`] it is a short write.
     pub async fn write_direct<T, F>(&self, lane: Lane, job: F) -> Result<T>
     where
@@ -325,9 +345,14 @@ impl Writer {
             Lane::Short => &self.short,
         };
         let short = matches!(lane, Lane::Short);
-        tx.send(Job { run, reply, short })
-            .await
-            .map_err(|_| closed())?;
+        tx.send(Job {
+            sent: std::time::Instant::now(),
+            run,
+            reply,
+            short,
+        })
+        .await
+        .map_err(|_| closed())?;
         downcast(answer.await.map_err(|_| closed())??)
     }
 
@@ -376,6 +401,24 @@ pub fn insert_row(c: &rusqlite::Connection, sql: &str, row: impl rusqlite::Param
         .and_then(|mut st| st.execute(row))
         .map(|_| ())
         .map_err(sqlite_error)
+}
+
+/// The target of the writer's trace events (level `TRACE`): one per
+/// group committed (when it began, `at_us`; its run to the commit,
+/// `run_us`; its jobs; whether it holds a short write, and when the first
+/// of them was sent, `short_sent_us`, which is after `at_us` for one that
+/// joined the group while it ran) and one per sync
+/// (when it began, its length, the groups and those with short writes it
+/// answered). `RECAL_LOG=info,recal_writer=trace` writes them to stderr;
+/// `scripts/writer_trace.py` says where a short write's time went.
+pub const TRACE_TARGET: &str = "recal_writer";
+
+/// Microseconds from the first writer's start in the process to `t` (0
+/// for anything before), the time base of the trace.
+fn trace_clock(t: std::time::Instant) -> u64 {
+    static ORIGIN: std::sync::OnceLock<std::time::Instant> = std::sync::OnceLock::new();
+    let origin = *ORIGIN.get_or_init(|| t);
+    t.saturating_duration_since(origin).as_micros() as u64
 }
 
 fn take_waiting<M>(rx: &mut mpsc::Receiver<M>, into: &mut Vec<M>, most: usize) {
@@ -451,8 +494,18 @@ fn sync_loop(rx: std_mpsc::Receiver<(Answers, bool)>, mut sync: SyncFn, stats: &
         groups.extend(rx.try_iter());
         let shorts = groups.iter().filter(|(_, short)| *short).count();
         let groups: Vec<Answers> = groups.into_iter().map(|(g, _)| g).collect();
+        let begun = std::time::Instant::now();
         if failed.is_none() {
-            if let Err(e) = sync() {
+            let res = sync();
+            tracing::trace!(
+                target: TRACE_TARGET,
+                at_us = trace_clock(begun),
+                sync_us = begun.elapsed().as_micros() as u64,
+                groups = groups.len(),
+                shorts,
+                "synced"
+            );
+            if let Err(e) = res {
                 tracing::error!(error = %e, "syncing the WAL failed: no write is acknowledged until the service restarts");
                 failed = Some(format!("syncing the WAL failed ({e}); restart the service"));
             }
@@ -574,6 +627,8 @@ async fn serve(
     let mut pending: Vec<Job> = Vec::with_capacity(MAX_GROUP);
     let mut bulk = Vec::with_capacity(MAX_GROUP);
     let mut held = false;
+    // The last group held short writes and no batch while batches waited.
+    let mut passed_over = false;
     loop {
         // With nothing left over: the first message of any lane (a close
         // first, then short writes, then batches), then what else waits:
@@ -601,11 +656,7 @@ async fn serve(
         } else {
             false
         };
-        let room = if short.is_empty() {
-            BULK_GROUP
-        } else {
-            BULK_WITH_SHORT
-        };
+        let room = batch_room(!short.is_empty(), passed_over);
         if pending.len() < room {
             take_waiting(&mut inbox.bulk, &mut pending, room);
         }
@@ -621,6 +672,13 @@ async fn serve(
         } else {
             room.min(pending.len())
         };
+        // A group of short writes alone while batches wait: the next
+        // group holding short writes takes batches too.
+        passed_over = passes_over(
+            !short.is_empty(),
+            take,
+            !(pending.is_empty() && inbox.bulk.is_empty()),
+        );
         bulk.append(&mut short);
         bulk.extend(pending.drain(..take));
         if !bulk.is_empty() {
@@ -655,6 +713,25 @@ async fn serve(
             return Some(tx);
         }
     }
+}
+
+/// How many batches a group takes: [`BULK_GROUP`] without short writes;
+/// with them none, so that a short write waits for no batch's run, unless
+/// the group before held short writes and no batch while batches waited
+/// (`passed_over`), then [`BULK_WITH_SHORT`], so that a stream of short
+/// writes cannot hold the batches back for good.
+pub(crate) fn batch_room(with_short: bool, passed_over: bool) -> usize {
+    match (with_short, passed_over) {
+        (false, _) => BULK_GROUP,
+        (true, false) => 0,
+        (true, true) => BULK_WITH_SHORT,
+    }
+}
+
+/// Whether a group passes batches over: it holds short writes, takes
+/// `took` batches (none) while batches wait (`batches_wait`).
+pub(crate) fn passes_over(with_short: bool, took: usize, batches_wait: bool) -> bool {
+    with_short && took == 0 && batches_wait
 }
 
 /// Before a group of batches alone: while a group holding a short write
@@ -747,9 +824,21 @@ fn commit_group(
     cut: Option<&mut Inbox>,
 ) {
     let mut done: Answers = Vec::with_capacity(bulk.len());
-    let mut short = false;
-    let failure = match run_jobs(direct, bulk, &mut done, &mut short, cut) {
-        Ok(()) => return syncer.send(done, short),
+    let mut short_sent = None;
+    let begun = std::time::Instant::now();
+    let failure = match run_jobs(direct, bulk, &mut done, &mut short_sent, cut) {
+        Ok(()) => {
+            tracing::trace!(
+                target: TRACE_TARGET,
+                at_us = trace_clock(begun),
+                run_us = begun.elapsed().as_micros() as u64,
+                jobs = done.len(),
+                short = short_sent.is_some(),
+                short_sent_us = short_sent.map_or(-1, |t| trace_clock(t) as i64),
+                "group committed"
+            );
+            return syncer.send(done, short_sent.is_some());
+        }
         Err(f) => f,
     };
     let answer_all = |bulk: &mut Vec<Job>, e: &sqlx::Error, what: &str| {
@@ -796,7 +885,8 @@ enum Failure {
 
 /// The transaction of [`commit_group`]: begins it, runs the jobs, each in
 /// its own savepoint, and commits it (or rolls it back); their answers go
-/// to `done`. On an error that leaves the transaction in doubt (a
+/// to `done`, and when the first short write it ran was sent to
+/// `short_sent`. On an error that leaves the transaction in doubt (a
 /// savepoint that cannot be opened or undone), or when `cut` says a short
 /// write waits (checked before each job after the first), the jobs not
 /// run stay in `bulk`. On such a cut the short writes waiting join the
@@ -805,7 +895,7 @@ fn run_jobs(
     direct: &rusqlite::Connection,
     bulk: &mut Vec<Job>,
     done: &mut Answers,
-    short: &mut bool,
+    short_sent: &mut Option<std::time::Instant>,
     mut cut: Option<&mut Inbox>,
 ) -> std::result::Result<(), Failure> {
     let broken = |e| Failure::Broken(failed("savepoint", &sqlite_error(e)));
@@ -842,7 +932,9 @@ fn run_jobs(
             *n -= 1;
         }
         ran += 1;
-        *short |= job.short;
+        if job.short {
+            *short_sent = Some(short_sent.map_or(job.sent, |t| t.min(job.sent)));
+        }
         // The two statements every job runs are cached like the jobs'.
         if let Err(e) = cached("SAVEPOINT job") {
             let e = sqlite_error(e);
