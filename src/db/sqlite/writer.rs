@@ -121,16 +121,14 @@ pub const QUEUE: usize = 4096;
 ///
 /// A short write is answered once its group is committed and synced, so
 /// every batch in its group adds that batch's run to the short write's
-/// wait: about 120 µs each with 63 clients uploading, and a group of a
-/// short write and four batches took 760 µs to commit against 490 µs
-/// for a short write alone (`p50`, a trace of the writer in the load
-/// bench, 25 Dec). Taking none (unless the group before took none while
-/// batches waited, so that batches still move under a stream of short
-/// writes) took the control listener's round trip p99 under load from
-/// 13.27, 14.27 and 12.04 ms to 11.44, 11.97 and 9.29 ms in three
-/// alternating pairs of the load bench (its ratio to the idle round trip
-/// from 2.33, 2.55, 2.51 to 1.96, 1.95, 1.87), with the background's
-/// uploads meanwhile at 3,728–5,131 /s against 3,329–4,158 /s.
+/// wait: about 120 µs each with 63 clients uploading (a trace of the
+/// writer in the load bench, 25 Dec). In a trial build taking none
+/// (without the passed-over rule) the control listener's round trip p99
+/// under load was 11.44, 11.97 and 9.29 ms against 13.27, 14.27 and
+/// 12.04 ms in three alternating pairs of the load bench, with the
+/// background's uploads meanwhile at 3,728–5,131 /s against 3,329–4,158
+/// /s; five later pairs, with the ingest turns kept for urgent uploads
+/// too, gave 9.62–13.29 ms against 10.74–15.23 ms (docs/results.md).
 pub const BULK_WITH_SHORT: usize = 4;
 /// Most bulk jobs in a group of bulk jobs alone; the others wait for the
 /// next group, which begins at once. The sync thread still syncs every
